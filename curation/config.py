@@ -1,0 +1,176 @@
+"""The run config: one frozen dataclass per step, composed into ``RunConfig``.
+
+Loaded from YAML (``configs/default.yaml`` is the default), with dotted CLI
+overrides (``--set repair.resolution=512``). Unknown keys are an error that names
+the valid ones. The fingerprint hashes the resolved config (without the keys
+that only change *how* work is scheduled, not *what* is produced), the schema
+version and the package version; it keys resume and is stamped on every file.
+"""
+
+import dataclasses
+import hashlib
+import json
+import types
+import typing
+from pathlib import Path
+
+import yaml
+
+from curation import __version__
+from curation.errors import ConfigError
+from curation.filters.geometry import GeometryFilterConfig
+from curation.filters.vae import VaeFilterConfig
+from curation.filters.vlm import VlmConfig
+from curation.mesh.canonicalize import CanonicalizeConfig
+from curation.mesh.load import LoadConfig
+from curation.mesh.normalize import NormalizeConfig
+from curation.mesh.render import RenderConfig
+from curation.mesh.sample import SampleConfig
+from curation.mesh.watertight import RepairConfig
+from schemas.version import SCHEMA_VERSION
+
+DEFAULT_STAGES = ("load", "normalize", "repair", "canonicalize", "geometry", "vae", "render", "vlm", "sample")
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineConfig:
+    """How the run is scheduled and guarded. Not part of the fingerprint except max_attempts."""
+
+    stages: tuple[str, ...] = DEFAULT_STAGES  # names, or "package.module:Class" for a custom stage
+    num_workers: int = 0              # CPU worker actors; 0 = one per CPU of the cluster (at least 1)
+    cpus_per_worker: float = 0.9      # fractional, so read/sink tasks always find a CPU slot
+    rows_per_shard: int = 16          # accepted objects per samples shard (one sink call)
+    object_timeout_s: float = 600.0   # wall limit per object across its stages
+    object_memory_mb: float = 8192.0  # RSS limit of the worker process while on one object
+    max_attempts: int = 3             # failed objects are retried on later runs up to this many attempts
+    keep_meshes: bool = True          # write the watertight mesh to OUT/meshes/<uid>.ply
+    ray_address: str = ""             # "" = RAY_ADDRESS or a local Ray; "local" forces a new local Ray
+    in_process: bool = False          # run without Ray (debugging, tests)
+
+
+@dataclasses.dataclass(frozen=True)
+class RunConfig:
+    load: LoadConfig = LoadConfig()
+    normalize: NormalizeConfig = NormalizeConfig()
+    repair: RepairConfig = RepairConfig()
+    canonicalize: CanonicalizeConfig = CanonicalizeConfig()
+    geometry: GeometryFilterConfig = GeometryFilterConfig()
+    vae: VaeFilterConfig = VaeFilterConfig()
+    render: RenderConfig = RenderConfig()
+    vlm: VlmConfig = VlmConfig()
+    sample: SampleConfig = SampleConfig()
+    engine: EngineConfig = EngineConfig()
+
+
+# Keys that change scheduling only; they are left out of the fingerprint.
+_SCHEDULING_KEYS = {"engine.num_workers", "engine.cpus_per_worker", "engine.rows_per_shard", "engine.object_timeout_s",
+                    "engine.object_memory_mb", "engine.ray_address", "engine.in_process", "vlm.concurrency",
+                    "vlm.timeout_s", "vlm.api_key", "vlm.max_retries"}
+
+
+def _build(cls, data: dict, where: str):
+    if not isinstance(data, dict):
+        raise ConfigError(f"config section {where or 'root'!r} must be a mapping, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = set(data) - set(fields)
+    if unknown:
+        raise ConfigError(f"unknown config key(s) {sorted(f'{where}{k}' for k in unknown)}; "
+                          f"valid keys under {where or 'root'!r}: {sorted(fields)}")
+    hints = typing.get_type_hints(cls)
+    kw = {}
+    for name, value in data.items():
+        typ = hints[name]
+        if dataclasses.is_dataclass(typ):
+            kw[name] = _build(typ, value, f"{where}{name}.")
+        else:
+            kw[name] = _coerce(value, typ, f"{where}{name}")
+    return cls(**kw)
+
+
+def _coerce(value, typ, key: str):
+    origin = typing.get_origin(typ)
+    if origin is tuple:
+        if isinstance(value, str):
+            value = [v.strip() for v in value.split(",") if v.strip()]
+        if not isinstance(value, (list, tuple)):
+            raise ConfigError(f"{key} must be a list, got {value!r}")
+        args = typing.get_args(typ)
+        item = args[0] if args else str
+        return tuple(_coerce(v, item, key) for v in value)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(typ) if a is not type(None)]
+        if value is None:
+            return None
+        return _coerce(value, args[0], key)
+    try:
+        if typ is bool:
+            if isinstance(value, str):
+                if value.lower() in ("true", "1", "yes", "on"):
+                    return True
+                if value.lower() in ("false", "0", "no", "off"):
+                    return False
+                raise ValueError(value)
+            return bool(value)
+        if typ in (int, float, str):
+            if typ is int and isinstance(value, float) and not value.is_integer():
+                raise ValueError(value)
+            return typ(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{key} must be {typ.__name__}, got {value!r}") from None
+    return value
+
+
+def _set_dotted(data: dict, key: str, value) -> None:
+    parts = key.split(".")
+    node = data
+    for p in parts[:-1]:
+        node = node.setdefault(p, {})
+        if not isinstance(node, dict):
+            raise ConfigError(f"--set {key}: {p!r} is not a section")
+    node[parts[-1]] = value
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
+    """Resolve a run config from an optional YAML file and ``key=value`` overrides."""
+    data = {}
+    if path:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config file {str(p)!r} does not exist")
+        data = yaml.safe_load(p.read_text()) or {}
+    for item in overrides:
+        if "=" not in item:
+            raise ConfigError(f"--set takes key=value (for example repair.resolution=512), got {item!r}")
+        key, raw = item.split("=", 1)
+        _set_dotted(data, key.strip(), yaml.safe_load(raw) if raw.strip() else "")
+    return _build(RunConfig, data, "")
+
+
+def to_dict(cfg) -> dict:
+    """The resolved config as plain data (tuples as lists), for YAML and hashing."""
+    def conv(v):
+        if dataclasses.is_dataclass(v):
+            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
+        if isinstance(v, (list, tuple)):
+            return [conv(x) for x in v]
+        return v
+    return conv(cfg)
+
+
+def fingerprint(cfg: RunConfig) -> str:
+    """16-hex fingerprint of what the config produces, the schema version and the package version."""
+    flat = {}
+
+    def walk(d, prefix):
+        for k, v in d.items():
+            if isinstance(v, dict):
+                walk(v, f"{prefix}{k}.")
+            elif f"{prefix}{k}" not in _SCHEDULING_KEYS:
+                flat[f"{prefix}{k}"] = v
+    walk(to_dict(cfg), "")
+    blob = json.dumps({"config": flat, "schema": SCHEMA_VERSION, "package": __version__}, sort_keys=True)
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def dump_yaml(cfg: RunConfig) -> str:
+    return yaml.safe_dump(to_dict(cfg), sort_keys=False)

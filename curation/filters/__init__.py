@@ -1,0 +1,1 @@
+"""Keep/reject decisions: each filter splits ``score`` (measure) from ``decide`` (threshold)."""

@@ -1,0 +1,1 @@
+"""The geometry core: pure functions on numpy arrays (no Ray, no global state)."""

@@ -1,0 +1,70 @@
+"""Stable dotted reason codes: every way an object can end other than ``accepted``.
+
+One table, one line of meaning per code. ``docs/data-format.md`` is generated
+from it, and a test fails when the source uses a code missing here. Codes are a
+public contract: never rename one; add a new one and retire the old.
+
+Prefixes: ``load.*`` (reading the file), ``normalize.*``, ``repair.*``,
+``canonicalize.*``, ``filter.<gate>.*`` (quality gates), ``render.*``,
+``sample.*``, ``error.*`` (crashes, timeouts, memory, endpoint failures: the
+object is ``failed`` and retried on the next run).
+"""
+
+REASONS: dict[str, str] = {
+    # --- load -------------------------------------------------------------
+    "load.not_found": "the input path does not exist or is not a file",
+    "load.too_large": "the file is larger than load.max_bytes",
+    "load.unsupported_format": "the file extension is not a supported mesh format",
+    "load.corrupt": "the file could not be parsed as its format",
+    "load.empty": "the file parsed but holds no geometry",
+    "load.no_triangles": "the file holds only points or lines, no triangles",
+    "load.draco_unsupported": "Draco-compressed glTF and no working Draco decoder",
+    "load.external_uri": "a glTF buffer or image URI is remote (http/https/data-less) or leaves the asset folder",
+    "load.missing_resource": "a glTF buffer or other required companion file is missing",
+    "load.too_many_faces": "more triangles than load.max_faces",
+    "load.non_finite": "vertex coordinates contain NaN or infinity",
+    "load.degenerate": "all triangles have zero area after merging vertices",
+    # --- normalize ----------------------------------------------------------
+    "normalize.zero_extent": "the bounding box has zero size on every axis",
+    # --- repair -------------------------------------------------------------
+    "repair.not_configured": "the mesh is not watertight and the repair stage is disabled",
+    "repair.failed": "watertight repair produced no surface",
+    "repair.not_watertight": "the repaired mesh is still not watertight or not manifold",
+    # --- canonicalize -------------------------------------------------------
+    "canonicalize.low_confidence": "pose confidence below canonicalize.min_confidence (reject mode)",
+    "canonicalize.model_missing": "the configured ONNX canonicalizer file does not exist",
+    # --- filters ------------------------------------------------------------
+    "filter.geometry.too_many_parts": "more disconnected parts than filter.geometry.max_parts",
+    "filter.geometry.scene_like": "many well-separated objects: a scene, not an object",
+    "filter.geometry.ground_plane": "a large flat slab under the object (a ground plane)",
+    "filter.geometry.primitive": "few vertices and mostly axis-aligned faces: a primitive",
+    "filter.geometry.thin_shell": "the shape is only a thin shell (no real volume)",
+    "filter.geometry.degenerate": "tiny or degenerate: too little area or volume",
+    "filter.geometry.too_few_voxels": "fewer occupied 128^3 voxels than the generator's token count",
+    "filter.vae.fragmented": "the VAE reconstruction falls apart into fragments",
+    "filter.vae.far": "the VAE reconstruction is far from the input (Chamfer or IoU)",
+    "filter.vlm.low_quality": "the VLM rated the renders below filter.vlm.min_quality",
+    "filter.vlm.primitive": "the VLM judged the object a primitive",
+    "filter.vlm.ground_plane": "the VLM saw a ground plane",
+    "filter.vlm.noisy_scan": "the VLM judged the object a noisy scan",
+    "filter.vlm.fragmented": "the VLM judged the object fragmented",
+    # --- render / sample ----------------------------------------------------
+    "render.failed": "the renderer produced no image (no visible geometry)",
+    "sample.failed": "surface or SDF sampling failed (no area, or sign test failed)",
+    # --- errors (status = failed; retried on the next run) --------------------
+    "error.crashed": "the worker died or a stage raised an unexpected exception",
+    "error.timeout": "the object ran past engine.object_timeout_s",
+    "error.memory": "the object's worker exceeded engine.object_memory_mb",
+    "error.vlm_endpoint": "the VLM endpoint failed after retries (object retried next run)",
+    "error.lost": "the object's result never reached the sink (a driver or node died)",
+}
+
+
+def is_known(code: str) -> bool:
+    """True when ``code`` is a documented reason code."""
+    return code in REASONS
+
+
+def status_for(code: str) -> str:
+    """Ledger status for a reason code: ``failed`` for ``error.*``, else ``rejected``."""
+    return "failed" if code.startswith("error.") else "rejected"
