@@ -1,0 +1,140 @@
+"""The ``curate`` command: synth, run, one, inspect, report, export.
+
+``curate run`` starts a local Ray unless a cluster address is known (under
+``ray job submit`` Ray sets ``RAY_ADDRESS``, and the run joins that cluster).
+Exit status: 0 when every input has exactly one ledger row, 1 otherwise, 2 for
+a usage or configuration error (raised before any work starts).
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from curation.errors import ConfigError
+
+
+def _config(args):
+    from curation.config import load_config
+
+    overrides = list(args.set or [])
+    if getattr(args, "in_process", False):
+        overrides.append("engine.in_process=true")
+    return load_config(args.config, overrides)
+
+
+def cmd_synth(args) -> int:
+    from curation.mesh.synth import write_sample_corpus
+
+    items = write_sample_corpus(args.output, seed=args.seed)
+    print(f"wrote {len(items)} objects to {args.output} (manifest: {Path(args.output) / 'manifest.jsonl'})")
+    return 0
+
+
+def cmd_run(args) -> int:
+    from curation import engine
+    from curation.report import format_funnel, funnel
+    from curation.sink import read_ledger
+
+    cfg = _config(args)
+    check = engine.run(cfg, args.input, args.output)
+    print()
+    print(format_funnel(funnel(read_ledger(args.output))))
+    ok = not (check["missing"] or check["duplicated"] or check["shard_duplicates"] or check["accepted_not_in_shards"])
+    print()
+    print(f"wall seconds: {check['seconds']:.1f}   ledger complete: {'yes' if ok else 'NO'} "
+          f"({check['inputs']} inputs, {len(check['missing'])} missing, {len(check['duplicated'])} duplicated, "
+          f"{check['shard_duplicates']} duplicate shard rows)")
+    return 0 if ok else 1
+
+
+def cmd_one(args) -> int:
+    from curation.engine import run_one
+
+    rec = run_one(_config(args), args.path, isolate=not args.no_isolate)
+    summary = {"source_uri": rec.source_uri, "uid": rec.uid, "status": rec.status, "reason": rec.reason,
+               "message": rec.message, "seconds": rec.seconds, "metrics": rec.metrics,
+               "info": {k: v for k, v in rec.info.items() if not isinstance(v, bytes)},
+               "peak_rss_mb": rec.peak_rss_mb}
+    print(json.dumps(summary, indent=2, default=str))
+    return 0
+
+
+def cmd_inspect(args) -> int:
+    from curation.inspect import inspect_path
+
+    print(inspect_path(args.path, png=args.png, uid=args.uid))
+    return 0
+
+
+def cmd_report(args) -> int:
+    from curation.report import as_json, format_funnel, funnel
+    from curation.sink import read_ledger
+
+    f = funnel(read_ledger(args.output))
+    print(as_json(f) if args.json else format_funnel(f))
+    return 0
+
+
+def cmd_export(args) -> int:
+    from curation.export import export_ultrashape
+
+    n = export_ultrashape(args.output, args.to, clip=args.clip, val_fraction=args.val_fraction)
+    print(f"exported {n} objects to {args.to}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="curate", description="UltraShape-style 3D data curation")
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    s = sub.add_parser("synth", help="write a generated sample corpus (closed, holes, sheets, parts, ...)")
+    s.add_argument("--output", required=True)
+    s.add_argument("--seed", type=int, default=0)
+    s.set_defaults(fn=cmd_synth)
+
+    for name, fn, hlp in (("run", cmd_run, "run the funnel over a folder or manifest"),
+                          ("one", cmd_one, "run one file through the funnel (no Ray) and print its record")):
+        r = sub.add_parser(name, help=hlp)
+        if name == "run":
+            r.add_argument("--input", required=True, help="a folder of meshes, or a manifest (.parquet/.csv/.jsonl)")
+            r.add_argument("--output", required=True)
+            r.add_argument("--in-process", action="store_true", help="run without Ray (debugging)")
+        else:
+            r.add_argument("path")
+            r.add_argument("--no-isolate", action="store_true", help="run in this process (for a debugger)")
+        r.add_argument("--config", help="a YAML run config (default: built-in defaults, see configs/default.yaml)")
+        r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
+        r.set_defaults(fn=fn)
+
+    i = sub.add_parser("inspect", help="describe a shard or an output folder; --png draws one object")
+    i.add_argument("path")
+    i.add_argument("--png", help="write a picture of one object's surface points and SDF slice")
+    i.add_argument("--uid", help="which object to draw (default: the first)")
+    i.set_defaults(fn=cmd_inspect)
+
+    rp = sub.add_parser("report", help="the funnel table of an output folder")
+    rp.add_argument("output")
+    rp.add_argument("--json", action="store_true")
+    rp.set_defaults(fn=cmd_report)
+
+    e = sub.add_parser("export", help="write the layout the public UltraShape trainer reads")
+    e.add_argument("output", help="a curate run output folder")
+    e.add_argument("--to", required=True)
+    e.add_argument("--clip", type=float, default=0.0, help="clip the (negated) SDF to +-CLIP (0 = no clip)")
+    e.add_argument("--val-fraction", type=float, default=0.0)
+    e.set_defaults(fn=cmd_export)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.fn(args)
+    except ConfigError as e:
+        print(f"curate: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,261 @@
+"""The engine: inputs -> a Ray Data plan (actor pool of supervised workers -> sink) -> ledger.
+
+This is the only module that imports ``ray`` (Ray Data's ``map_batches``
+keywords have changed often; they live here and nowhere else).
+
+Plan: ``from_items(todo)`` -> ``map_batches(ObjectRunner, ActorPoolStrategy)``
+(each actor owns a supervised child process that runs the fused stage chain
+with per-object time and memory limits) -> ``map_batches(write_sink)`` (tasks
+that write one samples shard + one ledger part per batch) -> the driver
+collects the ledger rows for the funnel table. The CPU stages are fused into
+one operator on purpose: the working mesh and 1.9M sample points never cross
+the object store between stages, and a worker sets its stages up once.
+"""
+
+import csv
+import json
+import os
+import pickle
+import time
+from pathlib import Path
+
+import numpy as np
+
+from curation import config as cfgmod
+from curation.constants import MESH_EXTENSIONS
+from curation.errors import ConfigError
+from curation.sink import check_complete, plan, read_ledger, reconcile, retry_set, write_block
+from curation.stages import Record, build_stages
+from curation.worker import Supervisor
+
+RESERVED_CPUS = 0.2  # left free for read and sink tasks: a plan whose actors claim every CPU hangs
+
+
+# --------------------------------------------------------------------------
+# Inputs
+# --------------------------------------------------------------------------
+
+
+def discover_inputs(path: str | Path) -> list[dict]:
+    """Input objects of a folder (every mesh file, recursively) or a manifest (Parquet, CSV, JSONL).
+
+    A manifest needs a ``uri`` column (relative URIs resolve against the
+    manifest's folder) and may have ``uid`` and ``license``.
+    """
+    p = Path(path)
+    if p.is_dir():
+        files = sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in MESH_EXTENSIONS
+                       and not any(part.startswith(".") for part in f.relative_to(p).parts))
+        return [{"uri": str(f.resolve()), "uid": None, "license": None} for f in files]
+    if not p.is_file():
+        raise ConfigError(f"--input {str(p)!r}: no such file or folder")
+    rows = _read_manifest(p)
+    if not rows or "uri" not in rows[0]:
+        raise ConfigError(f"manifest {p} needs a 'uri' column (optionally 'uid', 'license')")
+    out, seen = [], set()
+    for r in rows:
+        uri = str(r["uri"])
+        if "://" not in uri and not os.path.isabs(uri):
+            uri = str((p.parent / uri).resolve())
+        if uri in seen:
+            continue
+        seen.add(uri)
+        out.append({"uri": uri, "uid": _str_or_none(r.get("uid")), "license": _str_or_none(r.get("license"))})
+    return out
+
+
+def _read_manifest(p: Path) -> list[dict]:
+    suffix = p.suffix.lower()
+    if suffix == ".parquet":
+        import pyarrow.parquet as pq
+
+        return pq.read_table(p).to_pylist()
+    if suffix == ".csv":
+        with open(p, newline="") as fh:
+            return list(csv.DictReader(fh))
+    if suffix in (".jsonl", ".json"):
+        return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
+    raise ConfigError(f"manifest {p}: use .parquet, .csv or .jsonl")
+
+
+def _str_or_none(v):
+    return None if v is None or (isinstance(v, float) and np.isnan(v)) or v == "" else str(v)
+
+
+# --------------------------------------------------------------------------
+# Output folder
+# --------------------------------------------------------------------------
+
+
+def prepare_output(out: Path, cfg) -> str:
+    """Create the folder, check it was made with the same config, write config.yaml; return the fingerprint."""
+    fp = cfgmod.fingerprint(cfg)
+    out.mkdir(parents=True, exist_ok=True)
+    stamp = out / "fingerprint.txt"
+    if stamp.exists() and stamp.read_text().strip() != fp:
+        raise ConfigError(f"{out} holds results of another config (fingerprint {stamp.read_text().strip()}, "
+                          f"now {fp}); use a new --output folder, or the same config to resume")
+    (out / "config.yaml").write_text(cfgmod.dump_yaml(cfg))
+    stamp.write_text(fp + "\n")
+    return fp
+
+
+# --------------------------------------------------------------------------
+# Workers
+# --------------------------------------------------------------------------
+
+
+def _record(item: dict) -> Record:
+    return Record(source_uri=item["uri"], uid=item.get("uid"), license=item.get("license"),
+                  attempts=int(item.get("attempts", 1)))
+
+
+class ObjectRunner:
+    """Ray Data callable class: one supervised worker process per actor."""
+
+    def __init__(self, cfg):
+        self._sup = Supervisor(cfg)
+
+    def __call__(self, batch: dict) -> dict:
+        payloads, uris = [], []
+        for i in range(len(batch["uri"])):
+            item = {k: _scalar(batch[k][i]) for k in batch}
+            rec = self._sup.process(_record(item))
+            uris.append(rec.source_uri)
+            payloads.append(pickle.dumps(rec, protocol=5))
+        return {"uri": np.array(uris, dtype=object), "payload": np.array(payloads, dtype=object)}
+
+    def __del__(self):
+        try:
+            self._sup.stop()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+def _scalar(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    return None if v is None else v
+
+
+def write_sink(batch: dict, out_dir: str, fingerprint: str, keep_meshes: bool) -> dict:
+    """Ray Data task: write one block's shard and ledger part; return small summary columns."""
+    records = [pickle.loads(p) for p in batch["payload"]]
+    rows = write_block(records, out_dir, fingerprint, keep_meshes)
+    return {"source_uri": np.array([r["source_uri"] for r in rows], dtype=object),
+            "status": np.array([r["status"] for r in rows], dtype=object)}
+
+
+# --------------------------------------------------------------------------
+# Running
+# --------------------------------------------------------------------------
+
+
+def run(cfg, input_path: str, output: str, log=print) -> dict:
+    """Run the funnel over ``input_path`` into ``output``; returns the completeness check and timings."""
+    build_stages(cfg)  # validate before anything starts
+    out = Path(output).resolve()
+    fp = prepare_output(out, cfg)
+    inputs = discover_inputs(input_path)
+    cur = reconcile(out, fp)
+    todo, skipped = plan(inputs, cur, cfg.engine.max_attempts)
+    reconcile(out, fp, retry=retry_set(todo, cur))
+    log(f"inputs: {len(inputs)}  to run: {len(todo)}  already final: {skipped['final']}  "
+        f"out of attempts: {skipped['out_of_attempts']}  fingerprint: {fp}")
+    t0 = time.monotonic()
+    if todo:
+        if cfg.engine.in_process:
+            _run_in_process(cfg, todo, out, fp)
+        else:
+            _run_ray(cfg, todo, out, fp)
+    _record_lost(cfg, todo, out, fp)
+    reconcile(out, fp)
+    check = check_complete(out, inputs)
+    check["seconds"] = time.monotonic() - t0
+    check["inputs"] = len(inputs)
+    return check
+
+
+def _run_in_process(cfg, todo: list[dict], out: Path, fp: str) -> None:
+    sup = Supervisor(cfg)
+    try:
+        block = []
+        for item in todo:
+            block.append(sup.process(_record(item)))
+            if len(block) >= cfg.engine.rows_per_shard:
+                write_block(block, out, fp, cfg.engine.keep_meshes)
+                block = []
+        if block:
+            write_block(block, out, fp, cfg.engine.keep_meshes)
+    finally:
+        sup.stop()
+
+
+def _init_ray(cfg) -> None:
+    import ray
+
+    if ray.is_initialized():
+        return
+    address = cfg.engine.ray_address or None
+    kw = {}
+    if address == "local" or (address is None and not os.environ.get("RAY_ADDRESS")):
+        kw["include_dashboard"] = False  # a local Ray for this run only
+    ray.init(address=address, log_to_driver=False, logging_level="ERROR", **kw)
+
+
+def _run_ray(cfg, todo: list[dict], out: Path, fp: str) -> None:
+    import ray
+    import ray.data
+
+    _init_ray(cfg)
+    ctx = ray.data.DataContext.get_current()
+    ctx.enable_progress_bars = False
+    ctx.print_on_execution_start = False
+    n = cfg.engine.num_workers or _default_workers(ray.cluster_resources().get("CPU", 1), cfg.engine.cpus_per_worker)
+    items = [{"uri": t["uri"], "uid": t.get("uid") or "", "license": t.get("license") or "",
+              "attempts": int(t["attempts"])} for t in todo]
+    ds = ray.data.from_items(items, override_num_blocks=min(len(items), max(1, 4 * n)))
+    ds = ds.map_batches(ObjectRunner, fn_constructor_kwargs={"cfg": cfg}, batch_size=1, batch_format="numpy",
+                        compute=ray.data.ActorPoolStrategy(size=n), num_cpus=cfg.engine.cpus_per_worker,
+                        max_restarts=-1, max_task_retries=3)
+    ds = ds.map_batches(write_sink, batch_size=cfg.engine.rows_per_shard, batch_format="numpy", num_cpus=0.05,
+                        fn_kwargs={"out_dir": str(out), "fingerprint": fp, "keep_meshes": cfg.engine.keep_meshes})
+    for _ in ds.iter_batches(batch_size=None, batch_format="numpy"):
+        pass
+
+
+def _default_workers(cpus: float, per_worker: float) -> int:
+    return max(1, int((cpus - RESERVED_CPUS) // per_worker))
+
+
+def _record_lost(cfg, todo: list[dict], out: Path, fp: str) -> None:
+    """An input that was run but has no ledger row (a node or the sink died) gets an error.lost row."""
+    tbl = read_ledger(out)
+    have = set(tbl.column("source_uri").to_pylist()) if tbl is not None else set()
+    lost = []
+    for item in todo:
+        if item["uri"] not in have:
+            rec = _record(item)
+            rec.decide("error.lost", "no result reached the sink")
+            lost.append(rec)
+    if lost:
+        write_block(lost, out, fp, keep_meshes=False)
+
+
+def run_one(cfg, path: str, isolate: bool = True) -> Record:
+    """One object through the chain (no Ray); isolated in a worker process unless ``isolate`` is False."""
+    rec = Record(source_uri=str(Path(path).resolve()))
+    if isolate:
+        sup = Supervisor(cfg)
+        try:
+            return sup.process(rec)
+        finally:
+            sup.stop()
+    from curation.stages import run_chain
+
+    stages, skipped = build_stages(cfg)
+    for s in stages:
+        s.setup()
+    if skipped:
+        rec.info["skipped_stages"] = skipped
+    return run_chain(stages, rec)

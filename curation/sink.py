@@ -1,0 +1,230 @@
+"""The two-table sink and the ledger's bookkeeping (resume, retries, reconciliation).
+
+Per block of finished records the sink writes, each atomically (temporary name,
+then rename), in this order: the watertight meshes (``meshes/<uid>.ply``), the
+samples shard (``samples/part-*.parquet``, accepted rows) and last the ledger
+part (``ledger/part-*.parquet``, every row). The ledger part is the commit
+point: an object is done once its ledger row exists. A shard that no ledger row
+names (the process died between the two renames) is an orphan and is moved to
+``history/orphans/`` by :func:`reconcile`, so no object is ever counted twice.
+"""
+
+import datetime as dt
+import os
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+import pyarrow.parquet as pq
+
+from curation.stages import Record, info_json
+from schemas import io as sio
+from schemas.ledger import FINAL_STATUSES
+from schemas.samples import SCHEMA as SAMPLES_SCHEMA
+
+LEDGER, SAMPLES, HISTORY, MESHES = "ledger", "samples", "history", "meshes"
+
+
+def _now() -> dt.datetime:
+    return dt.datetime.now(dt.timezone.utc)
+
+
+def samples_row(rec: Record, fingerprint: str) -> dict:
+    """The samples-table row of an accepted record (float16 normals and SDF values)."""
+    row = {k: v for k, v in rec.out.items() if k in SAMPLES_SCHEMA.names}
+    for k in list(row):
+        if k == "surface_normals" or (k.startswith("sdf_") and k.endswith("_values")):
+            row[k] = np.asarray(row[k], dtype=np.float16)
+        elif k.endswith("_points"):
+            row[k] = np.asarray(row[k], dtype=np.float32)
+    row.update(uid=rec.uid, sha256=rec.sha256, source_uri=rec.source_uri, license=rec.license,
+               config_fingerprint=fingerprint, center=[float(x) for x in rec.center], scale=float(rec.scale),
+               rotation=[float(x) for x in np.asarray(rec.rotation).reshape(-1)])
+    row.setdefault("canonical_method", "none")
+    return row
+
+
+def ledger_row(rec: Record, fingerprint: str, shard: str | None) -> dict:
+    seconds = {k: float(v) for k, v in rec.seconds.items() if k != "total"}
+    total = rec.seconds.get("total", sum(seconds.values()))
+    return dict(uid=rec.uid, sha256=rec.sha256, source_uri=rec.source_uri, license=rec.license,
+                status=rec.status, reason=rec.reason, message=rec.message or None, attempts=int(rec.attempts),
+                config_fingerprint=fingerprint, shard=shard if rec.status == "accepted" else None,
+                finished_at=_now(), seconds_total=float(total), seconds=seconds,
+                metrics={k: float(v) for k, v in rec.metrics.items() if np.isfinite(v)},
+                info=info_json(rec), peak_rss_mb=rec.peak_rss_mb, worker=rec.worker or None)
+
+
+def write_block(records: list[Record], out_dir: str | Path, fingerprint: str, keep_meshes: bool = True) -> list[dict]:
+    """Write one block's meshes, samples shard and ledger part; return the ledger rows."""
+    out = Path(out_dir)
+    part = f"part-{_now():%Y%m%dT%H%M%S}-{uuid.uuid4().hex[:12]}.parquet"
+    accepted = [r for r in records if r.status == "accepted"]
+    shard = f"{SAMPLES}/{part}" if accepted else None
+    if accepted:
+        rows = []
+        for r in accepted:
+            if keep_meshes and r.vertices is not None:
+                r.out["mesh_path"] = write_mesh(out, r.uid, r.vertices, r.faces)
+            rows.append(samples_row(r, fingerprint))
+        sio.write_table(sio.to_table(rows, "samples"), out / shard, "samples", fingerprint, row_group_size=1)
+    lrows = [ledger_row(r, fingerprint, shard) for r in records]
+    sio.write_table(sio.to_table(lrows, "ledger"), out / LEDGER / part, "ledger", fingerprint, row_group_size=4096)
+    return lrows
+
+
+def write_mesh(out: Path, uid: str, vertices: np.ndarray, faces: np.ndarray) -> str:
+    """Binary PLY of the watertight mesh (normalized frame); returns its path relative to ``out``."""
+    import trimesh
+
+    rel = f"{MESHES}/{uid}.ply"
+    path = out / rel
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    data = trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply")
+    tmp.write_bytes(data)
+    os.replace(tmp, path)
+    return rel
+
+
+# --------------------------------------------------------------------------
+# Reading, resume and reconciliation
+# --------------------------------------------------------------------------
+
+
+def read_ledger(out_dir: str | Path, include_history: bool = False) -> pa.Table | None:
+    """All ledger rows of an output folder (current parts; plus history if asked)."""
+    out = Path(out_dir)
+    files = sorted((out / LEDGER).glob("*.parquet"))
+    if include_history:
+        files += sorted((out / HISTORY).glob("ledger-*.parquet"))
+    tables = [pq.read_table(f) for f in files]
+    return pa.concat_tables(tables) if tables else None
+
+
+def current_rows(tbl: pa.Table) -> tuple[pa.Table, pa.Table]:
+    """Split ledger rows into the current one per source_uri (the latest) and the superseded rest."""
+    if tbl is None or tbl.num_rows == 0:
+        return tbl, None
+    order = pc.sort_indices(tbl, [("source_uri", "ascending"), ("finished_at", "descending")])
+    tbl = tbl.take(order)
+    uris = tbl.column("source_uri").to_pylist()
+    keep = np.ones(len(uris), dtype=bool)
+    keep[1:] = np.array([a != b for a, b in zip(uris[1:], uris[:-1])], dtype=bool)
+    return tbl.filter(pa.array(keep)), tbl.filter(pa.array(~keep))
+
+
+def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = None) -> pa.Table | None:
+    """Make the folder consistent: one current ledger row per input, no orphan shards.
+
+    Superseded ledger rows, and the current rows of ``retry`` inputs (failed
+    objects about to run again), move to ``history/``. Samples shards that no
+    current accepted row names move to ``history/orphans/``. Returns the
+    current ledger rows that remain.
+    """
+    out = Path(out_dir)
+    files = sorted((out / LEDGER).glob("*.parquet"))
+    tbl = read_ledger(out)
+    cur, old = current_rows(tbl)
+    if cur is not None and retry:
+        mask = pc.is_in(cur.column("source_uri"), pa.array(sorted(retry)))
+        old = _concat(old, cur.filter(mask))
+        cur = cur.filter(pc.invert(mask))
+    rewrite = old is not None and old.num_rows > 0
+    if rewrite:
+        stamp = f"{_now():%Y%m%dT%H%M%S}-{uuid.uuid4().hex[:8]}"
+        sio.write_table(old, out / HISTORY / f"ledger-{stamp}.parquet", "ledger", fingerprint, row_group_size=4096)
+        sio.write_table(cur, out / LEDGER / f"part-{stamp}-compact.parquet", "ledger", fingerprint,
+                        row_group_size=4096)
+        for f in files:
+            f.unlink(missing_ok=True)
+    _move_orphan_shards(out, cur)
+    return cur
+
+
+def _concat(a, b):
+    if a is None or a.num_rows == 0:
+        return b
+    return pa.concat_tables([a, b])
+
+
+def _move_orphan_shards(out: Path, cur: pa.Table | None) -> None:
+    named = set()
+    if cur is not None:
+        named = {s for s in cur.column("shard").to_pylist() if s}
+    for f in sorted((out / SAMPLES).glob("*.parquet")):
+        rel = f"{SAMPLES}/{f.name}"
+        if rel in named:
+            _drop_unnamed_rows(out, f, cur)
+            continue
+        dest = out / HISTORY / "orphans" / f.name
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(f, dest)
+
+
+def _drop_unnamed_rows(out: Path, path: Path, cur: pa.Table) -> None:
+    """Rewrite a shard keeping only rows whose current ledger row names this shard."""
+    rel = f"{SAMPLES}/{path.name}"
+    mine = cur.filter(pc.equal(cur.column("shard"), rel))
+    keep = set(mine.column("source_uri").to_pylist())
+    uris = pq.read_table(path, columns=["source_uri"]).column("source_uri").to_pylist()
+    if all(u in keep for u in uris) and len(set(uris)) == len(uris):
+        return
+    tbl = pq.read_table(path)
+    seen, mask = set(), []
+    for u in uris:
+        mask.append(u in keep and u not in seen)
+        seen.add(u)
+    fp = sio.read_metadata(path).get("config_fingerprint", "")
+    sio.write_table(tbl.filter(pa.array(mask)), path, "samples", fp, row_group_size=1)
+
+
+def plan(inputs: list[dict], cur: pa.Table | None, max_attempts: int) -> tuple[list[dict], dict]:
+    """Which inputs to run now, with their attempt number; and counts of what is skipped."""
+    prev = {}
+    if cur is not None:
+        for uri, status, attempts in zip(cur.column("source_uri").to_pylist(), cur.column("status").to_pylist(),
+                                         cur.column("attempts").to_pylist()):
+            prev[uri] = (status, attempts)
+    todo, skipped = [], {"final": 0, "out_of_attempts": 0}
+    for item in inputs:
+        status, attempts = prev.get(item["uri"], (None, 0))
+        if status in FINAL_STATUSES:
+            skipped["final"] += 1
+        elif status == "failed" and attempts >= max_attempts:
+            skipped["out_of_attempts"] += 1
+        else:
+            todo.append({**item, "attempts": attempts + 1})
+    return todo, skipped
+
+
+def retry_set(todo: list[dict], cur: pa.Table | None) -> set[str]:
+    """Inputs about to run that already have a (failed) current row: it moves to history."""
+    if cur is None:
+        return set()
+    have = set(cur.column("source_uri").to_pylist())
+    return {t["uri"] for t in todo if t["uri"] in have}
+
+
+def check_complete(out_dir: str | Path, inputs: list[dict]) -> dict:
+    """Exactly one current ledger row per input, and every accepted row in exactly one shard."""
+    out = Path(out_dir)
+    tbl = read_ledger(out)
+    uris = tbl.column("source_uri").to_pylist() if tbl is not None else []
+    want = {i["uri"] for i in inputs}
+    counts = {}
+    for u in uris:
+        counts[u] = counts.get(u, 0) + 1
+    shard_uris = []
+    for f in sorted((out / SAMPLES).glob("*.parquet")):
+        shard_uris += pq.read_table(f, columns=["source_uri"]).column("source_uri").to_pylist()
+    accepted = []
+    if tbl is not None:
+        accepted = tbl.filter(pc.equal(tbl.column("status"), "accepted")).column("source_uri").to_pylist()
+    return {"missing": sorted(want - set(counts)), "duplicated": sorted(u for u, c in counts.items() if c > 1),
+            "extra": sorted(set(counts) - want), "shard_rows": len(shard_uris),
+            "shard_duplicates": len(shard_uris) - len(set(shard_uris)),
+            "accepted_not_in_shards": sorted(set(accepted) - set(shard_uris))}
+

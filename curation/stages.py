@@ -1,0 +1,406 @@
+"""Funnel stages: one small class per step, engine-agnostic (no Ray here).
+
+A stage has a ``name``, a ``pool`` (which worker kind runs it), ``__init__(cfg)``
+that is cheap and picklable, ``setup()`` once per worker process (an ONNX
+session, an HTTP client) and ``run(record) -> record``, the only method an
+author writes. The base class owns the bookkeeping: it passes decided records
+through untouched, times the step, turns ``Reject`` into a ledger reason and
+any other exception into ``error.crashed`` with the type and message. The
+per-object time and memory limits are enforced one level up, by the worker
+supervisor (``curation/worker.py``), which can kill a process that a native
+library has wedged.
+
+A custom stage is named in ``engine.stages`` as ``package.module:Class``.
+"""
+
+import dataclasses
+import hashlib
+import importlib
+import json
+import time
+
+import numpy as np
+
+from curation.config import RunConfig
+from curation.errors import ConfigError, Reject
+from schemas.reasons import status_for
+
+PENDING = "pending"
+
+
+@dataclasses.dataclass
+class Record:
+    """One input object on its way through the funnel.
+
+    Geometry fields are in the normalized frame once ``normalize`` has run.
+    ``vertices``/``faces``: the working mesh, (n, 3) float64 / (m, 3) int64.
+    ``asset``: the loaded asset (appearance for renders), vertices in the same
+    frame as ``vertices`` until repair replaces the working mesh.
+    """
+
+    source_uri: str
+    uid: str | None = None
+    license: str | None = None
+    attempts: int = 1
+    sha256: str | None = None
+    status: str = PENDING
+    reason: str | None = None
+    message: str = ""
+    metrics: dict = dataclasses.field(default_factory=dict)
+    seconds: dict = dataclasses.field(default_factory=dict)
+    info: dict = dataclasses.field(default_factory=dict)
+    asset: object = None
+    vertices: np.ndarray | None = None
+    faces: np.ndarray | None = None
+    center: np.ndarray | None = None
+    scale: float | None = None
+    rotation: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))
+    out: dict = dataclasses.field(default_factory=dict)   # columns for the samples row
+    peak_rss_mb: float | None = None
+    worker: str = ""
+
+    @property
+    def is_pending(self) -> bool:
+        return self.status == PENDING
+
+    def decide(self, code: str, message: str = "") -> None:
+        """Mark the record rejected (data problem) or failed (``error.*``) with ``code``."""
+        self.status = status_for(code)
+        self.reason = code
+        self.message = message[:2000]
+
+    def add_metrics(self, stage: str, metrics: dict) -> None:
+        """Numeric metrics go to ``metrics`` as '<stage>.<key>'; other values to ``info``."""
+        for k, v in (metrics or {}).items():
+            if isinstance(v, (bool, np.bool_)):
+                self.metrics[f"{stage}.{k}"] = float(v)
+            elif isinstance(v, (int, float, np.integer, np.floating)):
+                self.metrics[f"{stage}.{k}"] = float(v)
+            elif k.startswith("seconds_"):
+                continue
+            else:
+                self.info[f"{stage}.{k}"] = v if isinstance(v, (str, list, dict)) else str(v)
+
+    def strip(self) -> "Record":
+        """Drop the heavy working state that the sink does not store."""
+        self.asset = None
+        if self.status != "accepted":
+            self.vertices = self.faces = None
+            self.out = {}
+        return self
+
+
+class Stage:
+    """Base class: bookkeeping around ``run``. Subclasses set ``name`` and write ``run``."""
+
+    name = "stage"
+    pool = "cpu"
+
+    def __init__(self, cfg: RunConfig):
+        self.cfg = cfg
+
+    def setup(self) -> None:
+        """Once per worker process, before the first record."""
+
+    def is_enabled(self) -> bool:
+        return True
+
+    def run(self, record: Record) -> Record:
+        raise NotImplementedError
+
+    def __call__(self, record: Record) -> Record:
+        if not record.is_pending:
+            return record
+        t0 = time.perf_counter()
+        try:
+            record = self.run(record)
+        except Reject as r:
+            record.add_metrics(self.name, r.metrics)
+            record.decide(r.code, r.detail)
+        except MemoryError as e:
+            record.decide("error.memory", f"{self.name}: MemoryError: {e}")
+        except Exception as e:  # noqa: BLE001 - any bug in a stage becomes this object's ledger row
+            record.decide("error.crashed", f"{self.name}: {type(e).__name__}: {e}")
+        record.seconds[self.name] = record.seconds.get(self.name, 0.0) + time.perf_counter() - t0
+        return record
+
+
+def object_seed(uid: str, fingerprint: str, salt: str = "") -> int:
+    """A 63-bit seed from the object id and the config fingerprint: reruns give identical rows."""
+    h = hashlib.sha256(f"{uid}|{fingerprint}|{salt}".encode()).digest()
+    return int.from_bytes(h[:8], "little") >> 1
+
+
+# --------------------------------------------------------------------------
+# The funnel steps
+# --------------------------------------------------------------------------
+
+
+class LoadStage(Stage):
+    name = "load"
+
+    def run(self, record):
+        from curation.mesh.load import load_mesh, sha256_file
+
+        record.sha256 = sha256_file(record.source_uri)
+        record.uid = record.uid or record.sha256
+        asset, metrics = load_mesh(record.source_uri, self.cfg.load)
+        record.add_metrics(self.name, metrics)
+        for k, v in (asset.info or {}).items():
+            record.info[f"load.{k}"] = v if isinstance(v, (str, int, float, bool, list, dict)) else str(v)
+        record.asset = asset
+        record.vertices, record.faces = asset.vertices, asset.faces
+        record.out["n_vertices_in"] = int(len(asset.vertices))
+        record.out["n_faces_in"] = int(len(asset.faces))
+        return record
+
+
+class NormalizeStage(Stage):
+    name = "normalize"
+
+    def run(self, record):
+        from curation.mesh.normalize import normalize
+
+        v, center, scale, metrics = normalize(record.vertices, self.cfg.normalize)
+        record.add_metrics(self.name, metrics)
+        record.vertices, record.center, record.scale = v, np.asarray(center, dtype=np.float64), float(scale)
+        if record.asset is not None:
+            record.asset.vertices = v
+        return record
+
+
+class RepairStage(Stage):
+    """Watertight sparse-voxel repair; with repair disabled, only already-closed meshes pass."""
+
+    name = "repair"
+
+    def run(self, record):
+        from curation.mesh.metrics import mesh_stats
+
+        stats = mesh_stats(record.vertices, record.faces)
+        closed = bool(stats["is_watertight"]) and bool(stats.get("is_manifold", True)) and stats.get("volume", 1) > 0
+        record.out["was_watertight"] = closed
+        record.add_metrics(self.name, {f"in_{k}": v for k, v in stats.items()})
+        if not self.cfg.repair.enabled:
+            if not closed:
+                raise Reject("repair.not_configured", f"{stats['n_boundary_edges']} boundary edges, "
+                             f"{stats['n_nonmanifold_edges']} non-manifold edges")
+            return record
+        from curation.mesh.watertight import make_watertight
+
+        v, f, metrics = make_watertight(record.vertices, record.faces, self.cfg.repair)
+        record.add_metrics(self.name, metrics)
+        out = mesh_stats(v, f)
+        if not (out["is_watertight"] and out.get("is_manifold", True)):
+            raise Reject("repair.not_watertight", f"output has {out['n_boundary_edges']} boundary and "
+                         f"{out['n_nonmanifold_edges']} non-manifold edges")
+        record.vertices, record.faces = v, f
+        return record
+
+
+class CanonicalizeStage(Stage):
+    name = "canonicalize"
+
+    def is_enabled(self):
+        return self.cfg.canonicalize.enabled
+
+    def setup(self):
+        from curation.mesh.canonicalize import make_canonicalizer
+
+        self._canon = make_canonicalizer(self.cfg.canonicalize)
+        self._canon.setup()
+
+    def run(self, record):
+        seed = object_seed(record.uid, "", self.name)
+        rot, confidence, metrics = self._canon(record.vertices, record.faces, seed)
+        record.add_metrics(self.name, metrics)
+        record.add_metrics(self.name, {"confidence": confidence})
+        rot = np.asarray(rot, dtype=np.float64)
+        record.rotation = rot
+        record.vertices = record.vertices @ rot.T
+        if record.asset is not None and record.asset.vertices is not record.vertices:
+            record.asset.vertices = record.asset.vertices @ rot.T
+        record.out["canonical_method"] = str(metrics.get("method", self.cfg.canonicalize.method))
+        record.out["canonical_confidence"] = float(confidence)
+        cfg = self.cfg.canonicalize
+        if confidence < getattr(cfg, "min_confidence", 0.0):
+            record.info["canonicalize.low_confidence"] = True
+            if getattr(cfg, "on_low_confidence", "flag") == "reject":
+                raise Reject("canonicalize.low_confidence", f"confidence {confidence:.3f}")
+        return record
+
+
+class FilterStage(Stage):
+    """A gate: ``score`` measures, ``decide`` thresholds; score-only mode records and keeps all."""
+
+    section = ""
+
+    def is_enabled(self):
+        return getattr(self.cfg, self.section).enabled
+
+    def score(self, record) -> dict:
+        raise NotImplementedError
+
+    def decide(self, scores: dict):
+        raise NotImplementedError
+
+    def run(self, record):
+        scores = self.score(record)
+        record.add_metrics(self.name, scores)
+        verdict = self.decide(scores)
+        if verdict is not None and not getattr(self.cfg, self.section).score_only:
+            record.add_metrics(self.name, verdict.metrics)
+            record.decide(verdict.code, verdict.detail)
+        elif verdict is not None:
+            record.info[f"{self.name}.would_reject"] = verdict.code
+        return record
+
+
+class GeometryFilterStage(FilterStage):
+    name = section = "geometry"
+
+    def score(self, record):
+        from curation.filters.geometry import score_geometry
+
+        return score_geometry(record.vertices, record.faces, self.cfg.geometry)
+
+    def decide(self, scores):
+        from curation.filters.geometry import decide_geometry
+
+        return decide_geometry(scores, self.cfg.geometry)
+
+
+class VaeFilterStage(FilterStage):
+    name = section = "vae"
+
+    def setup(self):
+        from curation.filters.vae import VaeFilter
+
+        self._vae = VaeFilter(self.cfg.vae)
+        self._vae.setup()
+
+    def score(self, record):
+        seed = object_seed(record.uid, "", self.name)
+        return self._vae.score(record.vertices, record.faces, None, seed)
+
+    def decide(self, scores):
+        return self._vae.decide(scores)
+
+
+class RenderStage(Stage):
+    name = "render"
+
+    def is_enabled(self):
+        return self.cfg.render.enabled
+
+    def run(self, record):
+        from curation.mesh import render
+
+        cfg = self.cfg.render
+        cams = render.condition_cameras(cfg.n_views, object_seed(record.uid, "", self.name))
+        images = render.render_views(record.vertices, record.faces, cams, cfg.fov_deg, cfg.resolution,
+                                     asset=_asset_if_same_surface(record), cfg=cfg)
+        if not images.size or int(images[..., 3].max()) == 0:
+            raise Reject("render.failed", "no pixel covered")
+        record.out["render_png"] = [render.encode_png(im) for im in images]
+        record.out["render_cam2world"] = np.asarray(cams, dtype=np.float32)
+        record.out["render_fov_deg"] = float(cfg.fov_deg)
+        record.out["render_resolution"] = int(cfg.resolution)
+        record.info["render.grid_png"] = None
+        record.out["_grid"] = render.grid_image(images[: min(4, len(images))], [f"view {i}" for i in range(4)])
+        return record
+
+
+def _asset_if_same_surface(record):
+    """The textured asset renders only while its vertices are the working mesh's (before repair)."""
+    a = record.asset
+    if a is not None and a.vertices is record.vertices:
+        return a
+    return None
+
+
+class VlmFilterStage(FilterStage):
+    name = section = "vlm"
+
+    def is_enabled(self):
+        from curation.filters.vlm import is_configured
+
+        return self.cfg.vlm.enabled and is_configured(self.cfg.vlm)
+
+    def setup(self):
+        from curation.filters.vlm import VlmJudge
+
+        self._judge = VlmJudge(self.cfg.vlm)
+        self._judge.setup()
+
+    def score(self, record):
+        grid = record.out.get("_grid")
+        if grid is None:
+            raise Reject("render.failed", "the vlm gate needs the render stage (render.enabled=true)")
+        return self._judge.score(grid, record.sha256)
+
+    def decide(self, scores):
+        return self._judge.decide(scores)
+
+
+class SampleStage(Stage):
+    name = "sample"
+
+    def run(self, record):
+        from curation.mesh.metrics import mesh_stats
+        from curation.mesh.sample import sample_object
+
+        seed = object_seed(record.uid, "", self.name)
+        arrays, metrics = sample_object(record.vertices, record.faces, self.cfg.sample, seed)
+        record.add_metrics(self.name, metrics)
+        record.out.update(arrays)
+        stats = mesh_stats(record.vertices, record.faces)
+        record.out.update(n_vertices=int(stats["n_vertices"]), n_faces=int(stats["n_faces"]),
+                          n_components=int(stats["n_components"]), area=float(stats["area"]),
+                          volume=float(stats["volume"]))
+        return record
+
+
+STAGES = {cls.name: cls for cls in (LoadStage, NormalizeStage, RepairStage, CanonicalizeStage,
+                                     GeometryFilterStage, VaeFilterStage, RenderStage, VlmFilterStage, SampleStage)}
+
+
+def resolve_stage(name: str):
+    """A stage class by funnel name or ``package.module:Class`` path."""
+    if name in STAGES:
+        return STAGES[name]
+    if ":" in name:
+        mod, _, attr = name.partition(":")
+        try:
+            cls = getattr(importlib.import_module(mod), attr)
+        except (ImportError, AttributeError) as e:
+            raise ConfigError(f"engine.stages: cannot import {name!r} ({e})") from None
+        if not (isinstance(cls, type) and issubclass(cls, Stage)):
+            raise ConfigError(f"engine.stages: {name!r} is not a curation.stages.Stage subclass")
+        return cls
+    raise ConfigError(f"engine.stages: unknown stage {name!r}; known: {sorted(STAGES)} or 'module:Class'")
+
+
+def build_stages(cfg: RunConfig) -> tuple[list[Stage], list[str]]:
+    """The enabled stages of the config in order, and the names of the disabled ones.
+
+    Validates the stage list, so a bad config fails before Ray starts.
+    """
+    stages = [resolve_stage(n)(cfg) for n in cfg.engine.stages]
+    if not stages or stages[0].name != "load":
+        raise ConfigError("engine.stages must start with 'load'")
+    enabled = [s for s in stages if s.is_enabled()]
+    return enabled, [s.name for s in stages if s not in enabled]
+
+
+def run_chain(stages: list[Stage], record: Record) -> Record:
+    """Run ``record`` through ``stages``; a record still pending at the end is accepted."""
+    for stage in stages:
+        record = stage(record)
+    if record.is_pending:
+        record.status = "accepted"
+    return record.strip()
+
+
+def info_json(record: Record) -> str:
+    return json.dumps({k: v for k, v in record.info.items() if v is not None}, sort_keys=True, default=str)
