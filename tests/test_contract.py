@@ -1,0 +1,67 @@
+"""House rules that keep the layers and the reason codes honest."""
+
+import ast
+import re
+from pathlib import Path
+
+from schemas.reasons import REASONS
+
+REPO = Path(__file__).resolve().parents[1]
+CORE = [*(REPO / "curation" / "mesh").glob("*.py"), *(REPO / "curation" / "filters").glob("*.py"),
+        REPO / "curation" / "stages.py"]
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(), str(path))
+    names = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module.split(".")[0])
+    return names
+
+
+def test_core_and_stages_never_import_ray():
+    offenders = [str(p.relative_to(REPO)) for p in CORE if "ray" in _imports(p)]
+    assert not offenders, f"only curation/engine.py may import ray: {offenders}"
+
+
+def test_generator_reads_shards_only_through_schemas():
+    offenders = []
+    for p in (REPO / "pipelines").rglob("*.py"):
+        src = p.read_text()
+        if re.search(r"^\s*(from|import)\s+curation\.(engine|sink|stages)", src, re.M):
+            offenders.append(str(p.relative_to(REPO)))
+    assert not offenders, offenders
+
+
+def test_every_reason_code_in_the_source_is_documented():
+    reject_calls = re.compile(r"""(?:Reject|decide)\(\s*["']([a-z_.]+)["']""")
+    missing = {}
+    for p in (REPO / "curation").rglob("*.py"):
+        for m in reject_calls.finditer(p.read_text()):
+            if m.group(1) not in REASONS:
+                missing[m.group(1)] = str(p.relative_to(REPO))
+    assert not missing, f"reason codes used but not in schemas/reasons.py: {missing}"
+
+
+def test_reason_codes_are_dotted_and_described():
+    for code, meaning in REASONS.items():
+        assert re.fullmatch(r"[a-z]+(\.[a-z_]+)+", code), code
+        assert meaning and len(meaning) < 200, code
+
+
+def test_importing_packages_does_no_work():
+    for pkg in ("curation", "schemas", "pipelines"):
+        src = (REPO / pkg / "__init__.py").read_text()
+        tree = ast.parse(src)
+        for node in tree.body:
+            assert isinstance(node, (ast.Expr, ast.Assign, ast.ImportFrom, ast.Import)), (pkg, ast.dump(node)[:80])
+
+
+def test_data_format_doc_is_generated_from_the_schemas():
+    from schemas.docs import render
+
+    doc = (REPO / "docs" / "data-format.md").read_text()
+    assert doc == render(), "docs/data-format.md is stale: run `python -m schemas.docs > docs/data-format.md`"
