@@ -9,6 +9,8 @@ not here: these are numerical tolerances and contract constants.
 MERGE_DIGITS = 8            # vertices merged by position after rounding to this many decimals (relative to extent)
 MESH_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply", ".stl", ".off")
 COMPANION_EXTENSIONS = (".bin", ".mtl", ".png", ".jpg", ".jpeg", ".ktx2", ".webp", ".tga", ".bmp")
+ZERO_AREA_REL = 1e-12       # a face is zero-area when |cross| <= this * (largest bbox side)^2 (counted, kept)
+DEFAULT_BASE_COLOR = (0.8, 0.8, 0.8, 1.0)  # RGBA of geometry with no material
 
 # --- normalize --------------------------------------------------------------
 MIN_EXTENT = 1e-12          # source units: a bounding box smaller than this on every axis is zero
@@ -16,10 +18,29 @@ MIN_EXTENT = 1e-12          # source units: a bounding box smaller than this on 
 # --- sample -----------------------------------------------------------------
 VOXEL_GRID_TOKENS = 128     # resolution of the occupied-voxel count (the generator's token grid)
 GRID_BOUND = 1.0            # the token grid spans [-GRID_BOUND, GRID_BOUND]^3
+SDF_BAND = 0.05             # |d| up to this is exact (Embree closest point); beyond it bounded (curation.mesh.sdf)
+SDF_FAR_TOLERANCE = 0.005   # beyond the band, |d| is overestimated by at most this (covering-sample k-d tree)
+SDF_RAYS = 3                # parity rays per point for the sign (odd: majority vote)
+SDF_MAX_COVER_SAMPLES = 4_000_000   # the covering set is coarsened (bound loosened, reported) past this
+SIGN_CHECK_SIGMAS = 6.0     # space points' inside fraction vs mesh volume: reject past this many std devs
+SIGN_CHECK_SLACK = 0.01     # ... plus this absolute slack on the fraction (thin parts, float noise)
 
 # --- repair -----------------------------------------------------------------
 
 # --- canonicalize -------------------------------------------------------------
+CANON_EPS = 1e-9                # normalized units: extents below this count as zero
+CANON_SAMPLE_POINTS = 4096      # surface samples for the geometric features
+CANON_NET_POINTS = 1024         # points fed to the learned model (its ONNX input accepts any count)
+CANON_MANHATTAN_ITERS = 8       # Procrustes iterations of the Manhattan frame fit
+CANON_MANHATTAN_CONE_DEG = 25.0  # normals this close to a frame axis pull it
+CANON_MANHATTAN_MIN = 0.80      # mean sum (n.e_i)^4 below this: use principal axes (random frame = 0.6)
+CANON_SYM_SCALE = 0.03          # reflection residual (frame units, max |x| = 1) -> exp(-r / scale) symmetry score
+CANON_FLAT_COS = 0.95           # |n . axis| above this: a surface perpendicular to the axis
+CANON_SUPPORT_BAND = 0.03       # fraction of the height: the lowest band is the support
+CANON_MARGIN_CLIP = 0.5         # centre-of-mass margin in the support polygon, clipped to +-this
+CANON_SNAP_MAX_DEG = 20.0       # snap up to a convex-hull support plane within this angle of it
+CANON_SNAP_MIN_AREA = 0.04      # ... whose coplanar facets cover at least this fraction of the hull area
+CANON_SNAP_PLANE_DEG = 3.0      # hull facets within this angle are one plane
 
 # --- filters ------------------------------------------------------------------
 # render (curation/mesh/render.py)
@@ -38,6 +59,7 @@ GEOM_AXIS_COS = 0.996               # a face is axis-aligned when |n . axis| >= 
 GEOM_HORIZONTAL_COS = 0.97          # ground-plane faces: |n . up| >= this
 GEOM_VOXEL_SAMPLES_PER_VOXEL = 6.0  # surface samples per voxel face area for the occupied-voxel count
 GEOM_MAX_VOXEL_SAMPLES = 2_000_000  # cap on those samples
+GEOM_MAX_CLUSTER_PARTS = 2000       # scene clustering looks at this many largest parts
 # vae test (curation/filters/vae.py)
 VAE_GRID_BOUND = 1.0                # the decoded SDF grid spans [-VAE_GRID_BOUND, VAE_GRID_BOUND]^3
 # vlm judge (curation/filters/vlm.py)

@@ -1,18 +1,451 @@
 """Load any common 3D file into an ``Asset``: glb/gltf scenes, obj(+mtl), ply, stl, off.
 
-(OWNED BY THE LOADER HELPER: being implemented.)
+The file is checked before it is parsed (existence, extension, byte size, declared face
+count) and a glTF's buffer and image URIs are checked against its own folder: remote URIs
+and paths that leave the folder are refused (``load.external_uri``) and never opened.
+Parsing is trimesh's (with Draco decoded through DracoPy) except PLY triangle strips,
+decoded here. Scenes are flattened in world space; triangles are merged by position for
+topology while UVs and materials stay per face corner so the asset can still be textured.
 """
 
 import dataclasses
+import hashlib
+import io
+import json
+import logging
+import os
+import re
+import struct
+import urllib.parse
 
-from curation.mesh.types import Asset
+import numpy as np
+
+from curation import constants as C
+from curation.errors import Reject
+from curation.mesh.types import Asset, Material
+
+_GLTF_TRIANGLE_MODES = (4, 5, 6)       # TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN
+_DRACO = "KHR_draco_mesh_compression"
 
 
 @dataclasses.dataclass(frozen=True)
 class LoadConfig:
     max_bytes: int = 1 << 30        # larger files -> load.too_large
     max_faces: int = 10_000_000     # more triangles -> load.too_many_faces
+    load_textures: bool = True      # decode base-color textures into Material.texture
+    max_texture_size: int = 1024    # pixels: larger textures are downscaled (longest side)
+    drop_degenerate: bool = True    # drop faces whose corners merge onto one vertex (counted)
+
+
+def sha256_file(path: str) -> str:
+    """Hex sha256 of the file's bytes, read in 1 MiB chunks."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
 
 
 def load_mesh(path: str, cfg: LoadConfig) -> tuple[Asset, dict]:
-    raise NotImplementedError
+    """Read a mesh file into an ``Asset`` (source frame and units, scene nodes applied).
+
+    Returns the asset and numeric metrics (bytes, n_vertices_raw, n_faces_raw, n_faces,
+    n_vertices, n_nodes, n_degenerate_faces, n_zero_area_faces, n_duplicate_faces, ...).
+    Raises ``Reject`` with a ``load.*`` code for every expected problem with the file.
+    """
+    fmt, n_bytes = _check_file(path, cfg)
+    with open(path, "rb") as fh:
+        data = fh.read()
+    folder = os.path.dirname(os.path.abspath(path))
+    info = {"format": fmt}
+    header = _check_gltf(data, fmt, folder, info) if fmt in ("glb", "gltf") else None
+    _check_declared_faces(data, fmt, header, cfg)
+    parts = _parse_parts(data, fmt, folder, info)
+    asset, metrics = _assemble(parts, cfg, info)
+    metrics.update(bytes=n_bytes, n_nodes=len(header.get("nodes", [])) if header else 1)
+    return asset, metrics
+
+
+# --- pre-parse checks ---------------------------------------------------------
+
+def _check_file(path: str, cfg: LoadConfig) -> tuple[str, int]:
+    """(format, size in bytes) or Reject: not_found, unsupported_format, too_large, empty."""
+    if not os.path.isfile(path):
+        raise Reject("load.not_found", path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in C.MESH_EXTENSIONS:
+        raise Reject("load.unsupported_format", ext or "no extension")
+    size = os.path.getsize(path)
+    if size > cfg.max_bytes:
+        raise Reject("load.too_large", f"{size} bytes > max_bytes {cfg.max_bytes}")
+    if size == 0:
+        raise Reject("load.empty", "zero-byte file")
+    return ext[1:], size
+
+
+def _gltf_json(data: bytes, fmt: str) -> dict:
+    """The glTF JSON header of a .gltf text or a .glb container, or Reject load.corrupt."""
+    try:
+        if fmt == "gltf":
+            return json.loads(data.decode("utf-8-sig"))
+        magic, _version, _length, chunk_len, chunk_type = struct.unpack_from("<4sIIII", data)
+        if magic != b"glTF" or chunk_type != 0x4E4F534A:
+            raise ValueError("not a glb container")
+        return json.loads(data[20:20 + chunk_len])
+    except (ValueError, struct.error, UnicodeDecodeError) as exc:
+        raise Reject("load.corrupt", f"glTF header: {exc}") from None
+
+
+def _check_gltf(data: bytes, fmt: str, folder: str, info: dict) -> dict:
+    """Vet a glTF before parsing: URIs confined to ``folder``, buffers present, Draco, modes."""
+    header = _gltf_json(data, fmt)
+    for kind in ("buffers", "images"):
+        for item in header.get(kind, []):
+            uri = item.get("uri")
+            if uri is None or uri.startswith("data:"):
+                continue
+            target = resolve_inside(folder, uri)
+            if kind == "buffers" and not os.path.isfile(target):
+                raise Reject("load.missing_resource", f"buffer {uri!r} not found")
+    prims = [p for m in header.get("meshes", []) for p in m.get("primitives", [])]
+    used = set(header.get("extensionsUsed", [])) | set(header.get("extensionsRequired", []))
+    info.update(draco=_DRACO in used or any(_DRACO in p.get("extensions", {}) for p in prims),
+                skinned=bool(header.get("skins")), extensions=sorted(used))
+    if info["draco"] and not _has_dracopy():
+        raise Reject("load.draco_unsupported", "pip install DracoPy")
+    if prims and not any(p.get("mode", 4) in _GLTF_TRIANGLE_MODES for p in prims):
+        raise Reject("load.no_triangles", "only POINTS/LINES primitives")
+    return header
+
+
+def _has_dracopy() -> bool:
+    try:
+        import DracoPy  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def resolve_inside(folder: str, uri: str) -> str:
+    """Absolute path of a relative ``uri`` inside ``folder``, or Reject load.external_uri.
+
+    Remote (any scheme: http, https, file, ...), absolute, and ``..``-escaping URIs are refused,
+    as are symlinks whose target leaves the folder. Nothing is opened.
+    """
+    scheme = urllib.parse.urlsplit(uri).scheme
+    rel = urllib.parse.unquote(uri)
+    if scheme or rel.startswith(("/", "\\")) or os.path.isabs(rel):
+        raise Reject("load.external_uri", f"URI {uri[:120]!r} is not a relative path")
+    root = os.path.realpath(folder)
+    target = os.path.realpath(os.path.join(root, rel))
+    if os.path.commonpath([root, target]) != root:
+        raise Reject("load.external_uri", f"URI {uri[:120]!r} leaves the asset folder")
+    return target
+
+
+def _check_declared_faces(data: bytes, fmt: str, header: dict | None, cfg: LoadConfig) -> None:
+    """Reject load.too_many_faces from the count a header declares, before parsing."""
+    declared = _declared_faces(data, fmt, header)
+    if declared > cfg.max_faces:
+        raise Reject("load.too_many_faces", f"{declared} declared faces > max_faces {cfg.max_faces}")
+
+
+def _declared_faces(data: bytes, fmt: str, header: dict | None) -> int:
+    """A cheap lower bound on the triangle count from the file's header (0 if unknown)."""
+    if fmt == "stl" and not data[:5].lower() == b"solid" and len(data) >= 84:
+        return struct.unpack_from("<I", data, 80)[0]
+    if fmt == "ply":
+        match = re.search(rb"element\s+face\s+(\d+)", data[:4096])
+        return int(match.group(1)) if match else 0
+    if header is not None:
+        acc = header.get("accessors", [])
+        counts = [acc[p.get("indices", p.get("attributes", {}).get("POSITION", -1))].get("count", 0)
+                  for m in header.get("meshes", []) for p in m.get("primitives", [])
+                  if p.get("mode", 4) == 4 and -1 < p.get("indices", p.get("attributes", {}).get(
+                      "POSITION", -1)) < len(acc)]
+        return sum(counts) // 3
+    return 0
+
+
+# --- parsing ------------------------------------------------------------------
+
+@dataclasses.dataclass
+class _Part:
+    """One geometry instance in world space: vertices (n,3) float64, faces (m,3) int64,
+    uv (n,2) float32 glTF convention or None, material (trimesh material or None)."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    uv: np.ndarray | None = None
+    material: object = None
+
+
+def _parse_parts(data: bytes, fmt: str, folder: str, info: dict) -> list:
+    """Parse bytes into world-space parts, or Reject load.corrupt / load.no_triangles / load.empty."""
+    try:
+        parts, n_other = (_parse_ply(data, info) if fmt == "ply"
+                          else _parse_trimesh(data, fmt, folder, info))
+    except Reject:
+        raise
+    except Exception as exc:  # any parser failure is the file's fault
+        raise Reject("load.corrupt", f"{type(exc).__name__}: {str(exc)[:200]}") from None
+    if not any(len(p.faces) for p in parts):
+        if n_other or any(len(p.vertices) for p in parts):
+            raise Reject("load.no_triangles", "points or lines only")
+        raise Reject("load.empty", "no geometry")
+    return parts
+
+
+def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict) -> tuple[list, int]:
+    """Parse with trimesh through a folder-confined resolver; flatten the scene graph."""
+    import trimesh
+
+    resolver = _FolderResolver(folder, info)
+    logging.getLogger("trimesh").setLevel(logging.ERROR)
+    scene = trimesh.load(io.BytesIO(data), file_type=fmt, resolver=resolver,
+                         force="scene", process=False)
+    if fmt == "stl":
+        info["format_detail"] = "stl-ascii" if data[:5].lower() == b"solid" and b"facet" in data[:4096] \
+            else "stl-binary"
+    parts, n_other = [], 0
+    for node in scene.graph.nodes_geometry:
+        transform, name = scene.graph[node]
+        geom = scene.geometry[name]
+        if not hasattr(geom, "faces") or len(geom.faces) == 0:
+            n_other += 1
+            continue
+        parts.append(_part_from_trimesh(geom, transform))
+    return parts, n_other
+
+
+def _part_from_trimesh(geom, transform: np.ndarray) -> _Part:
+    """World-space part; a mirroring node transform (det < 0) reverses winding (glTF spec)."""
+    vertices = np.asarray(geom.vertices, dtype=np.float64) @ transform[:3, :3].T + transform[:3, 3]
+    faces = np.asarray(geom.faces, dtype=np.int64)
+    if np.linalg.det(transform[:3, :3]) < 0:
+        faces = faces[:, ::-1]
+    visual = getattr(geom, "visual", None)
+    uv = getattr(visual, "uv", None) if getattr(visual, "kind", None) == "texture" else None
+    if uv is not None and len(uv) == len(vertices):
+        uv = np.column_stack([uv[:, 0], 1.0 - uv[:, 1]]).astype(np.float32)  # trimesh is v-up
+    else:
+        uv = None
+    material = getattr(visual, "material", None)
+    if material is None and visual is not None and getattr(visual, "kind", None) == "face":
+        material = np.asarray(visual.face_colors).mean(axis=0)  # uniform-ish face colors
+    return _Part(vertices, faces, uv, material)
+
+
+class _FolderResolver:
+    """trimesh resolver reading companion files only inside one folder (see resolve_inside)."""
+
+    def __init__(self, folder: str, info: dict):
+        self.folder, self.info = folder, info
+
+    def get(self, name: str) -> bytes:
+        try:
+            target = resolve_inside(self.folder, name)
+        except Reject as exc:
+            self.info.setdefault("refused", []).append(name[:120])
+            raise FileNotFoundError(str(exc)) from None
+        if not os.path.isfile(target):
+            self.info.setdefault("missing", []).append(name[:120])
+            raise FileNotFoundError(name)
+        with open(target, "rb") as fh:
+            return fh.read()
+
+    __getitem__ = get
+
+    def get_base(self) -> str:
+        return self.folder
+
+    def keys(self):
+        return iter(sorted(os.listdir(self.folder)))
+
+    def namespaced(self, namespace: str) -> "_FolderResolver":
+        resolve_inside(self.folder, namespace)
+        return _FolderResolver(os.path.join(self.folder, namespace), self.info)
+
+    def write(self, name, data):
+        raise PermissionError("the loader never writes")
+
+
+def _parse_ply(data: bytes, info: dict) -> tuple[list, int]:
+    """PLY through trimesh's parser, plus the ``tristrips`` element trimesh ignores."""
+    from trimesh.exchange.ply import load_ply
+
+    kw = load_ply(io.BytesIO(data))
+    head = data[:512].split(b"\n", 2)[1] if b"\n" in data[:512] else b""
+    info["format_detail"] = "ply-ascii" if b"ascii" in head else "ply-binary"
+    vertices = np.asarray(kw.get("vertices", np.zeros((0, 3))), dtype=np.float64)
+    faces = np.asarray(kw.get("faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    raw = kw.get("metadata", {}).get("_ply_raw", {})
+    if len(faces) == 0 and "tristrips" in raw:
+        faces = strips_to_faces(_ply_list(raw["tristrips"]["data"]["vertex_indices"]))
+        info["tristrips"] = True
+    colors = kw.get("face_colors")
+    material = np.asarray(colors).mean(axis=0) if colors is not None and len(colors) else None
+    return [_Part(vertices, faces, None, material)], 0
+
+
+def _ply_list(column) -> np.ndarray:
+    """Flatten a PLY list property (structured count+values, or object rows) into one int array."""
+    if column.dtype.names:  # trimesh's fixed-length list: fields f0 (count) and f1 (values)
+        return np.concatenate([row[column.dtype.names[1]][: row[column.dtype.names[0]]]
+                               for row in column]).astype(np.int64)
+    return np.concatenate([np.asarray(r, dtype=np.int64).ravel() for r in column])
+
+
+def strips_to_faces(indices: np.ndarray) -> np.ndarray:
+    """Triangles of triangle strips: flat (k,) int indices, -1 restarts a strip.
+
+    Triangle i of a strip is (s[i], s[i+1], s[i+2]) for even i and (s[i+1], s[i], s[i+2])
+    for odd i (alternating winding keeps one orientation). Triangles with a repeated
+    index (the joiners of stitched strips) are dropped. Returns (m, 3) int64.
+    """
+    a = np.asarray(indices, dtype=np.int64).ravel()
+    if len(a) < 3:
+        return np.zeros((0, 3), np.int64)
+    tri = np.stack([a[:-2], a[1:-1], a[2:]], axis=1)
+    restart = np.where(a < 0, np.arange(len(a)), -1)
+    last_restart = np.maximum.accumulate(restart)[:-2]
+    odd = (np.arange(len(a) - 2) - last_restart - 1) % 2 == 1
+    tri[odd] = tri[odd][:, [1, 0, 2]]
+    ok = (tri >= 0).all(axis=1) & (tri[:, 0] != tri[:, 1]) & (tri[:, 1] != tri[:, 2]) \
+        & (tri[:, 0] != tri[:, 2])
+    return tri[ok]
+
+
+# --- assembly -----------------------------------------------------------------
+
+def _assemble(parts: list, cfg: LoadConfig, info: dict) -> tuple[Asset, dict]:
+    """Concatenate parts, guard the numbers, merge by position, keep appearance per corner."""
+    n_faces_raw = sum(len(p.faces) for p in parts)
+    if n_faces_raw > cfg.max_faces:
+        raise Reject("load.too_many_faces", f"{n_faces_raw} faces > max_faces {cfg.max_faces}")
+    vertices = np.concatenate([p.vertices for p in parts])
+    if not np.isfinite(vertices).all():
+        raise Reject("load.non_finite", f"{int((~np.isfinite(vertices)).sum())} non-finite coordinates")
+    _guard_collapsed(parts, info)
+    offsets = np.cumsum([0] + [len(p.vertices) for p in parts])[:-1]
+    faces = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
+    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
+        raise Reject("load.corrupt", "face index out of range")
+    face_uv, face_material, materials = _appearance(parts, cfg, info)
+    merged, faces = merge_by_position(vertices, faces)
+    keep = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    if not keep.any():
+        raise Reject("load.degenerate", "every triangle collapses after merging by position")
+    if cfg.drop_degenerate:
+        faces, face_material = faces[keep], face_material[keep]
+        face_uv = face_uv[keep] if face_uv is not None else None
+    merged, faces, n_unused = _drop_unreferenced(merged, faces)
+    metrics = _metrics(merged, faces, len(vertices), n_faces_raw, int((~keep).sum()))
+    metrics["n_unreferenced_vertices"] = n_unused
+    metrics.update(n_parts_raw=len(parts), n_materials=len(materials),
+                   n_textures=sum(m.texture is not None for m in materials))
+    return Asset(merged, faces, face_uv, face_material, materials, info), metrics
+
+
+def _guard_collapsed(parts: list, info: dict) -> None:
+    """Reject geometry whose vertices are all equal: a failed decoder's placeholder (Draco)."""
+    for p in parts:
+        if len(p.faces) and len(p.vertices) > 2 and np.ptp(p.vertices, axis=0).max() == 0.0:
+            if info.get("draco"):
+                raise Reject("load.draco_unsupported", "decoded Draco geometry is all one point")
+            info["collapsed_parts"] = info.get("collapsed_parts", 0) + 1
+
+
+def _drop_unreferenced(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Remove vertices no face uses (isolated points carry no surface); returns the count removed."""
+    used = np.zeros(len(vertices), bool)
+    used[faces] = True
+    if used.all():
+        return vertices, faces, 0
+    return vertices[used], (np.cumsum(used) - 1)[faces], int((~used).sum())
+
+
+def merge_by_position(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Merge vertices equal after rounding to MERGE_DIGITS decimals of the bounding-box extent.
+
+    vertices: (n, 3) float64; faces: (m, 3) int64. Returns (k, 3) float64 unique vertices
+    in first-appearance order (positions of the first occurrence) and remapped faces.
+    """
+    if len(vertices) == 0:
+        return vertices, faces
+    lo = vertices.min(axis=0)
+    extent = float(np.ptp(vertices, axis=0).max()) or 1.0
+    q = np.round((vertices - lo) * (10.0 ** C.MERGE_DIGITS / extent)).astype(np.int64)
+    key = (q[:, 0] * np.int64(0x9E3779B1)) ^ (q[:, 1] * np.int64(0x85EBCA77)) ^ (q[:, 2] << np.int64(21))
+    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    if not (q[first[inverse]] == q).all():  # a hash collision: fall back to exact row unique
+        rows = np.ascontiguousarray(q).view(np.dtype((np.void, 24))).ravel()
+        _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
+    order = np.argsort(first, kind="stable")
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    return vertices[first[order]], rank[inverse.ravel()][faces]
+
+
+def _metrics(vertices: np.ndarray, faces: np.ndarray, n_vertices_raw: int, n_faces_raw: int,
+             n_degenerate: int) -> dict:
+    """Numeric facts of the merged mesh (areas in source units squared)."""
+    tri = vertices[faces]
+    area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
+    n_unique = len(np.unique(np.sort(faces, axis=1), axis=0)) if len(faces) else 0
+    return dict(n_vertices_raw=n_vertices_raw, n_faces_raw=n_faces_raw, n_faces=len(faces),
+                n_vertices=len(vertices), n_degenerate_faces=n_degenerate,
+                n_zero_area_faces=int((area2 <= C.ZERO_AREA_REL * extent ** 2).sum()),
+                n_duplicate_faces=len(faces) - n_unique, extent=extent)
+
+
+def _appearance(parts: list, cfg: LoadConfig, info: dict) -> tuple:
+    """face_uv (m,3,2) float32 or None, face_material (m,) int32, materials (list of Material)."""
+    materials, index, per_face = [], {}, []
+    for p in parts:
+        key = id(p.material) if p.material is not None else None
+        if key not in index:
+            index[key] = len(materials)
+            materials.append(_material(p.material, cfg))
+        per_face.append(np.full(len(p.faces), index[key], np.int32))
+    has_uv = any(p.uv is not None for p in parts)
+    face_uv = np.concatenate([p.uv[p.faces] if p.uv is not None else
+                              np.zeros((len(p.faces), 3, 2), np.float32) for p in parts]) if has_uv else None
+    info.update(has_uv=has_uv, has_texture=any(m.texture is not None for m in materials))
+    return face_uv, np.concatenate(per_face), materials
+
+
+def _material(source, cfg: LoadConfig) -> Material:
+    """A Material from a trimesh material, an RGBA color (uint8 or float), or None (grey)."""
+    if source is None:
+        return Material(np.array(C.DEFAULT_BASE_COLOR, np.float32))
+    if isinstance(source, np.ndarray):
+        return Material(_rgba(source))
+    if hasattr(source, "to_pbr") and not hasattr(source, "baseColorFactor"):
+        source = source.to_pbr()
+    factor = getattr(source, "baseColorFactor", None)
+    color = _rgba(factor) if factor is not None else np.ones(4, np.float32)
+    image = getattr(source, "baseColorTexture", None) if cfg.load_textures else None
+    return Material(color, _texture(image, cfg.max_texture_size), getattr(source, "name", "") or "")
+
+
+def _rgba(color) -> np.ndarray:
+    """(4,) float32 RGBA in [0, 1] from uint8 0-255 or float 0-1 RGB(A)."""
+    c = np.asarray(color, dtype=np.float64).ravel()
+    c = c / 255.0 if np.asarray(color).dtype.kind in "ui" or c.max() > 1.0 else c
+    return np.append(c, 1.0)[:4].astype(np.float32) if len(c) == 3 else c[:4].astype(np.float32)
+
+
+def _texture(image, max_size: int) -> np.ndarray | None:
+    """(H, W, 4) uint8 RGBA from a PIL image, downscaled so its longest side is <= max_size."""
+    if image is None:
+        return None
+    try:
+        image = image.convert("RGBA")
+        if max(image.size) > max_size:
+            s = max_size / max(image.size)
+            image = image.resize((max(1, round(image.width * s)), max(1, round(image.height * s))))
+        return np.asarray(image, dtype=np.uint8)
+    except (OSError, ValueError):  # a truncated or undecodable texture: render untextured
+        return None
