@@ -62,13 +62,17 @@ def write_block(records: list[Record], out_dir: str | Path, fingerprint: str, ke
     out = Path(out_dir)
     part = f"part-{_now():%Y%m%dT%H%M%S}-{uuid.uuid4().hex[:12]}.parquet"
     accepted = [r for r in records if r.status == "accepted"]
-    shard = f"{SAMPLES}/{part}" if accepted else None
-    if accepted:
-        rows = []
-        for r in accepted:
+    rows = []
+    for r in accepted:
+        try:
             if keep_meshes and r.vertices is not None:
                 r.out["mesh_path"] = write_mesh(out, r.uid, r.vertices, r.faces)
             rows.append(samples_row(r, fingerprint))
+        except Exception as e:  # noqa: BLE001 - a record the sink cannot store fails alone
+            r.decide("error.crashed", f"sink: {type(e).__name__}: {e}")
+    accepted = [r for r in accepted if r.status == "accepted"]
+    shard = f"{SAMPLES}/{part}" if accepted else None
+    if accepted:
         sio.write_table(sio.to_table(rows, "samples"), out / shard, "samples", fingerprint, row_group_size=1)
     lrows = [ledger_row(r, fingerprint, shard) for r in records]
     sio.write_table(sio.to_table(lrows, "ledger"), out / LEDGER / part, "ledger", fingerprint, row_group_size=4096)

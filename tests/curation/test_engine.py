@@ -1,0 +1,180 @@
+"""The funnel end to end: local Ray vs in-process, crash isolation, limits, resume, SIGKILL of the driver."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import trimesh
+
+from curation import engine
+from curation.config import load_config
+from curation.sink import check_complete, read_ledger
+from schemas import io as sio
+from tests import meshes
+
+SMALL = ["sample.n_surface_uniform=2000", "sample.n_surface_curvature=2000", "sample.n_near_uniform=2000",
+         "sample.n_near_curvature=1200", "sample.n_space=2000", "repair.resolution=128", "engine.rows_per_shard=2",
+         "engine.num_workers=2", "engine.cpus_per_worker=0.5"]
+
+
+def _write(path: Path, mesh) -> Path:
+    trimesh.Trimesh(*mesh, process=False).export(path)
+    return path
+
+
+def make_inputs(d: Path, extra: dict | None = None) -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    _write(d / "sphere.obj", meshes.icosphere(3))
+    _write(d / "box.stl", meshes.box((1.0, 0.5, 0.3)))
+    _write(d / "torus.ply", meshes.torus())
+    _write(d / "flipped.off", meshes.flipped(meshes.icosphere(2)))
+    (d / "corrupt.glb").write_bytes(b"glTF\x02\x00\x00\x00garbage")
+    (d / "lines.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nl 2 3\n")
+    for name, mesh in (extra or {}).items():
+        _write(d / name, mesh)
+    return d
+
+
+def _cfg(*extra, stages=None):
+    over = list(SMALL) + list(extra)
+    if stages:
+        over.append(f"engine.stages={stages}")
+    return load_config(None, over)
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    yield
+    ray.shutdown()
+
+
+def _ledger(out) -> dict:
+    return {Path(r["source_uri"]).name: r for r in read_ledger(out).to_pylist()}
+
+
+def _samples(out) -> dict:
+    rows = {}
+    for f in sorted((Path(out) / "samples").glob("*.parquet")):
+        tbl = sio.read_table(f)
+        for i in range(tbl.num_rows):
+            row = sio.table_row(tbl, i)
+            rows[Path(row["source_uri"]).name] = row
+    return rows
+
+
+def test_ray_funnel_matches_in_process_and_isolates_a_native_crash(tmp_path, ray_local):
+    src = make_inputs(tmp_path / "in", {"crash__abort__.obj": meshes.icosphere(2)})
+    stages = "load,normalize,curation.testing:FaultStage,repair,sample"
+    ray_out, local_out = tmp_path / "ray", tmp_path / "local"
+    check = engine.run(_cfg(stages=stages), str(src), str(ray_out), log=lambda *_: None)
+    assert not check["missing"] and not check["duplicated"] and check["shard_duplicates"] == 0
+    led = _ledger(ray_out)
+    assert len(led) == 7
+    assert led["crash__abort__.obj"]["status"] == "failed" and led["crash__abort__.obj"]["reason"] == "error.crashed"
+    assert "SIGABRT" in led["crash__abort__.obj"]["message"]
+    for name in ("sphere.obj", "box.stl", "torus.ply", "flipped.off"):
+        assert led[name]["status"] == "accepted", (name, led[name]["reason"], led[name]["message"])
+    assert led["corrupt.glb"]["reason"] == "load.corrupt"
+    assert led["lines.obj"]["reason"] == "load.no_triangles"
+
+    engine.run(_cfg("engine.in_process=true", stages=stages), str(src), str(local_out), log=lambda *_: None)
+    a, b = _samples(ray_out), _samples(local_out)
+    assert set(a) == set(b) == {"sphere.obj", "box.stl", "torus.ply", "flipped.off"}
+    for name in a:
+        for col in ("surface_points", "surface_normals", "sdf_near_uniform_values", "sdf_space_points"):
+            np.testing.assert_array_equal(a[name][col], b[name][col], err_msg=f"{name} {col}")
+        assert a[name]["uid"] == b[name]["uid"] == a[name]["sha256"]
+    for f in (ray_out / "samples").glob("*.parquet"):
+        md = sio.read_metadata(f)
+        assert md["config_fingerprint"] == (ray_out / "fingerprint.txt").read_text().strip()
+
+
+def test_timeout_memory_and_exceptions_become_failed_rows(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    for name in ("ok.obj", "slow__hang__.obj", "big__hog__.obj", "bug__raise__.obj"):
+        _write(src / name, meshes.icosphere(1))
+    cfg = _cfg("engine.in_process=true", "engine.object_timeout_s=4", "engine.object_memory_mb=700",
+               stages="load,curation.testing:FaultStage,normalize,sample")
+    check = engine.run(cfg, str(src), str(tmp_path / "out"), log=lambda *_: None)
+    assert not check["missing"]
+    led = _ledger(tmp_path / "out")
+    assert led["ok.obj"]["status"] == "accepted"
+    assert led["slow__hang__.obj"]["reason"] == "error.timeout"
+    assert led["big__hog__.obj"]["reason"] == "error.memory"
+    assert led["bug__raise__.obj"]["reason"] == "error.crashed"
+    assert "RuntimeError: injected fault" in led["bug__raise__.obj"]["message"]
+
+
+def test_resume_skips_final_objects_and_retries_failed_ones(tmp_path):
+    src = make_inputs(tmp_path / "in", {"crash__abort__.obj": meshes.icosphere(1)})
+    stages = "load,curation.testing:FaultStage,normalize,repair,sample"
+    cfg = _cfg("engine.in_process=true", "engine.max_attempts=2", stages=stages)
+    out = tmp_path / "out"
+    engine.run(cfg, str(src), str(out), log=lambda *_: None)
+    first = _ledger(out)
+    logs = []
+    engine.run(cfg, str(src), str(out), log=logs.append)
+    assert "to run: 1" in logs[0]  # only the failed object is retried
+    second = _ledger(out)
+    assert second["crash__abort__.obj"]["attempts"] == 2
+    for name, row in first.items():
+        if row["status"] != "failed":
+            assert second[name]["finished_at"] == row["finished_at"]
+    hist = pq.read_table(next((out / "history").glob("ledger-*.parquet"))).to_pylist()
+    assert [Path(r["source_uri"]).name for r in hist] == ["crash__abort__.obj"]
+    logs.clear()
+    engine.run(cfg, str(src), str(out), log=logs.append)
+    assert "to run: 0" in logs[0] and "out of attempts: 1" in logs[0]
+    assert len(read_ledger(out)) == 7
+
+
+def test_changed_config_in_the_same_folder_is_refused(tmp_path):
+    from curation.errors import ConfigError
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "a.obj", meshes.icosphere(1))
+    engine.run(_cfg("engine.in_process=true", stages="load,normalize,sample"), str(src), str(tmp_path / "o"),
+               log=lambda *_: None)
+    with pytest.raises(ConfigError, match="another config"):
+        engine.run(_cfg("engine.in_process=true", "sample.n_space=999", stages="load,normalize,sample"), str(src),
+                   str(tmp_path / "o"), log=lambda *_: None)
+
+
+def test_driver_killed_with_sigkill_then_rerun_accounts_for_every_object_once(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    for i in range(10):
+        _write(src / f"s{i:02d}.obj", meshes.icosphere(2, radius=0.5 + 0.05 * i))
+    out = tmp_path / "out"
+    args = [sys.executable, "-m", "curation.cli", "run", "--input", str(src), "--output", str(out),
+            "--set", "engine.stages=load,normalize,repair,sample", "--set", "engine.rows_per_shard=1"]
+    for s in SMALL:
+        if "rows_per_shard" not in s:
+            args += ["--set", s]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 240
+    while time.monotonic() < deadline and len(list((out / "ledger").glob("*.parquet"))) < 3:
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)  # the driver only; Ray's own processes follow it down
+    proc.wait()
+    done = len(list((out / "ledger").glob("*.parquet")))
+    assert 3 <= done < 10, f"the driver should have been killed half way ({done} parts)"
+    rerun = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stdout[-2000:] + rerun.stderr[-2000:]
+    inputs = engine.discover_inputs(src)
+    check = check_complete(out, inputs)
+    assert not check["missing"] and not check["duplicated"] and not check["accepted_not_in_shards"]
+    assert check["shard_rows"] == 10 and check["shard_duplicates"] == 0
+    statuses = [r["status"] for r in read_ledger(out).to_pylist()]
+    assert statuses == ["accepted"] * 10
