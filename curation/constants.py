@@ -31,6 +31,7 @@ SIGN_CHECK_SLACK = 0.01     # ... plus this absolute slack on the fraction (thin
 CANON_EPS = 1e-9                # normalized units: extents below this count as zero
 CANON_SAMPLE_POINTS = 4096      # surface samples for the geometric features
 CANON_NET_POINTS = 1024         # points fed to the learned model (its ONNX input accepts any count)
+CANON_FRAME_NORMALS = 1024     # normals used to fit the frame (a regular subsample)
 CANON_MANHATTAN_ITERS = 8       # Procrustes iterations of the Manhattan frame fit
 CANON_MANHATTAN_CONE_DEG = 25.0  # normals this close to a frame axis pull it
 CANON_MANHATTAN_MIN = 0.80      # mean sum (n.e_i)^4 below this: use principal axes (random frame = 0.6)
@@ -41,6 +42,10 @@ CANON_MARGIN_CLIP = 0.5         # centre-of-mass margin in the support polygon, 
 CANON_SNAP_MAX_DEG = 20.0       # snap up to a convex-hull support plane within this angle of it
 CANON_SNAP_MIN_AREA = 0.04      # ... whose coplanar facets cover at least this fraction of the hull area
 CANON_SNAP_PLANE_DEG = 3.0      # hull facets within this angle are one plane
+# Linear scores of the geometric method (columns of canon_features.up_features / front_features), fitted by
+# `python -m pipelines.canon.fit_geometric` on procedural shapes (never on the evaluation corpus).
+CANON_UP_WEIGHTS = (1.0, 2.0, -1.0, 5.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
+CANON_FRONT_WEIGHTS = (2.0, -2.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
 
 # --- filters ------------------------------------------------------------------
 # render (curation/mesh/render.py)

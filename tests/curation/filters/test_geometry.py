@@ -1,0 +1,108 @@
+"""Geometric rules: each rule on a built mesh, score-only mode, and the corpus' normal objects."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from curation.errors import Reject
+from curation.filters.geometry import GeometryFilterConfig, decide_geometry, score_geometry
+from tests import meshes as M
+
+CFG = GeometryFilterConfig(enabled=True)
+
+
+def _normalized(v, f):
+    c = (v.max(0) + v.min(0)) / 2
+    return (v - c) / ((v.max(0) - v.min(0)).max() / 2 / 0.99), f
+
+
+def _merge(*meshes):
+    vs, fs, n = [], [], 0
+    for v, f in meshes:
+        vs.append(v)
+        fs.append(f + n)
+        n += len(v)
+    return np.concatenate(vs), np.concatenate(fs)
+
+
+def _code(v, f, cfg=CFG):
+    v, f = _normalized(v, f)
+    r = decide_geometry(score_geometry(v, f, cfg), cfg)
+    assert r is None or isinstance(r, Reject)
+    return r.code if r else None
+
+
+def _subdivided_box(n=6):
+    v, f = M.box()
+    for _ in range(n // 3):
+        v, f = M._subdivide(v, f)
+    return v, f
+
+
+def test_normal_shapes_pass():
+    assert _code(*M.torus()) is None
+    assert _code(*M.two_spheres(separation=3.0)) is None
+
+
+def test_primitives():
+    assert _code(*M.box()) == "filter.geometry.primitive"
+    v, f = _subdivided_box()
+    assert len(v) > 50                                   # tessellated, as a repaired cube is
+    assert _code(v, f) == "filter.geometry.primitive"
+    assert _code(*M.icosphere(3)) == "filter.geometry.primitive"
+
+
+def test_thin_shells():
+    assert _code(*M.open_plane()) == "filter.geometry.thin_shell"         # raw sheet, no volume
+    assert _code(*M.thin_plate(thickness=0.002)) == "filter.geometry.thin_shell"   # a sheet closed into a skin
+
+
+def test_degenerate():
+    v = np.array([[0, 0, 0], [1, 0, 0], [2, 1e-5, 0]], float)
+    assert _code(v, np.array([[0, 1, 2]])) == "filter.geometry.degenerate"
+    s = score_geometry(np.zeros((0, 3)), np.zeros((0, 3), int), CFG)
+    assert decide_geometry(s, CFG).code == "filter.geometry.degenerate"
+
+
+def test_ground_plane():
+    torus = M.torus(major=0.5, minor=0.2)
+    tv = torus[0][:, [0, 2, 1]] + [0, 0.75, 0]                        # standing up, above the slab
+    slab = M.box(extents=(3.0, 0.05, 3.0), center=(0, 0, 0))
+    assert _code(*_merge((tv, torus[1][:, [0, 2, 1]]), slab)) == "filter.geometry.ground_plane"
+    assert _code(tv, torus[1][:, [0, 2, 1]]) is None
+
+
+def test_scene_like_and_too_many_parts():
+    spheres = [M.icosphere(2, radius=0.3, center=(3.0 * i, 0, 3.0 * j)) for i in range(3) for j in range(2)]
+    assert _code(*_merge(*spheres)) == "filter.geometry.scene_like"
+    tori = [M.torus(0.1, 0.04, 12, 8) for _ in range(100)]
+    moved = [(v + [0.25 * (i % 10), 0.25 * (i // 10), 0], f) for i, (v, f) in enumerate(tori)]
+    assert _code(*_merge(*moved)) == "filter.geometry.too_many_parts"
+
+
+def test_too_few_voxels_and_thresholds_are_config():
+    cfg = dataclasses.replace(CFG, min_occupied_voxels=10 ** 7)
+    assert _code(*M.torus(), cfg=cfg) == "filter.geometry.too_few_voxels"
+    v, f = _normalized(*M.torus())
+    pts = np.zeros((10, 3))                                             # given surface points are used
+    assert score_geometry(v, f, CFG, surface_points=pts)["occupied_voxels"] == 1
+
+
+def test_score_only_never_rejects():
+    cfg = dataclasses.replace(CFG, score_only=True)
+    v, f = _normalized(*M.box())
+    s = score_geometry(v, f, cfg)
+    assert s["n_vertices"] == 8 and s["axis_aligned_frac"] == 1.0
+    assert decide_geometry(s, cfg) is None
+
+
+@pytest.mark.parametrize("name,expected", [
+    ("armadillo.obj", None), ("duck.glb", None), ("spot.obj", None), ("fox.glb", None),
+    ("office_chair.obj", None), ("horse_quad.obj", None),
+    ("unit_cube.stl", "filter.geometry.primitive"), ("two_sided_plane.glb", "filter.geometry.thin_shell"),
+])
+def test_corpus_decisions(corpus_dir, name, expected):
+    from curation.mesh.load import LoadConfig, load_mesh
+    asset, _ = load_mesh(str(corpus_dir / name), LoadConfig())
+    assert _code(asset.vertices, asset.faces) == expected
