@@ -152,8 +152,8 @@ def _check_declared_faces(data: bytes, fmt: str, header: dict | None, cfg: LoadC
 
 def _declared_faces(data: bytes, fmt: str, header: dict | None) -> int:
     """A cheap lower bound on the triangle count from the file's header (0 if unknown)."""
-    if fmt == "stl" and not data[:5].lower() == b"solid" and len(data) >= 84:
-        return struct.unpack_from("<I", data, 80)[0]
+    if fmt == "stl":
+        return _stl_binary_count(data) or 0
     if fmt == "ply":
         match = re.search(rb"element\s+face\s+(\d+)", data[:4096])
         return int(match.group(1)) if match else 0
@@ -165,6 +165,18 @@ def _declared_faces(data: bytes, fmt: str, header: dict | None) -> int:
                       "POSITION", -1)) < len(acc)]
         return sum(counts) // 3
     return 0
+
+
+def _stl_binary_count(data: bytes) -> int | None:
+    """Triangle count of a binary STL (None when ASCII); Reject load.corrupt when truncated."""
+    n = struct.unpack_from("<I", data, 80)[0] if len(data) >= 84 else None
+    if n is not None and len(data) == 84 + 50 * n:
+        return n                                   # binary, even when the header says "solid"
+    if data[:5].lower() == b"solid" or n is None:
+        return None
+    if len(data) < 84 + 50 * n:
+        raise Reject("load.corrupt", f"binary STL declares {n} triangles, holds {(len(data) - 84) // 50}")
+    return n
 
 
 # --- parsing ------------------------------------------------------------------
@@ -205,8 +217,7 @@ def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict) -> tuple[list
     scene = trimesh.load(io.BytesIO(data), file_type=fmt, resolver=resolver,
                          force="scene", process=False)
     if fmt == "stl":
-        info["format_detail"] = "stl-ascii" if data[:5].lower() == b"solid" and b"facet" in data[:4096] \
-            else "stl-binary"
+        info["format_detail"] = "stl-ascii" if _stl_binary_count(data) is None else "stl-binary"
     parts, n_other = [], 0
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
@@ -276,7 +287,8 @@ def _parse_ply(data: bytes, info: dict) -> tuple[list, int]:
 
     kw = load_ply(io.BytesIO(data))
     head = data[:512].split(b"\n", 2)[1] if b"\n" in data[:512] else b""
-    info["format_detail"] = "ply-ascii" if b"ascii" in head else "ply-binary"
+    info["format_detail"] = ("ply-ascii" if b"ascii" in head else
+                             "ply-binary-be" if b"big" in head else "ply-binary-le")
     vertices = np.asarray(kw.get("vertices", np.zeros((0, 3))), dtype=np.float64)
     faces = np.asarray(kw.get("faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
     raw = kw.get("metadata", {}).get("_ply_raw", {})
