@@ -1,4 +1,4 @@
-"""The ``curate`` command: synth, run, one, inspect, report, export.
+"""The ``curate`` command: synth, run, one, config, inspect, report, export.
 
 ``curate run`` starts a local Ray unless a cluster address is known (under
 ``ray job submit`` Ray sets ``RAY_ADDRESS``, and the run joins that cluster).
@@ -21,6 +21,15 @@ def _config(args):
     if getattr(args, "in_process", False):
         overrides.append("engine.in_process=true")
     return load_config(args.config, overrides)
+
+
+def cmd_config(args) -> int:
+    from curation.config import dump_yaml, fingerprint
+
+    cfg = _config(args)
+    print(f"# fingerprint: {fingerprint(cfg)}")
+    print(dump_yaml(cfg), end="")
+    return 0
 
 
 def cmd_synth(args) -> int:
@@ -106,6 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
         r.add_argument("--config", help="a YAML run config (default: built-in defaults, see configs/default.yaml)")
         r.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a config key (repeatable)")
         r.set_defaults(fn=fn)
+
+    c = sub.add_parser("config", help="print the resolved run config (defaults + --config + --set)")
+    c.add_argument("--config")
+    c.add_argument("--set", action="append", metavar="KEY=VALUE")
+    c.set_defaults(fn=cmd_config)
 
     i = sub.add_parser("inspect", help="describe a shard or an output folder; --png draws one object")
     i.add_argument("path")

@@ -14,6 +14,7 @@ the object store between stages, and a worker sets its stages up once.
 
 import csv
 import json
+import logging
 import os
 import pickle
 import time
@@ -167,7 +168,7 @@ def run(cfg, input_path: str, output: str, log=print) -> dict:
         if cfg.engine.in_process:
             _run_in_process(cfg, todo, out, fp)
         else:
-            _run_ray(cfg, todo, out, fp)
+            _run_ray(cfg, todo, out, fp, log)
     _record_lost(cfg, todo, out, fp)
     reconcile(out, fp)
     check = check_complete(out, inputs)
@@ -203,11 +204,12 @@ def _init_ray(cfg) -> None:
     ray.init(address=address, log_to_driver=False, logging_level="ERROR", **kw)
 
 
-def _run_ray(cfg, todo: list[dict], out: Path, fp: str) -> None:
+def _run_ray(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
     import ray
     import ray.data
 
     _init_ray(cfg)
+    logging.getLogger("ray.data").setLevel(logging.WARNING)
     ctx = ray.data.DataContext.get_current()
     ctx.enable_progress_bars = False
     ctx.print_on_execution_start = False
@@ -216,12 +218,35 @@ def _run_ray(cfg, todo: list[dict], out: Path, fp: str) -> None:
               "attempts": int(t["attempts"])} for t in todo]
     ds = ray.data.from_items(items, override_num_blocks=min(len(items), max(1, 4 * n)))
     ds = ds.map_batches(ObjectRunner, fn_constructor_kwargs={"cfg": cfg}, batch_size=1, batch_format="numpy",
-                        compute=ray.data.ActorPoolStrategy(size=n), num_cpus=cfg.engine.cpus_per_worker,
-                        max_restarts=-1, max_task_retries=3)
+                        compute=ray.data.ActorPoolStrategy(size=n), num_cpus=cfg.engine.cpus_per_worker)
     ds = ds.map_batches(write_sink, batch_size=cfg.engine.rows_per_shard, batch_format="numpy", num_cpus=0.05,
                         fn_kwargs={"out_dir": str(out), "fingerprint": fp, "keep_meshes": cfg.engine.keep_meshes})
-    for _ in ds.iter_batches(batch_size=None, batch_format="numpy"):
-        pass
+    progress = _Progress(len(items), log)
+    for batch in ds.iter_batches(batch_size=None, batch_format="numpy"):
+        progress.add(batch["status"])
+    progress.report(final=True)
+
+
+class _Progress:
+    """Counts of finished objects, logged every ``every_s`` seconds."""
+
+    def __init__(self, total: int, log, every_s: float = 15.0):
+        self.total, self.log, self.every_s = total, log, every_s
+        self.counts: dict[str, int] = {}
+        self.t0 = self.last = time.monotonic()
+
+    def add(self, statuses) -> None:
+        for s in statuses:
+            self.counts[str(s)] = self.counts.get(str(s), 0) + 1
+        if time.monotonic() - self.last > self.every_s:
+            self.report()
+
+    def report(self, final: bool = False) -> None:
+        self.last = time.monotonic()
+        done = sum(self.counts.values())
+        rate = done / max(self.last - self.t0, 1e-9)
+        parts = "  ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
+        self.log(f"{'finished' if final else 'progress'}: {done}/{self.total}  {parts}  ({rate:.2f} objects/s)")
 
 
 def _default_workers(cpus: float, per_worker: float) -> int:

@@ -288,6 +288,12 @@ class VaeFilterStage(FilterStage):
 
 
 class RenderStage(Stage):
+    """Condition renders of the asset as its author textured it (same frame as the working mesh).
+
+    The loaded asset, not the repaired mesh, is rendered: its textures index the
+    loader's triangles, and a generator conditions on what the asset looks like.
+    """
+
     name = "render"
 
     def is_enabled(self):
@@ -297,26 +303,17 @@ class RenderStage(Stage):
         from curation.mesh import render
 
         cfg = self.cfg.render
-        cams = render.condition_cameras(cfg.n_views, object_seed(record.uid, "", self.name))
-        images = render.render_views(record.vertices, record.faces, cams, cfg.fov_deg, cfg.resolution,
-                                     asset=_asset_if_same_surface(record), cfg=cfg)
+        asset = record.asset
+        v, f = (asset.vertices, asset.faces) if asset is not None else (record.vertices, record.faces)
+        cams = render.condition_cameras(cfg.n_views, object_seed(record.uid, "", self.name), cfg.distance)
+        images = render.render_views(v, f, cams, cfg.fov_deg, cfg.resolution, asset=asset, cfg=cfg)
         if not images.size or int(images[..., 3].max()) == 0:
             raise Reject("render.failed", "no pixel covered")
         record.out["render_png"] = [render.encode_png(im) for im in images]
         record.out["render_cam2world"] = np.asarray(cams, dtype=np.float32)
         record.out["render_fov_deg"] = float(cfg.fov_deg)
         record.out["render_resolution"] = int(cfg.resolution)
-        record.info["render.grid_png"] = None
-        record.out["_grid"] = render.grid_image(images[: min(4, len(images))], [f"view {i}" for i in range(4)])
         return record
-
-
-def _asset_if_same_surface(record):
-    """The textured asset renders only while its vertices are the working mesh's (before repair)."""
-    a = record.asset
-    if a is not None and a.vertices is record.vertices:
-        return a
-    return None
 
 
 class VlmFilterStage(FilterStage):
@@ -334,9 +331,14 @@ class VlmFilterStage(FilterStage):
         self._judge.setup()
 
     def score(self, record):
-        grid = record.out.get("_grid")
-        if grid is None:
-            raise Reject("render.failed", "the vlm gate needs the render stage (render.enabled=true)")
+        from curation.mesh import render
+
+        asset = record.asset
+        v, f = (asset.vertices, asset.faces) if asset is not None else (record.vertices, record.faces)
+        cams = render.orbit_cameras(4, distance=self.cfg.render.distance)
+        images = render.render_views(v, f, cams, self.cfg.render.fov_deg, self.cfg.render.resolution,
+                                     asset=asset, cfg=self.cfg.render)
+        grid = render.grid_image(images, ["front", "right", "back", "left"])
         return self._judge.score(grid, record.sha256)
 
     def decide(self, scores):

@@ -9,6 +9,8 @@ raises an unexpected exception. Every other object passes through unchanged.
 import os
 import time
 
+import numpy as np
+
 from curation.stages import Stage
 
 
@@ -24,9 +26,8 @@ class FaultStage(Stage):
         if "__hog__" in base:
             hog = []
             while True:
-                hog.append(bytearray(64 * 2**20))
-                for i in range(0, len(hog[-1]), 4096):
-                    hog[-1][i] = 1
+                hog.append(np.ones(8 * 2**20))  # 64 MiB, touched
+                time.sleep(0.01)
         if "__raise__" in base:
             raise RuntimeError("injected fault")
         return record

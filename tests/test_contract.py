@@ -65,3 +65,12 @@ def test_data_format_doc_is_generated_from_the_schemas():
 
     doc = (REPO / "docs" / "data-format.md").read_text()
     assert doc == render(), "docs/data-format.md is stale: run `python -m schemas.docs > docs/data-format.md`"
+
+
+def test_default_config_file_lists_every_key_with_its_default():
+    from curation.config import RunConfig, dump_yaml, load_config
+
+    text = (REPO / "configs" / "default.yaml").read_text()
+    body = "\n".join(line for line in text.splitlines() if not line.startswith("#")) + "\n"
+    assert body == dump_yaml(RunConfig()), "configs/default.yaml is stale: run `curate config > configs/default.yaml`"
+    assert load_config(REPO / "configs" / "default.yaml") == RunConfig()
