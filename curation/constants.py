@@ -26,6 +26,13 @@ SIGN_CHECK_SIGMAS = 6.0     # space points' inside fraction vs mesh volume: reje
 SIGN_CHECK_SLACK = 0.01     # ... plus this absolute slack on the fraction (thin parts, float noise)
 
 # --- repair -----------------------------------------------------------------
+REPAIR_BRICK = 8                 # fine voxels per brick side (sparse storage unit)
+REPAIR_PAD_BRICKS = 2            # empty bricks around [-1, 1]^3 so the grid border is always exterior
+REPAIR_INSIDE_TOL = 1e-9         # relative tolerance of the inclusive point-in-triangle test
+REPAIR_CROSSING_CHUNK = 4_000_000  # candidate (line, triangle) pairs tested per numpy batch
+REPAIR_FIELD_EPS = 0.02          # voxels: smallest |field| at a node (no node exactly on the surface)
+REPAIR_MC_CHUNK = 2048           # bricks per marching-cubes call (float32 vertex precision)
+REPAIR_PROPAGATE_STEPS = 2       # side-label propagation steps through uncrossed shell edges
 
 # --- canonicalize -------------------------------------------------------------
 CANON_EPS = 1e-9                # normalized units: extents below this count as zero
@@ -43,9 +50,9 @@ CANON_SNAP_MAX_DEG = 20.0       # snap up to a convex-hull support plane within 
 CANON_SNAP_MIN_AREA = 0.04      # ... whose coplanar facets cover at least this fraction of the hull area
 CANON_SNAP_PLANE_DEG = 3.0      # hull facets within this angle are one plane
 # Linear scores of the geometric method (columns of canon_features.up_features / front_features), fitted by
-# `python -m pipelines.canon.fit_geometric` on procedural shapes (never on the evaluation corpus).
-CANON_UP_WEIGHTS = (1.0, 2.0, -1.0, 5.0, 0.0, 0.0, -1.0, 1.0, 0.0, 0.0, 0.0, 0.0)
-CANON_FRONT_WEIGHTS = (2.0, -2.0, -1.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+# `python -m pipelines.canon.fit_geometric --per-category 40 --seed 1` on procedural shapes (never on the evaluation corpus).
+CANON_UP_WEIGHTS = (4.790, 3.281, 4.642, -4.352, -1.592, -0.535, -2.993, 2.963, 2.334, -0.316, -5.074, -2.003)
+CANON_FRONT_WEIGHTS = (2.949, -2.949, -0.985, -1.107, -0.275, -2.116, 2.933, -0.164)
 
 # --- filters ------------------------------------------------------------------
 # render (curation/mesh/render.py)

@@ -1,12 +1,192 @@
-"""Watertight sparse-voxel repair.
+"""Watertight sparse-voxel repair: any triangle soup -> one closed, manifold, outward exterior surface.
 
-(OWNED BY THE REPAIR HELPER: being implemented.)
+The UltraShape-style repair step. The mesh is scan-converted into exact crossings of
+lattice edges (``voxel_crossings``), a narrow band of 8^3 bricks around them holds all
+per-node data (``voxel_bricks``), the exterior is flood-filled through a wall dilated by
+``max_hole_voxels / 2`` and eroded back (holes up to that width are sealed, wider openings
+stay open), shell nodes get their side from uncrossed edges, sheets are thickened, inner
+shells vanish (``watertight_field``), and marching cubes runs per brick with stitched
+borders (``watertight_surface``). Normals and winding of the input are never trusted.
+Memory and time grow with the surface area at the target resolution, not with R^3.
+
+Frame: input and output in the normalized frame (the input fits in [-1, 1]^3).
 """
 
 import dataclasses
+import resource
+import time
+
+import numpy as np
+
+from curation.constants import REPAIR_BRICK, REPAIR_PAD_BRICKS
+from curation.errors import Reject
+from curation.mesh.metrics import mesh_stats, normal_consistency
+from curation.mesh.voxel_crossings import find_crossings, lattice_coords, normalized_coords
+from curation.mesh.watertight_field import build_field
+from curation.mesh.watertight_surface import extract_surface
 
 
 @dataclasses.dataclass(frozen=True)
 class RepairConfig:
     enabled: bool = True
-    resolution: int = 1024
+    resolution: int = 1024            # voxels across [-1, 1] (256-2048); voxel = 2 / resolution
+    max_hole_voxels: int = 6          # gaps up to about this many voxels wide are sealed (0-14)
+    thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
+    max_faces: int = 0                # decimate to this many faces if above (0 = keep all); verified watertight
+    quality_metrics: bool = True      # Chamfer / F-score / normal consistency against the input (costs time)
+    metric_points: int = 30000        # surface samples per mesh for the quality metrics
+    seed: int = 0                     # for the metric sampling only
+
+
+def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Repair a mesh into a watertight, 2-manifold, outward-oriented exterior surface.
+
+    vertices: (n, 3) float64, normalized frame (fits in [-1, 1]^3); faces: (m, 3) int64.
+    Returns (vertices (v, 3) float64 normalized frame, faces (f, 3) int64, metrics dict with
+    is_watertight, is_manifold, components/faces in and out, volume, chamfer_l1, fscore@0.005,
+    fscore@0.01, normal_consistency, seconds_<step>, peak_rss_mb, band counts).
+    Raises Reject("repair.failed") when no surface results.
+    """
+    _check_config(cfg)
+    vertices = np.asarray(vertices, np.float64).reshape(-1, 3)
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    metrics: dict = {"resolution": cfg.resolution, "faces_in": int(len(faces))}
+    timer = _Timer(metrics)
+    if len(faces) == 0 or not np.all(np.isfinite(vertices)):
+        raise Reject("repair.failed", "no finite triangles")
+    if np.abs(vertices).max() > 1.0 + 1e-6:
+        raise ValueError("make_watertight expects the normalized frame: vertices must fit in [-1, 1]^3")
+    out_v, out_f = _repair(vertices, faces, cfg, metrics, timer)
+    out_v, out_f = _decimate(out_v, out_f, cfg, metrics, timer)
+    _add_metrics(vertices, faces, out_v, out_f, cfg, metrics, timer)
+    return out_v, out_f, metrics
+
+
+def _check_config(cfg: RepairConfig) -> None:
+    if not 16 <= cfg.resolution <= 4096:
+        raise ValueError(f"repair.resolution must be in [16, 4096], got {cfg.resolution}")
+    if not 0 <= cfg.max_hole_voxels <= 2 * (REPAIR_BRICK - 1):
+        raise ValueError(f"repair.max_hole_voxels must be in [0, {2 * (REPAIR_BRICK - 1)}]")
+    if not 0.0 < cfg.thicken_voxels <= 2.0:
+        raise ValueError("repair.thicken_voxels must be in (0, 2]")
+
+
+def _repair(vertices, faces, cfg, metrics, timer):
+    res, size = cfg.resolution, REPAIR_BRICK
+    pad = REPAIR_PAD_BRICKS * size
+    grid = -(-(res + 1 + 2 * pad) // size)
+    n_nodes = grid * size
+    u = lattice_coords(vertices, res, pad)
+    crossings = find_crossings(u, faces)
+    timer("voxelize")
+    radius = -(-cfg.max_hole_voxels // 2)
+    bricks, field, coarse_ext, counts = build_field(crossings, size, grid, radius, 0.5 * cfg.thicken_voxels, timer)
+    metrics.update(counts)
+    if bricks is None:
+        raise Reject("repair.failed", "the mesh crosses no lattice edge at this resolution")
+    lat_v, out_f = extract_surface(field, bricks, coarse_ext, n_nodes)
+    del field
+    timer("surface")
+    if len(out_f) == 0:
+        raise Reject("repair.failed", "the signed field has no zero crossing")
+    out_v = normalized_coords(lat_v, res, pad)
+    if _volume(out_v, out_f) < 0:
+        out_f = out_f[:, ::-1].copy()
+    return out_v, out_f
+
+
+def _volume(v: np.ndarray, f: np.ndarray) -> float:
+    a, b, c = (v[f[:, k]] for k in range(3))
+    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+
+
+def _decimate(v, f, cfg, metrics, timer):
+    """Quadric decimation to cfg.max_faces (pymeshlab, topology preserving); kept only if still watertight."""
+    metrics["decimated"] = False
+    if cfg.max_faces <= 0 or len(f) <= cfg.max_faces:
+        return v, f
+    import pymeshlab
+
+    ms = pymeshlab.MeshSet()
+    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
+    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(cfg.max_faces), preservetopology=True,
+                                                preservenormal=True, planarquadric=True, autoclean=True)
+    m = ms.current_mesh()
+    dv, df = m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
+    timer("decimate")
+    st = mesh_stats(dv, df)
+    if st["is_watertight"] and st["is_manifold"] and st["is_winding_consistent"] and st["volume"] > 0:
+        metrics["decimated"] = True
+        return dv, df
+    return v, f
+
+
+def _add_metrics(vin, fin, vout, fout, cfg, metrics, timer):
+    st = mesh_stats(vout, fout)
+    metrics.update(faces_out=st["n_faces"], vertices_out=st["n_vertices"], components_out=st["n_components"],
+                   is_watertight=st["is_watertight"], is_manifold=st["is_manifold"],
+                   is_winding_consistent=st["is_winding_consistent"], volume=st["volume"], area_out=st["area"])
+    if cfg.quality_metrics:
+        metrics["components_in"] = mesh_stats(vin, fin)["n_components"]
+        rng = np.random.default_rng(cfg.seed)
+        pa, na = sample_surface(vout, fout, cfg.metric_points, rng)
+        pb, nb = sample_surface(vin, fin, cfg.metric_points, rng)
+        metrics.update(surface_chamfer(pa, pb, (vout, fout), (vin, fin), (0.005, 0.01)))
+        metrics.update(normal_consistency(pa, na, pb, nb))
+    timer("metrics")
+    metrics["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    metrics["seconds_total"] = sum(v for k, v in metrics.items() if k.startswith("seconds_"))
+
+
+def sample_surface(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generator):
+    """Area-weighted surface samples: (points (n, 3) float64, unit face normals (n, 3)), same frame as v."""
+    a, b, c = (v[f[:, k]] for k in range(3))
+    cr = np.cross(b - a, c - a)
+    area = np.linalg.norm(cr, axis=1)
+    if area.sum() <= 0:
+        raise Reject("repair.failed", "zero surface area")
+    idx = rng.choice(len(f), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    pts = (1 - s)[:, None] * a[idx] + (s * (1 - r2))[:, None] * b[idx] + (s * r2)[:, None] * c[idx]
+    nrm = cr[idx] / np.maximum(area[idx], 1e-300)[:, None]
+    return pts, nrm
+
+
+def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01)) -> dict:
+    """Chamfer-L1 and F-scores from point-to-surface distances (not point-to-point).
+
+    points_a: (n, 3) samples of mesh_a = (vertices, faces); points_b likewise of mesh_b; same frame.
+    Distances of a's samples to b's triangles and back (exact, Open3D), so the figure does not
+    depend on the sampling density. Keys as ``metrics.chamfer_fscore``.
+    """
+    d_ab = _point_mesh_distance(points_a, *mesh_b)
+    d_ba = _point_mesh_distance(points_b, *mesh_a)
+    out = {"chamfer_a_to_b": float(d_ab.mean()), "chamfer_b_to_a": float(d_ba.mean())}
+    out["chamfer_l1"] = 0.5 * (out["chamfer_a_to_b"] + out["chamfer_b_to_a"])
+    for tau in taus:
+        p, r = float((d_ab <= tau).mean()), float((d_ba <= tau).mean())
+        out[f"precision@{tau:g}"], out[f"recall@{tau:g}"] = p, r
+        out[f"fscore@{tau:g}"] = 0.0 if p + r == 0 else 2 * p * r / (p + r)
+    return out
+
+
+def _point_mesh_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v, np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(f, np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(points, np.float32)), nthreads=1).numpy()
+
+
+class _Timer:
+    """Records seconds since the previous call under metrics['seconds_<name>']."""
+
+    def __init__(self, metrics: dict):
+        self.metrics, self.t = metrics, time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        now = time.perf_counter()
+        self.metrics[f"seconds_{name}"] = self.metrics.get(f"seconds_{name}", 0.0) + now - self.t
+        self.t = now

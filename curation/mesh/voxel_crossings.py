@@ -1,0 +1,106 @@
+"""Exact crossings of lattice edges with triangles (the "Hermite data" of a voxel grid).
+
+Every grid line parallel to an axis is intersected with every triangle by an exact
+2D point-in-triangle test in the two other axes (inclusive, so a line through a
+shared mesh edge or vertex counts as crossing both triangles: no leak through seams).
+A crossing is reported as the lattice edge it lies on: its lower node (3 ints), the
+fraction ``t`` in [0, 1) along the edge and ``cos``, the absolute cosine between the
+edge axis and the triangle normal (so ``t * cos`` is the distance from the lower node
+to the triangle's plane, in voxels). Orientation and winding are never used.
+
+Frame: lattice coordinates, one unit = one voxel, see ``lattice_coords``.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from curation.constants import REPAIR_CROSSING_CHUNK, REPAIR_INSIDE_TOL
+
+
+@dataclasses.dataclass(frozen=True)
+class Crossings:
+    """Crossed lattice edges along one axis: nodes (k, 3) int64 lower node, t (k,) and cos (k,) float64."""
+
+    axis: int
+    nodes: np.ndarray
+    t: np.ndarray
+    cos: np.ndarray
+
+
+def lattice_coords(vertices: np.ndarray, resolution: int, pad: int) -> np.ndarray:
+    """Normalized frame [-1, 1]^3 -> lattice coordinates: node i sits at x = -1 + (i - pad) * 2 / resolution."""
+    return (np.asarray(vertices, np.float64) + 1.0) * (resolution / 2.0) + pad
+
+
+def normalized_coords(lattice: np.ndarray, resolution: int, pad: int) -> np.ndarray:
+    """Inverse of ``lattice_coords``: (n, 3) lattice coordinates -> normalized frame."""
+    return (np.asarray(lattice, np.float64) - pad) * (2.0 / resolution) - 1.0
+
+
+def find_crossings(u: np.ndarray, faces: np.ndarray) -> list[Crossings]:
+    """All lattice-edge crossings of the triangles, per axis.
+
+    u: (n, 3) float64 vertex lattice coordinates; faces: (m, 3) int64.
+    Returns three ``Crossings`` (axis 0, 1, 2). Triangles parallel to an axis give no
+    crossings along it (the lines lie in their plane); zero-area triangles give none.
+    """
+    tri = u[faces]                                           # (m, 3 corners, 3 coords)
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(normal, axis=1)
+    return [_axis_crossings(tri, normal, norm, a) for a in range(3)]
+
+
+def _axis_crossings(tri: np.ndarray, normal: np.ndarray, norm: np.ndarray, a: int) -> Crossings:
+    b, c = (a + 1) % 3, (a + 2) % 3
+    den = normal[:, a]                                       # 2D signed double area in the (b, c) plane
+    keep = np.abs(den) > REPAIR_INSIDE_TOL * np.maximum(norm, 1e-300)
+    idx = np.flatnonzero(keep)
+    lo_b = np.ceil(tri[idx, :, b].min(axis=1)).astype(np.int64)
+    hi_b = np.floor(tri[idx, :, b].max(axis=1)).astype(np.int64)
+    lo_c = np.ceil(tri[idx, :, c].min(axis=1)).astype(np.int64)
+    hi_c = np.floor(tri[idx, :, c].max(axis=1)).astype(np.int64)
+    n_b, n_c = np.maximum(hi_b - lo_b + 1, 0), np.maximum(hi_c - lo_c + 1, 0)
+    counts = n_b * n_c
+    parts = []
+    for sel in _chunks(counts, REPAIR_CROSSING_CHUNK):
+        parts.append(_candidates(tri[idx[sel]], den[idx[sel]], lo_b[sel], lo_c[sel], n_c[sel], counts[sel],
+                                 np.abs(den[idx[sel]]) / norm[idx[sel]], a, b, c))
+    if not parts:
+        return Crossings(a, np.zeros((0, 3), np.int64), np.zeros(0), np.zeros(0))
+    nodes, t, cos = (np.concatenate(p) for p in zip(*parts))
+    return Crossings(a, nodes, t, cos)
+
+
+def _chunks(counts: np.ndarray, limit: int):
+    """Slices of consecutive triangles whose candidate counts sum to about ``limit``."""
+    csum = np.cumsum(counts)
+    start = 0
+    while start < len(counts):
+        base = csum[start - 1] if start else 0
+        stop = int(np.searchsorted(csum, base + limit, side="right"))
+        stop = max(stop, start + 1)
+        yield slice(start, stop)
+        start = stop
+
+
+def _candidates(tri, den, lo_b, lo_c, n_c, counts, cos, a, b, c):
+    """Test the lattice points (j, k) inside each triangle's (b, c) bounding box."""
+    rep = np.repeat(np.arange(len(tri)), counts)
+    off = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+    qb = (lo_b[rep] + off // np.maximum(n_c[rep], 1)).astype(np.float64)
+    qc = (lo_c[rep] + off % np.maximum(n_c[rep], 1)).astype(np.float64)
+    p = tri[rep]
+    pb, pc = p[:, :, b], p[:, :, c]
+    w = np.empty((len(rep), 3))
+    for i in range(3):                                       # w_i: double area of (q, P_i+1, P_i+2)
+        j, k = (i + 1) % 3, (i + 2) % 3
+        w[:, i] = (pb[:, k] - pb[:, j]) * (qc - pc[:, j]) - (pc[:, k] - pc[:, j]) * (qb - pb[:, j])
+    d = den[rep]
+    inside = np.all(w * np.sign(d)[:, None] >= -REPAIR_INSIDE_TOL * np.abs(d)[:, None], axis=1)
+    lam = w[inside] / d[inside, None]
+    ua = np.einsum("ij,ij->i", lam, p[inside][:, :, a])
+    lower = np.floor(ua)
+    nodes = np.empty((len(ua), 3), np.int64)
+    nodes[:, a], nodes[:, b], nodes[:, c] = lower, qb[inside], qc[inside]
+    return nodes, ua - lower, cos[rep[inside]]

@@ -1,0 +1,84 @@
+"""Marching cubes on the sparse brick field, stitched into one mesh, and optional decimation.
+
+Each band brick whose (B+1)^3 block (the brick plus one node layer from its +x/+y/+z
+neighbours) changes sign is stacked along axis 0 into one volume per chunk; the cells
+straddling two stacked bricks are masked out. Lewiner marching cubes resolves face
+ambiguities from the face's own corner values, so neighbouring bricks agree. Vertices
+are keyed by the lattice edge they lie on and merged globally; their positions are
+recomputed in float64 from the two corner values.
+"""
+
+import numpy as np
+from skimage.measure import marching_cubes
+
+from curation.constants import REPAIR_MC_CHUNK
+from curation.mesh.voxel_bricks import Bricks, extend
+
+
+def _blocks(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray) -> np.ndarray:
+    """(nb, B+1, B+1, B+1) float32: each brick with its +1 layer on every axis."""
+    fill = np.where(coarse_ext, 1.0, -1.0).astype(np.float32)
+    out = field
+    for axis in range(3):
+        out = extend(out, bricks, axis, 0, 1, fill)
+    return out
+
+
+def extract_surface(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray, n_nodes: int):
+    """Triangles of the zero level set: (lattice vertices (v, 3) float64, faces (f, 3) int64), outward."""
+    blocks = _blocks(field, bricks, coarse_ext)
+    flat = blocks.reshape(len(blocks), -1)
+    active = np.flatnonzero((flat.min(axis=1) < 0) & (flat.max(axis=1) > 0))
+    keys, pos, tris = [], [], []
+    base = neg_base = 0
+    for start in range(0, len(active), REPAIR_MC_CHUNK):
+        sel = active[start:start + REPAIR_MC_CHUNK]
+        k, p, f = _chunk_mc(blocks[sel], bricks.coords[sel] * bricks.size, n_nodes, neg_base)
+        neg_base += int((k < 0).sum())
+        keys.append(k)
+        pos.append(p)
+        tris.append(f + base)
+        base += len(k)
+    if not keys:
+        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+    keys, pos, tris = np.concatenate(keys), np.concatenate(pos), np.concatenate(tris)
+    uniq, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+    faces = inverse[tris]
+    good = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    return pos[first], faces[good].astype(np.int64)
+
+
+def _chunk_mc(blocks: np.ndarray, origins: np.ndarray, n_nodes: int, neg_base: int):
+    """Marching cubes on stacked blocks: (edge keys (v,), lattice positions (v, 3), faces (f, 3))."""
+    nb, e = len(blocks), blocks.shape[1]                     # e = B + 1
+    vol = blocks.reshape(nb * e, e, e)
+    mask = np.ones(vol.shape, bool)
+    mask[0::e] = False                                       # skimage masks a cell by its upper corner:
+                                                             # row 0 of a brick drops the cell between two bricks
+    verts, faces, _, _ = marching_cubes(vol, 0.0, mask=mask, gradient_direction="ascent",
+                                        allow_degenerate=True)
+    verts = verts.astype(np.float64)
+    slot = np.minimum(np.floor(verts[:, 0] / e).astype(np.int64), nb - 1)
+    local = verts.copy()
+    local[:, 0] -= slot * e
+    lower = np.floor(local + 1e-4).astype(np.int64)
+    frac = local - lower
+    axis = np.argmax(frac, axis=1)
+    on_edge = (frac > 1e-3).sum(axis=1) == 1                 # Lewiner adds a few cell-interior vertices
+    rows = np.arange(len(verts))
+    lower = np.clip(lower, 0, e - 1)
+    up = lower.copy()
+    up[rows, axis] += 1
+    up = np.minimum(up, e - 1)
+    f0 = blocks[slot, lower[:, 0], lower[:, 1], lower[:, 2]].astype(np.float64)
+    f1 = blocks[slot, up[:, 0], up[:, 1], up[:, 2]].astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(on_edge, f0 / np.where(on_edge, f0 - f1, 1.0), 0.0)
+    g = (origins[slot] + lower).astype(np.float64)
+    g[rows, axis] += t
+    g[~on_edge] = origins[slot[~on_edge]] + local[~on_edge]
+    node = origins[slot] + lower
+    key = ((node[:, 0] * n_nodes + node[:, 1]) * n_nodes + node[:, 2]) * 3 + axis
+    key[~on_edge] = -1 - neg_base - np.arange(int((~on_edge).sum()), dtype=np.int64)
+    return key, g, faces.astype(np.int64)
+
