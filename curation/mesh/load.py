@@ -11,21 +11,15 @@ topology while UVs and materials stay per face corner so the asset can still be 
 import dataclasses
 import hashlib
 import io
-import json
-import logging
 import os
-import re
-import struct
-import urllib.parse
 
 import numpy as np
 
 from curation import constants as C
 from curation.errors import Reject
+from curation.mesh.load_checks import (FolderResolver, check_declared_faces, check_file, check_gltf,
+                                       stl_binary_count)
 from curation.mesh.types import Asset, Material
-
-_GLTF_TRIANGLE_MODES = (4, 5, 6)       # TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN
-_DRACO = "KHR_draco_mesh_compression"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,130 +47,17 @@ def load_mesh(path: str, cfg: LoadConfig) -> tuple[Asset, dict]:
     n_vertices, n_nodes, n_degenerate_faces, n_zero_area_faces, n_duplicate_faces, ...).
     Raises ``Reject`` with a ``load.*`` code for every expected problem with the file.
     """
-    fmt, n_bytes = _check_file(path, cfg)
+    fmt, n_bytes = check_file(path, cfg.max_bytes)
     with open(path, "rb") as fh:
         data = fh.read()
     folder = os.path.dirname(os.path.abspath(path))
-    info = {"format": fmt}
-    header = _check_gltf(data, fmt, folder, info) if fmt in ("glb", "gltf") else None
-    _check_declared_faces(data, fmt, header, cfg)
+    info = {"format": fmt, "format_detail": fmt, "draco": False, "skinned": False}
+    header = check_gltf(data, fmt, folder, info) if fmt in ("glb", "gltf") else None
+    check_declared_faces(data, fmt, header, cfg.max_faces)
     parts = _parse_parts(data, fmt, folder, info)
     asset, metrics = _assemble(parts, cfg, info)
     metrics.update(bytes=n_bytes, n_nodes=len(header.get("nodes", [])) if header else 1)
     return asset, metrics
-
-
-# --- pre-parse checks ---------------------------------------------------------
-
-def _check_file(path: str, cfg: LoadConfig) -> tuple[str, int]:
-    """(format, size in bytes) or Reject: not_found, unsupported_format, too_large, empty."""
-    if not os.path.isfile(path):
-        raise Reject("load.not_found", path)
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in C.MESH_EXTENSIONS:
-        raise Reject("load.unsupported_format", ext or "no extension")
-    size = os.path.getsize(path)
-    if size > cfg.max_bytes:
-        raise Reject("load.too_large", f"{size} bytes > max_bytes {cfg.max_bytes}")
-    if size == 0:
-        raise Reject("load.empty", "zero-byte file")
-    return ext[1:], size
-
-
-def _gltf_json(data: bytes, fmt: str) -> dict:
-    """The glTF JSON header of a .gltf text or a .glb container, or Reject load.corrupt."""
-    try:
-        if fmt == "gltf":
-            return json.loads(data.decode("utf-8-sig"))
-        magic, _version, _length, chunk_len, chunk_type = struct.unpack_from("<4sIIII", data)
-        if magic != b"glTF" or chunk_type != 0x4E4F534A:
-            raise ValueError("not a glb container")
-        return json.loads(data[20:20 + chunk_len])
-    except (ValueError, struct.error, UnicodeDecodeError) as exc:
-        raise Reject("load.corrupt", f"glTF header: {exc}") from None
-
-
-def _check_gltf(data: bytes, fmt: str, folder: str, info: dict) -> dict:
-    """Vet a glTF before parsing: URIs confined to ``folder``, buffers present, Draco, modes."""
-    header = _gltf_json(data, fmt)
-    for kind in ("buffers", "images"):
-        for item in header.get(kind, []):
-            uri = item.get("uri")
-            if uri is None or uri.startswith("data:"):
-                continue
-            target = resolve_inside(folder, uri)
-            if kind == "buffers" and not os.path.isfile(target):
-                raise Reject("load.missing_resource", f"buffer {uri!r} not found")
-    prims = [p for m in header.get("meshes", []) for p in m.get("primitives", [])]
-    used = set(header.get("extensionsUsed", [])) | set(header.get("extensionsRequired", []))
-    info.update(draco=_DRACO in used or any(_DRACO in p.get("extensions", {}) for p in prims),
-                skinned=bool(header.get("skins")), extensions=sorted(used))
-    if info["draco"] and not _has_dracopy():
-        raise Reject("load.draco_unsupported", "pip install DracoPy")
-    if prims and not any(p.get("mode", 4) in _GLTF_TRIANGLE_MODES for p in prims):
-        raise Reject("load.no_triangles", "only POINTS/LINES primitives")
-    return header
-
-
-def _has_dracopy() -> bool:
-    try:
-        import DracoPy  # noqa: F401
-    except ImportError:
-        return False
-    return True
-
-
-def resolve_inside(folder: str, uri: str) -> str:
-    """Absolute path of a relative ``uri`` inside ``folder``, or Reject load.external_uri.
-
-    Remote (any scheme: http, https, file, ...), absolute, and ``..``-escaping URIs are refused,
-    as are symlinks whose target leaves the folder. Nothing is opened.
-    """
-    scheme = urllib.parse.urlsplit(uri).scheme
-    rel = urllib.parse.unquote(uri)
-    if scheme or rel.startswith(("/", "\\")) or os.path.isabs(rel):
-        raise Reject("load.external_uri", f"URI {uri[:120]!r} is not a relative path")
-    root = os.path.realpath(folder)
-    target = os.path.realpath(os.path.join(root, rel))
-    if os.path.commonpath([root, target]) != root:
-        raise Reject("load.external_uri", f"URI {uri[:120]!r} leaves the asset folder")
-    return target
-
-
-def _check_declared_faces(data: bytes, fmt: str, header: dict | None, cfg: LoadConfig) -> None:
-    """Reject load.too_many_faces from the count a header declares, before parsing."""
-    declared = _declared_faces(data, fmt, header)
-    if declared > cfg.max_faces:
-        raise Reject("load.too_many_faces", f"{declared} declared faces > max_faces {cfg.max_faces}")
-
-
-def _declared_faces(data: bytes, fmt: str, header: dict | None) -> int:
-    """A cheap lower bound on the triangle count from the file's header (0 if unknown)."""
-    if fmt == "stl":
-        return _stl_binary_count(data) or 0
-    if fmt == "ply":
-        match = re.search(rb"element\s+face\s+(\d+)", data[:4096])
-        return int(match.group(1)) if match else 0
-    if header is not None:
-        acc = header.get("accessors", [])
-        counts = [acc[p.get("indices", p.get("attributes", {}).get("POSITION", -1))].get("count", 0)
-                  for m in header.get("meshes", []) for p in m.get("primitives", [])
-                  if p.get("mode", 4) == 4 and -1 < p.get("indices", p.get("attributes", {}).get(
-                      "POSITION", -1)) < len(acc)]
-        return sum(counts) // 3
-    return 0
-
-
-def _stl_binary_count(data: bytes) -> int | None:
-    """Triangle count of a binary STL (None when ASCII); Reject load.corrupt when truncated."""
-    n = struct.unpack_from("<I", data, 80)[0] if len(data) >= 84 else None
-    if n is not None and len(data) == 84 + 50 * n:
-        return n                                   # binary, even when the header says "solid"
-    if data[:5].lower() == b"solid" or n is None:
-        return None
-    if len(data) < 84 + 50 * n:
-        raise Reject("load.corrupt", f"binary STL declares {n} triangles, holds {(len(data) - 84) // 50}")
-    return n
 
 
 # --- parsing ------------------------------------------------------------------
@@ -212,12 +93,11 @@ def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict) -> tuple[list
     """Parse with trimesh through a folder-confined resolver; flatten the scene graph."""
     import trimesh
 
-    resolver = _FolderResolver(folder, info)
-    logging.getLogger("trimesh").setLevel(logging.ERROR)
+    resolver = FolderResolver(folder, info)
     scene = trimesh.load(io.BytesIO(data), file_type=fmt, resolver=resolver,
                          force="scene", process=False)
     if fmt == "stl":
-        info["format_detail"] = "stl-ascii" if _stl_binary_count(data) is None else "stl-binary"
+        info["format_detail"] = "stl-ascii" if stl_binary_count(data) is None else "stl-binary"
     parts, n_other = [], 0
     for node in scene.graph.nodes_geometry:
         transform, name = scene.graph[node]
@@ -247,40 +127,6 @@ def _part_from_trimesh(geom, transform: np.ndarray) -> _Part:
     return _Part(vertices, faces, uv, material)
 
 
-class _FolderResolver:
-    """trimesh resolver reading companion files only inside one folder (see resolve_inside)."""
-
-    def __init__(self, folder: str, info: dict):
-        self.folder, self.info = folder, info
-
-    def get(self, name: str) -> bytes:
-        try:
-            target = resolve_inside(self.folder, name)
-        except Reject as exc:
-            self.info.setdefault("refused", []).append(name[:120])
-            raise FileNotFoundError(str(exc)) from None
-        if not os.path.isfile(target):
-            self.info.setdefault("missing", []).append(name[:120])
-            raise FileNotFoundError(name)
-        with open(target, "rb") as fh:
-            return fh.read()
-
-    __getitem__ = get
-
-    def get_base(self) -> str:
-        return self.folder
-
-    def keys(self):
-        return iter(sorted(os.listdir(self.folder)))
-
-    def namespaced(self, namespace: str) -> "_FolderResolver":
-        resolve_inside(self.folder, namespace)
-        return _FolderResolver(os.path.join(self.folder, namespace), self.info)
-
-    def write(self, name, data):
-        raise PermissionError("the loader never writes")
-
-
 def _parse_ply(data: bytes, info: dict) -> tuple[list, int]:
     """PLY through trimesh's parser, plus the ``tristrips`` element trimesh ignores."""
     from trimesh.exchange.ply import load_ply
@@ -290,7 +136,7 @@ def _parse_ply(data: bytes, info: dict) -> tuple[list, int]:
     info["format_detail"] = ("ply-ascii" if b"ascii" in head else
                              "ply-binary-be" if b"big" in head else "ply-binary-le")
     vertices = np.asarray(kw.get("vertices", np.zeros((0, 3))), dtype=np.float64)
-    faces = np.asarray(kw.get("faces", np.zeros((0, 3))), dtype=np.int64).reshape(-1, 3)
+    faces = fan_triangulate(np.asarray(kw.get("faces", np.zeros((0, 3))), dtype=np.int64))
     raw = kw.get("metadata", {}).get("_ply_raw", {})
     if len(faces) == 0 and "tristrips" in raw:
         faces = strips_to_faces(_ply_list(raw["tristrips"]["data"]["vertex_indices"]))
@@ -298,6 +144,19 @@ def _parse_ply(data: bytes, info: dict) -> tuple[list, int]:
     colors = kw.get("face_colors")
     material = np.asarray(colors).mean(axis=0) if colors is not None and len(colors) else None
     return [_Part(vertices, faces, None, material)], 0
+
+
+def fan_triangulate(polygons: np.ndarray) -> np.ndarray:
+    """(m, k) int polygons (k >= 3, all the same size) -> (m * (k - 2), 3) triangle fans, polygon order kept.
+
+    trimesh's PLY reader returns uniform n-gons as an (m, k) array; its triangulation covers
+    only quads, so pentagons and up are fanned here (convex-polygon assumption, like OBJ/OFF).
+    """
+    if polygons.ndim != 2 or polygons.shape[1] <= 3:
+        return polygons.reshape(-1, 3)
+    k = polygons.shape[1]
+    fans = [polygons[:, [0, i, i + 1]] for i in range(1, k - 1)]
+    return np.stack(fans, axis=1).reshape(-1, 3)
 
 
 def _ply_list(column) -> np.ndarray:
@@ -338,7 +197,7 @@ def _assemble(parts: list, cfg: LoadConfig, info: dict) -> tuple[Asset, dict]:
     vertices = np.concatenate([p.vertices for p in parts])
     if not np.isfinite(vertices).all():
         raise Reject("load.non_finite", f"{int((~np.isfinite(vertices)).sum())} non-finite coordinates")
-    _guard_collapsed(parts, info)
+    n_collapsed = _guard_collapsed(parts, info)
     offsets = np.cumsum([0] + [len(p.vertices) for p in parts])[:-1]
     faces = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
     if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
@@ -354,18 +213,23 @@ def _assemble(parts: list, cfg: LoadConfig, info: dict) -> tuple[Asset, dict]:
     merged, faces, n_unused = _drop_unreferenced(merged, faces)
     metrics = _metrics(merged, faces, len(vertices), n_faces_raw, int((~keep).sum()))
     metrics["n_unreferenced_vertices"] = n_unused
-    metrics.update(n_parts_raw=len(parts), n_materials=len(materials),
+    metrics.update(n_parts_raw=len(parts), n_collapsed_parts=n_collapsed, n_materials=len(materials),
                    n_textures=sum(m.texture is not None for m in materials))
     return Asset(merged, faces, face_uv, face_material, materials, info), metrics
 
 
-def _guard_collapsed(parts: list, info: dict) -> None:
-    """Reject geometry whose vertices are all equal: a failed decoder's placeholder (Draco)."""
+def _guard_collapsed(parts: list, info: dict) -> int:
+    """Count parts whose vertices are all one point (their faces then merge away as degenerate).
+
+    In a Draco file that is a failed decoder's all-zero placeholder: Reject load.draco_unsupported.
+    """
+    n = 0
     for p in parts:
         if len(p.faces) and len(p.vertices) > 2 and np.ptp(p.vertices, axis=0).max() == 0.0:
             if info.get("draco"):
                 raise Reject("load.draco_unsupported", "decoded Draco geometry is all one point")
-            info["collapsed_parts"] = info.get("collapsed_parts", 0) + 1
+            n += 1
+    return n
 
 
 def _drop_unreferenced(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:

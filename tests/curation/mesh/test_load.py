@@ -14,6 +14,7 @@ import trimesh
 
 from curation.errors import Reject
 from curation.mesh import load as L
+from curation.mesh import load_checks
 from curation.mesh.load import LoadConfig, load_mesh, sha256_file, strips_to_faces
 from tests import meshes
 
@@ -158,7 +159,7 @@ def test_gltf_external_uri_refused_and_never_opened(tmp_path, spy, uri):
     with pytest.raises(Reject) as err:
         load_mesh(str(asset_dir / "a.glb"), CFG)
     assert err.value.code == "load.external_uri"
-    assert not any("outside" in p or p.startswith("/etc") for p in spy.opened), spy.opened
+    assert not any(p.endswith("outside.bin") or p.startswith("/etc") for p in spy.opened), spy.opened
     assert not spy.connects
 
 
@@ -170,13 +171,16 @@ def test_gltf_external_image_refused(tmp_path):
     assert err.value.code == "load.external_uri"
 
 
-def test_gltf_inside_buffer_data_uri_and_missing(tmp_path):
+def test_gltf_inside_buffer_data_uri_and_missing(tmp_path, spy):
     v, f = meshes.box()
-    blob = _write_glb(tmp_path / "a.gltf.glb", v, f, buffer_uri="sub/a.bin")
+    blob = _write_glb(tmp_path / "a.gltf.glb", v, f, buffer_uri="sub/a%20b.bin")
     (tmp_path / "sub").mkdir()
-    (tmp_path / "sub" / "a.bin").write_bytes(blob)
+    (tmp_path / "sub" / "a b.bin").write_bytes(blob)
+    spy.active = True
     asset, m = load_mesh(str(tmp_path / "a.gltf.glb"), CFG)
+    spy.active = False
     assert m["n_faces"] == 12 and m["n_vertices"] == 8
+    assert any(p.endswith("sub/a b.bin") for p in spy.opened)  # the spy sees the loader's opens
     _write_glb(tmp_path / "d.glb", v, f, buffer_uri="data:application/octet-stream;base64,"
                + base64.b64encode(blob).decode())
     assert load_mesh(str(tmp_path / "d.glb"), CFG)[1]["n_faces"] == 12
@@ -248,6 +252,17 @@ def test_obj_quad_ngon_and_missing_mtl(tmp_path):
     assert (normals[:, 2] > 0).all()                       # file winding (CCW seen from +Z) kept
 
 
+def test_obj_mtl_outside_folder_not_opened(tmp_path, spy):
+    (tmp_path / "asset").mkdir()
+    (tmp_path / "outside.mtl").write_text("newmtl x\nKd 1 0 0\nmap_Kd outside.png\n")
+    _obj(tmp_path / "asset" / "a.obj", [(0, 0, 0), (1, 0, 0), (0, 1, 0)],
+         "mtllib ../outside.mtl\nusemtl x\nf 1 2 3\n")
+    spy.active = True
+    asset, m = load_mesh(str(tmp_path / "asset" / "a.obj"), CFG)   # appearance is optional: loads
+    assert m["n_faces"] == 1 and not any(p.endswith("outside.mtl") for p in spy.opened), spy.opened
+    assert any(r.endswith("outside.mtl") for r in asset.info.get("refused", []))
+
+
 def test_obj_points_lines_nan_and_collapsed(tmp_path):
     _obj(tmp_path / "l.obj", [(0, 0, 0), (1, 0, 0), (0, 1, 0)], "l 1 2 3\n")
     _obj(tmp_path / "n.obj", [(0, 0, 0), (1, float("nan"), 0), (0, 1, 0)], "f 1 2 3\n")
@@ -264,15 +279,13 @@ def test_draco_guards(monkeypatch):
     with pytest.raises(Reject) as err:
         L._guard_collapsed([part], {"draco": True})
     assert err.value.code == "load.draco_unsupported"
-    info = {}
-    L._guard_collapsed([part], info)                        # not Draco: counted, then degenerate
-    assert info["collapsed_parts"] == 1
+    assert L._guard_collapsed([part], {}) == 1              # not Draco: counted, then degenerate
 
 
 def test_draco_without_decoder(tmp_path, monkeypatch):
     v, f = meshes.box()
     _write_glb(tmp_path / "d.glb", v, f, extra={"extensionsUsed": ["KHR_draco_mesh_compression"]})
-    monkeypatch.setattr(L, "_has_dracopy", lambda: False)
+    monkeypatch.setattr(load_checks, "has_dracopy", lambda: False)
     with pytest.raises(Reject) as err:
         load_mesh(str(tmp_path / "d.glb"), CFG)
     assert err.value.code == "load.draco_unsupported"
@@ -291,6 +304,20 @@ def test_ply_tristrips_and_binary(tmp_path):
                          for i in (1, 2)))
     assert np.allclose(normals[:2, 2], normals[0, 2])        # alternating winding: one orientation
     np.testing.assert_array_equal(strips_to_faces([0, 1, 2, 3, 4]), [[0, 1, 2], [2, 1, 3], [2, 3, 4]])
+
+
+@pytest.mark.parametrize("k", [4, 5, 6])
+def test_ply_uniform_ngons_are_fanned(tmp_path, k):
+    ring = [(np.cos(a), np.sin(a), 0.0) for a in np.linspace(0, 2 * np.pi, k, endpoint=False)]
+    head = (f"ply\nformat ascii 1.0\nelement vertex {k}\nproperty float x\nproperty float y\n"
+            f"property float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n")
+    body = "".join(f"{x} {y} {z}\n" for x, y, z in ring) + f"{k} " + " ".join(map(str, range(k))) + "\n"
+    (tmp_path / "p.ply").write_text(head + body)
+    asset, m = load_mesh(str(tmp_path / "p.ply"), CFG)
+    assert m["n_faces"] == k - 2 and set(asset.faces.ravel()) == set(range(k))
+    area = 0.5 * np.linalg.norm(np.cross(*(asset.vertices[asset.faces[:, i]] - asset.vertices[asset.faces[:, 0]]
+                                          for i in (1, 2))), axis=1).sum()
+    assert area == pytest.approx(0.5 * k * np.sin(2 * np.pi / k))
 
 
 @pytest.mark.parametrize("ext", ["ply", "stl", "off", "glb", "obj"])

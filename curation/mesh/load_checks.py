@@ -1,0 +1,165 @@
+"""Checks a mesh file passes before it is parsed, and the folder-confined companion resolver.
+
+A file is refused early, without parsing, when it is missing, of an unknown extension, too
+large, or declares too many triangles in its header. A glTF's buffer and image URIs must
+be relative paths inside the asset's own folder: remote URIs (any scheme), absolute paths
+and ``..`` escapes are refused with ``load.external_uri`` and never opened or fetched.
+``FolderResolver`` gives trimesh companion files (.bin, .mtl, textures) on the same terms.
+"""
+
+import json
+import os
+import re
+import struct
+import urllib.parse
+
+from curation import constants as C
+from curation.errors import Reject
+
+_GLTF_TRIANGLE_MODES = (4, 5, 6)       # TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN
+_DRACO = "KHR_draco_mesh_compression"
+
+
+def check_file(path: str, max_bytes: int) -> tuple[str, int]:
+    """(format, size in bytes) or Reject: not_found, unsupported_format, too_large, empty."""
+    if not os.path.isfile(path):
+        raise Reject("load.not_found", path)
+    ext = os.path.splitext(path)[1].lower()
+    if ext not in C.MESH_EXTENSIONS:
+        raise Reject("load.unsupported_format", ext or "no extension")
+    size = os.path.getsize(path)
+    if size > max_bytes:
+        raise Reject("load.too_large", f"{size} bytes > max_bytes {max_bytes}")
+    if size == 0:
+        raise Reject("load.empty", "zero-byte file")
+    return ext[1:], size
+
+
+def _gltf_json(data: bytes, fmt: str) -> dict:
+    """The glTF JSON header of a .gltf text or a .glb container, or Reject load.corrupt."""
+    try:
+        if fmt == "gltf":
+            return json.loads(data.decode("utf-8-sig"))
+        magic, _version, _length, chunk_len, chunk_type = struct.unpack_from("<4sIIII", data)
+        if magic != b"glTF" or chunk_type != 0x4E4F534A:
+            raise ValueError("not a glb container")
+        return json.loads(data[20:20 + chunk_len])
+    except (ValueError, struct.error, UnicodeDecodeError) as exc:
+        raise Reject("load.corrupt", f"glTF header: {exc}") from None
+
+
+def check_gltf(data: bytes, fmt: str, folder: str, info: dict) -> dict:
+    """Vet a glTF before parsing: URIs confined to ``folder``, buffers present, Draco, modes."""
+    header = _gltf_json(data, fmt)
+    for kind in ("buffers", "images"):
+        for item in header.get(kind, []):
+            uri = item.get("uri")
+            if uri is None or uri.startswith("data:"):
+                continue
+            target = resolve_inside(folder, uri)
+            if kind == "buffers" and not os.path.isfile(target):
+                raise Reject("load.missing_resource", f"buffer {uri!r} not found")
+    prims = [p for m in header.get("meshes", []) for p in m.get("primitives", [])]
+    used = set(header.get("extensionsUsed", [])) | set(header.get("extensionsRequired", []))
+    info.update(draco=_DRACO in used or any(_DRACO in p.get("extensions", {}) for p in prims),
+                skinned=bool(header.get("skins")), extensions=sorted(used))
+    if info["draco"] and not has_dracopy():
+        raise Reject("load.draco_unsupported", "pip install DracoPy")
+    if prims and not any(p.get("mode", 4) in _GLTF_TRIANGLE_MODES for p in prims):
+        raise Reject("load.no_triangles", "only POINTS/LINES primitives")
+    return header
+
+
+def has_dracopy() -> bool:
+    try:
+        import DracoPy  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def resolve_inside(folder: str, uri: str) -> str:
+    """Absolute path of a relative ``uri`` inside ``folder``, or Reject load.external_uri.
+
+    Remote (any scheme: http, https, file, ...), absolute, and ``..``-escaping URIs are refused,
+    as are symlinks whose target leaves the folder. Nothing is opened.
+    """
+    scheme = urllib.parse.urlsplit(uri).scheme
+    rel = urllib.parse.unquote(uri)
+    if scheme or rel.startswith(("/", "\\")) or os.path.isabs(rel):
+        raise Reject("load.external_uri", f"URI {uri[:120]!r} is not a relative path")
+    root = os.path.realpath(folder)
+    target = os.path.realpath(os.path.join(root, rel))
+    if os.path.commonpath([root, target]) != root:
+        raise Reject("load.external_uri", f"URI {uri[:120]!r} leaves the asset folder")
+    return target
+
+
+def check_declared_faces(data: bytes, fmt: str, header: dict | None, max_faces: int) -> None:
+    """Reject load.too_many_faces from the count a header declares, before parsing."""
+    declared = _declared_faces(data, fmt, header)
+    if declared > max_faces:
+        raise Reject("load.too_many_faces", f"{declared} declared faces > max_faces {max_faces}")
+
+
+def _declared_faces(data: bytes, fmt: str, header: dict | None) -> int:
+    """A cheap lower bound on the triangle count from the file's header (0 if unknown)."""
+    if fmt == "stl":
+        return stl_binary_count(data) or 0
+    if fmt == "ply":
+        match = re.search(rb"element\s+face\s+(\d+)", data[:4096])
+        return int(match.group(1)) if match else 0
+    if header is not None:
+        acc = header.get("accessors", [])
+        counts = [acc[p.get("indices", p.get("attributes", {}).get("POSITION", -1))].get("count", 0)
+                  for m in header.get("meshes", []) for p in m.get("primitives", [])
+                  if p.get("mode", 4) == 4 and -1 < p.get("indices", p.get("attributes", {}).get(
+                      "POSITION", -1)) < len(acc)]
+        return sum(counts) // 3
+    return 0
+
+
+def stl_binary_count(data: bytes) -> int | None:
+    """Triangle count of a binary STL (None when ASCII); Reject load.corrupt when truncated."""
+    n = struct.unpack_from("<I", data, 80)[0] if len(data) >= 84 else None
+    if n is not None and len(data) == 84 + 50 * n:
+        return n                                   # binary, even when the header says "solid"
+    if data[:5].lower() == b"solid" or n is None:
+        return None
+    if len(data) < 84 + 50 * n:
+        raise Reject("load.corrupt", f"binary STL declares {n} triangles, holds {(len(data) - 84) // 50}")
+    return n
+
+
+class FolderResolver:
+    """trimesh resolver reading companion files only inside one folder (see resolve_inside)."""
+
+    def __init__(self, folder: str, info: dict):
+        self.folder, self.info = folder, info
+
+    def get(self, name: str) -> bytes:
+        try:
+            target = resolve_inside(self.folder, name)
+        except Reject as exc:
+            self.info.setdefault("refused", []).append(name[:120])
+            raise FileNotFoundError(str(exc)) from None
+        if not os.path.isfile(target):
+            self.info.setdefault("missing", []).append(name[:120])
+            raise FileNotFoundError(name)
+        with open(target, "rb") as fh:
+            return fh.read()
+
+    __getitem__ = get
+
+    def get_base(self) -> str:
+        return self.folder
+
+    def keys(self):
+        return iter(sorted(os.listdir(self.folder)))
+
+    def namespaced(self, namespace: str) -> "FolderResolver":
+        resolve_inside(self.folder, namespace)
+        return FolderResolver(os.path.join(self.folder, namespace), self.info)
+
+    def write(self, name, data):
+        raise PermissionError("the loader never writes")
