@@ -26,7 +26,7 @@ from curation import config as cfgmod
 from curation.constants import MESH_EXTENSIONS
 from curation.errors import ConfigError
 from curation.sink import check_complete, plan, read_ledger, reconcile, retry_set, write_block
-from curation.stages import Record, build_stages
+from curation.stages import Record, build_stages, segments
 from curation.worker import Supervisor
 
 RESERVED_CPUS = 0.2  # left free for read and sink tasks: a plan whose actors claim every CPU hangs
@@ -112,19 +112,19 @@ def _record(item: dict) -> Record:
 
 
 class ObjectRunner:
-    """Ray Data callable class: one supervised worker process per actor."""
+    """Ray Data callable class for a "cpu" segment: one supervised worker process per actor.
 
-    def __init__(self, cfg):
-        self._sup = Supervisor(cfg)
+    Input rows are either new items (``uri``, ``uid``, ``license``, ``attempts``) or
+    records pickled by the previous segment (``payload``).
+    """
+
+    def __init__(self, cfg, names, final: bool):
+        self._sup = Supervisor(cfg, names, final)
+        self._final = final
 
     def __call__(self, batch: dict) -> dict:
-        payloads, uris = [], []
-        for i in range(len(batch["uri"])):
-            item = {k: _scalar(batch[k][i]) for k in batch}
-            rec = self._sup.process(_record(item))
-            uris.append(rec.source_uri)
-            payloads.append(pickle.dumps(rec, protocol=5))
-        return {"uri": np.array(uris, dtype=object), "payload": np.array(payloads, dtype=object)}
+        out = [_pass_on(self._sup.process(rec), self._final) for rec in _records(batch)]
+        return _rows(out)
 
     def __del__(self):
         try:
@@ -133,10 +133,49 @@ class ObjectRunner:
             pass
 
 
+class IoRunner:
+    """Ray Data callable class for an "io" segment (network-bound gates): many objects at once, in-process."""
+
+    def __init__(self, cfg, names, final: bool):
+        self._stages, self._skipped = build_stages(cfg, names)
+        for s in self._stages:
+            s.setup()
+        self._final = final
+
+    def __call__(self, batch: dict) -> dict:
+        records = _records(batch)
+        for stage in self._stages:
+            records = stage.run_batch(records) if hasattr(stage, "run_batch") else [stage(r) for r in records]
+        if self._final:
+            for r in records:
+                if r.is_pending:
+                    r.status = "accepted"
+                r.strip()
+        return _rows([_pass_on(r, self._final) for r in records])
+
+
+def _records(batch: dict) -> list[Record]:
+    if "payload" in batch:
+        return [pickle.loads(p) for p in batch["payload"]]
+    n = len(batch["uri"])
+    return [_record({k: _scalar(batch[k][i]) for k in batch}) for i in range(n)]
+
+
+def _pass_on(rec: Record, final: bool) -> Record:
+    if not final:
+        rec.asset = None  # textures stay in the segment that rendered them
+    return rec
+
+
+def _rows(records: list[Record]) -> dict:
+    return {"uri": np.array([r.source_uri for r in records], dtype=object),
+            "payload": np.array([pickle.dumps(r, protocol=5) for r in records], dtype=object)}
+
+
 def _scalar(v):
     if isinstance(v, np.generic):
         return v.item()
-    return None if v is None else v
+    return None if v is None or v == "" else v
 
 
 def write_sink(batch: dict, out_dir: str, fingerprint: str, keep_meshes: bool) -> dict:
@@ -178,18 +217,29 @@ def run(cfg, input_path: str, output: str, log=print) -> dict:
 
 
 def _run_in_process(cfg, todo: list[dict], out: Path, fp: str) -> None:
-    sup = Supervisor(cfg)
+    segs = segments(cfg)
+    runners = []
+    for k, (pool, names) in enumerate(segs):
+        final = k == len(segs) - 1
+        runners.append(Supervisor(cfg, names, final) if pool == "cpu" else IoRunner(cfg, names, final))
     try:
         block = []
         for item in todo:
-            block.append(sup.process(_record(item)))
+            rec = _record(item)
+            for k, r in enumerate(runners):
+                final = k == len(runners) - 1
+                rec = _pass_on(r.process(rec), final) if isinstance(r, Supervisor) else \
+                    pickle.loads(r(_rows([rec]))["payload"][0])
+            block.append(rec)
             if len(block) >= cfg.engine.rows_per_shard:
                 write_block(block, out, fp, cfg.engine.keep_meshes)
                 block = []
         if block:
             write_block(block, out, fp, cfg.engine.keep_meshes)
     finally:
-        sup.stop()
+        for r in runners:
+            if isinstance(r, Supervisor):
+                r.stop()
 
 
 def _init_ray(cfg) -> None:
@@ -217,8 +267,15 @@ def _run_ray(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
     items = [{"uri": t["uri"], "uid": t.get("uid") or "", "license": t.get("license") or "",
               "attempts": int(t["attempts"])} for t in todo]
     ds = ray.data.from_items(items, override_num_blocks=min(len(items), max(1, 4 * n)))
-    ds = ds.map_batches(ObjectRunner, fn_constructor_kwargs={"cfg": cfg}, batch_size=1, batch_format="numpy",
-                        compute=ray.data.ActorPoolStrategy(size=n), num_cpus=cfg.engine.cpus_per_worker)
+    segs = segments(cfg)
+    for k, (pool, names) in enumerate(segs):
+        kw = {"cfg": cfg, "names": names, "final": k == len(segs) - 1}
+        if pool == "cpu":
+            ds = ds.map_batches(ObjectRunner, fn_constructor_kwargs=kw, batch_size=1, batch_format="numpy",
+                                compute=ray.data.ActorPoolStrategy(size=n), num_cpus=cfg.engine.cpus_per_worker)
+        else:
+            ds = ds.map_batches(IoRunner, fn_constructor_kwargs=kw, batch_size=max(1, cfg.vlm.concurrency),
+                                batch_format="numpy", compute=ray.data.ActorPoolStrategy(size=1), num_cpus=0.05)
     ds = ds.map_batches(write_sink, batch_size=cfg.engine.rows_per_shard, batch_format="numpy", num_cpus=0.05,
                         fn_kwargs={"out_dir": str(out), "fingerprint": fp, "keep_meshes": cfg.engine.keep_meshes})
     progress = _Progress(len(items), log)

@@ -245,7 +245,11 @@ class FilterStage(Stage):
         raise NotImplementedError
 
     def run(self, record):
-        scores = self.score(record)
+        self.apply_scores(record, self.score(record))
+        return record
+
+    def apply_scores(self, record: Record, scores: dict) -> None:
+        """Record the scores; reject unless score-only (then note what the gate would have done)."""
         record.add_metrics(self.name, scores)
         verdict = self.decide(scores)
         if verdict is not None and not getattr(self.cfg, self.section).score_only:
@@ -253,7 +257,6 @@ class FilterStage(Stage):
             record.decide(verdict.code, verdict.detail)
         elif verdict is not None:
             record.info[f"{self.name}.would_reject"] = verdict.code
-        return record
 
 
 class GeometryFilterStage(FilterStage):
@@ -313,11 +316,14 @@ class RenderStage(Stage):
         record.out["render_cam2world"] = np.asarray(cams, dtype=np.float32)
         record.out["render_fov_deg"] = float(cfg.fov_deg)
         record.out["render_resolution"] = int(cfg.resolution)
+        if VlmFilterStage(self.cfg).is_enabled():
+            record.out["_vlm_grid"] = vlm_grid(record, self.cfg)
         return record
 
 
 class VlmFilterStage(FilterStage):
     name = section = "vlm"
+    pool = "io"
 
     def is_enabled(self):
         from curation.filters.vlm import is_configured
@@ -331,15 +337,26 @@ class VlmFilterStage(FilterStage):
         self._judge.setup()
 
     def score(self, record):
-        from curation.mesh import render
-
-        asset = record.asset
-        v, f = (asset.vertices, asset.faces) if asset is not None else (record.vertices, record.faces)
-        cams = render.orbit_cameras(4, distance=self.cfg.render.distance)
-        images = render.render_views(v, f, cams, self.cfg.render.fov_deg, self.cfg.render.resolution,
-                                     asset=asset, cfg=self.cfg.render)
-        grid = render.grid_image(images, ["front", "right", "back", "left"])
+        grid = record.out.get("_vlm_grid") or vlm_grid(record, self.cfg)
         return self._judge.score(grid, record.sha256)
+
+    def run_batch(self, records: list[Record]) -> list[Record]:
+        """Judge many objects at once (bounded by ``vlm.concurrency``); same bookkeeping as ``__call__``."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=max(1, self.cfg.vlm.concurrency)) as pool:
+            return list(pool.map(self, records))
+
+
+def vlm_grid(record: Record, cfg: RunConfig) -> bytes:
+    """A labeled 2x2 grid (front, right, back, left) of the asset for the VLM judge, PNG bytes."""
+    from curation.mesh import render
+
+    asset = record.asset
+    v, f = (asset.vertices, asset.faces) if asset is not None else (record.vertices, record.faces)
+    cams = render.orbit_cameras(4, distance=cfg.render.distance)
+    images = render.render_views(v, f, cams, cfg.render.fov_deg, cfg.render.resolution, asset=asset, cfg=cfg.render)
+    return render.grid_image(images, ["front", "right", "back", "left"])
 
     def decide(self, scores):
         return self._judge.decide(scores)
@@ -383,25 +400,45 @@ def resolve_stage(name: str):
     raise ConfigError(f"engine.stages: unknown stage {name!r}; known: {sorted(STAGES)} or 'module:Class'")
 
 
-def build_stages(cfg: RunConfig) -> tuple[list[Stage], list[str]]:
-    """The enabled stages of the config in order, and the names of the disabled ones.
+def build_stages(cfg: RunConfig, names: tuple[str, ...] | list[str] | None = None) -> tuple[list[Stage], list[str]]:
+    """The enabled stages (of ``names``, default the whole config) in order, and the disabled names.
 
     Validates the stage list, so a bad config fails before Ray starts.
     """
     stages = [resolve_stage(n)(cfg) for n in cfg.engine.stages]
     if not stages or stages[0].name != "load":
         raise ConfigError("engine.stages must start with 'load'")
+    if names is not None:
+        stages = [s for s, n in zip(stages, cfg.engine.stages) if n in names]
     enabled = [s for s in stages if s.is_enabled()]
     return enabled, [s.name for s in stages if s not in enabled]
 
 
-def run_chain(stages: list[Stage], record: Record) -> Record:
-    """Run ``record`` through ``stages``; a record still pending at the end is accepted."""
+def segments(cfg: RunConfig) -> list[tuple[str, list[str]]]:
+    """Enabled stages grouped into runs of the same pool: [(pool, [stage spec, ...]), ...].
+
+    Each segment becomes one engine operator: "cpu" segments run in supervised
+    worker processes, "io" segments (network-bound gates) run many objects at once.
+    """
+    out: list[tuple[str, list[str]]] = []
+    for spec in cfg.engine.stages:
+        stage = resolve_stage(spec)(cfg)
+        if not stage.is_enabled():
+            continue
+        if out and out[-1][0] == stage.pool:
+            out[-1][1].append(spec)
+        else:
+            out.append((stage.pool, [spec]))
+    return out
+
+
+def run_chain(stages: list[Stage], record: Record, final: bool = True) -> Record:
+    """Run ``record`` through ``stages``; on the last segment a record still pending is accepted."""
     for stage in stages:
         record = stage(record)
-    if record.is_pending:
+    if final and record.is_pending:
         record.status = "accepted"
-    return record.strip()
+    return record.strip() if final else record
 
 
 def info_json(record: Record) -> str:

@@ -31,11 +31,11 @@ def _die_with_parent() -> None:
         pass
 
 
-def _child_main(conn, cfg) -> None:
+def _child_main(conn, cfg, names, final) -> None:
     _die_with_parent()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:
-        stages, skipped = build_stages(cfg)
+        stages, skipped = build_stages(cfg, names)
         for s in stages:
             s.setup()
     except BaseException as e:  # noqa: BLE001 - report set-up failures to the supervisor
@@ -50,8 +50,8 @@ def _child_main(conn, cfg) -> None:
         if record is None:
             return
         if skipped:
-            record.info["skipped_stages"] = list(skipped)
-        conn.send(("done", run_chain(stages, record)))
+            record.info["skipped_stages"] = sorted(set(record.info.get("skipped_stages", [])) | set(skipped))
+        conn.send(("done", run_chain(stages, record, final)))
 
 
 class SetupError(RuntimeError):
@@ -61,8 +61,9 @@ class SetupError(RuntimeError):
 class Supervisor:
     """Runs records through the stage chain in a child process with per-object limits."""
 
-    def __init__(self, cfg, timeout_s: float | None = None, memory_mb: float | None = None):
-        self.cfg = cfg
+    def __init__(self, cfg, names=None, final: bool = True, timeout_s: float | None = None,
+                 memory_mb: float | None = None):
+        self.cfg, self.names, self.final = cfg, names, final
         self.timeout_s = timeout_s if timeout_s is not None else cfg.engine.object_timeout_s
         self.memory_mb = memory_mb if memory_mb is not None else cfg.engine.object_memory_mb
         self._proc = None
@@ -72,7 +73,8 @@ class Supervisor:
     def start(self) -> None:
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
-        self._proc = ctx.Process(target=_child_main, args=(child, self.cfg), daemon=True)
+        self._proc = ctx.Process(target=_child_main, args=(child, self.cfg, self.names, self.final),
+                                 daemon=True)
         self._proc.start()
         child.close()
         self._conn = parent
@@ -118,7 +120,7 @@ class Supervisor:
                     kind, result = self._conn.recv()
                 except (EOFError, OSError):
                     return self._failed(record, *self._death_reason(peak), t0, peak, worker)
-                result.peak_rss_mb = max(peak, _rss_mb(proc))
+                result.peak_rss_mb = max(peak, _rss_mb(proc), record.peak_rss_mb or 0.0)
                 result.worker = worker
                 return result
             rss = _rss_mb(proc)
