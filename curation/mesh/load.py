@@ -106,6 +106,9 @@ def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict) -> tuple[list
             n_other += 1
             continue
         parts.append(_part_from_trimesh(geom, transform))
+    if fmt == "obj" and b"usemtl" not in data:  # trimesh's placeholder material for UVs, not the file's
+        for part in parts:
+            part.material = None
     return parts, n_other
 
 
@@ -298,12 +301,17 @@ def _material(source, cfg: LoadConfig) -> Material:
         return Material(np.array(C.DEFAULT_BASE_COLOR, np.float32))
     if isinstance(source, np.ndarray):
         return Material(_rgba(source))
-    if hasattr(source, "to_pbr") and not hasattr(source, "baseColorFactor"):
-        source = source.to_pbr()
-    factor = getattr(source, "baseColorFactor", None)
-    color = _rgba(factor) if factor is not None else np.ones(4, np.float32)
-    image = getattr(source, "baseColorTexture", None) if cfg.load_textures else None
-    return Material(color, _texture(image, cfg.max_texture_size), getattr(source, "name", "") or "")
+    name = getattr(source, "name", "") or ""
+    if hasattr(source, "to_pbr") and not hasattr(source, "baseColorFactor"):  # OBJ/MTL
+        color, image = _rgba(source.diffuse), getattr(source, "image", None)
+        if image is not None:   # map_Kd replaces Kd (as Blender and most viewers show OBJ)
+            color[:3] = 1.0
+    else:
+        factor = getattr(source, "baseColorFactor", None)
+        color = _rgba(factor) if factor is not None else np.ones(4, np.float32)
+        image = getattr(source, "baseColorTexture", None)
+    texture = _texture(image, cfg.max_texture_size) if cfg.load_textures else None
+    return Material(color, texture, name)
 
 
 def _rgba(color) -> np.ndarray:

@@ -82,7 +82,12 @@ def test_corpus_specific_facts(corpus_dir):
     brain, _ = load_mesh(str(corpus_dir / "brain_tristrips.ply"), CFG)
     assert trimesh.Trimesh(brain.vertices, brain.faces, process=False).is_winding_consistent
     beetle, _ = load_mesh(str(corpus_dir / "beetle.obj"), CFG)   # its .mtl is missing
-    assert len(beetle.faces) == 2053
+    assert len(beetle.faces) == 2053 and beetle.info["missing"]
+    spot, _ = load_mesh(str(corpus_dir / "spot.obj"), CFG)       # UVs, no material: no placeholder
+    assert spot.info["has_uv"] and not spot.info["has_texture"]
+    capsule, _ = load_mesh(str(corpus_dir / "capsule/capsule.obj"), CFG)
+    tex = capsule.materials[0].texture
+    assert max(tex.shape[:2]) == CFG.max_texture_size and (capsule.materials[0].base_color == 1).all()
 
 
 def test_corpus_big_mesh_is_fast(corpus_dir):
