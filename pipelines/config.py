@@ -1,0 +1,173 @@
+"""Typed configs of the generator and the registry of named presets.
+
+A :class:`Config` is frozen and composed of one dataclass per part. ``PRESETS`` maps a
+name (what ``python -m pipelines.train --preset`` offers) to a Config. Overrides use dotted
+keys: ``with_overrides(cfg, {"train.steps": 100})``; unknown keys are an error.
+"""
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class VAEConfig:
+    width: int = 64
+    heads: int = 4
+    enc_layers: int = 1          # self-attention layers after the token <- points cross-attention
+    dec_layers: int = 2          # self-attention layers before the query <- tokens cross-attention
+    latent_dim: int = 8
+    n_freqs: int = 8             # Fourier frequencies 2^k * pi, k < n_freqs
+    token_jitter: bool = True    # training: tokens uniform within their 128^3 voxel
+    qk_norm: bool = False        # LayerNorm on q, k: bounds the logits (soft attention), slows local fits
+
+
+@dataclass(frozen=True)
+class ImageConfig:
+    kind: str = "patch"          # "patch" (built-in, trained) or "dinov2" (transformers, frozen, local weights)
+    size: int = 64               # input resolution, pixels (DINOv2: 518)
+    patch: int = 8
+    width: int = 64
+    layers: int = 1
+    dinov2_path: str = ""        # local folder with a DINOv2 checkpoint (config.json + weights)
+
+
+@dataclass(frozen=True)
+class DiTConfig:
+    width: int = 96              # refiner: width / heads must be divisible by 6 (3D RoPE)
+    heads: int = 4
+    layers: int = 2
+    n_tokens: int = 128          # coarse vector-set size
+    rope_base: float = 100.0     # refiner only
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    n_surface: int = 2048        # points per step, half uniform, half curvature
+    n_queries: int = 2048        # SDF supervision points per step
+    query_mix: tuple[float, float, float] = (0.4, 0.2, 0.4)   # near_uniform, near_curvature, space
+    n_tokens_max: int = 256      # voxel anchors per sample (the schedule keeps a prefix)
+    image_size: int = 0          # 0: no condition images
+    shuffle_buffer: int = 16
+    truncation: float = 0.01     # SDF clip, normalized units (target = clip(-sdf, +-t) / t)
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    stage: str = "vae"           # vae | dit | refiner
+    steps: int = 1000
+    batch_size: int = 4
+    lr: float = 1e-3
+    weight_decay: float = 0.0
+    warmup: int = 50
+    grad_clip: float = 1.0
+    ema_decay: float = 0.999
+    kl_weight: float = 1e-4
+    token_schedule: tuple[tuple[int, int], ...] = ((0, 256),)   # (from step, tokens)
+    cond_drop: float = 0.1       # condition dropout for classifier-free guidance
+    vae_checkpoint: str = ""     # frozen VAE for the dit / refiner stages
+    num_workers: int = 0
+    log_every: int = 25
+    ckpt_every: int = 500
+    seed: int = 0
+    threads: int = 1
+
+
+@dataclass(frozen=True)
+class Config:
+    name: str = "tiny-vae"
+    vae: VAEConfig = field(default_factory=VAEConfig)
+    image: ImageConfig = field(default_factory=ImageConfig)
+    dit: DiTConfig = field(default_factory=DiTConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+def to_dict(cfg: Config) -> dict:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(d: dict) -> Config:
+    """Inverse of :func:`to_dict` (lists become tuples); unknown keys raise ValueError."""
+    parts = {}
+    for f in dataclasses.fields(Config):
+        if f.name == "name":
+            continue
+        sub = f.default_factory
+        parts[f.name] = _build(sub, d.get(f.name, {}), f.name)
+    return Config(name=d.get("name", "custom"), **parts)
+
+
+def _build(cls, d: dict, prefix: str):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = set(d) - names
+    if unknown:
+        raise ValueError(f"unknown config keys under {prefix!r}: {sorted(unknown)}; known: {sorted(names)}")
+    return cls(**{k: _tuplify(v) for k, v in d.items()})
+
+
+def _tuplify(v):
+    return tuple(_tuplify(x) for x in v) if isinstance(v, list) else v
+
+
+def with_overrides(cfg: Config, overrides: dict[str, object]) -> Config:
+    """Apply dotted overrides such as ``{"train.steps": 100, "vae.width": 128}``."""
+    d = to_dict(cfg)
+    for key, value in overrides.items():
+        part, _, leaf = key.partition(".")
+        if part not in d or not isinstance(d[part], dict) or leaf not in d[part]:
+            raise ValueError(f"unknown config key {key!r}; use part.field, e.g. train.steps")
+        d[part][leaf] = json.loads(value) if isinstance(value, str) and _is_json(value) else value
+    return from_dict(d)
+
+
+def _is_json(s: str) -> bool:
+    try:
+        json.loads(s)
+        return True
+    except ValueError:
+        return False
+
+
+# ----------------------------------------------------------------------------- presets
+_TINY_DATA = DataConfig(n_surface=2048, n_queries=2048, n_tokens_max=256, image_size=64)
+_PAPER_VAE = VAEConfig(width=1024, heads=16, enc_layers=8, dec_layers=16, latent_dim=64)
+_PAPER_IMAGE = ImageConfig(kind="dinov2", size=518, patch=14, width=1024)
+_PAPER_DATA = DataConfig(n_surface=81_920, n_queries=81_920, n_tokens_max=8192, image_size=518)
+
+PRESETS: dict[str, Config] = {
+    # CPU-sized: tests and the shipped default VAE of the curation VAE filter.
+    "tiny-vae": Config("tiny-vae", data=_TINY_DATA,
+                       train=TrainConfig(stage="vae", steps=2000, token_schedule=((0, 128), (500, 256)))),
+    "tiny-dit": Config("tiny-dit", data=_TINY_DATA,
+                       train=TrainConfig(stage="dit", steps=300, lr=5e-4)),
+    "tiny-refiner": Config("tiny-refiner", data=_TINY_DATA,
+                           train=TrainConfig(stage="refiner", steps=300, lr=5e-4, token_schedule=((0, 128), (150, 256)))),
+    # Paper scale (UltraShape 1.0 / Hunyuan3D-2.1 sizes): needs GPUs; documented, not run here.
+    "paper-vae": Config("paper-vae", vae=_PAPER_VAE, data=_PAPER_DATA,
+                        train=TrainConfig(stage="vae", steps=200_000, batch_size=8, lr=1e-4, kl_weight=1e-3,
+                                          token_schedule=((0, 2048), (20_000, 4096), (60_000, 8192)))),
+    "paper-dit": Config("paper-dit", vae=_PAPER_VAE, image=_PAPER_IMAGE, data=_PAPER_DATA,
+                        dit=DiTConfig(width=1536, heads=16, layers=21, n_tokens=4096),
+                        train=TrainConfig(stage="dit", steps=300_000, batch_size=8, lr=1e-4)),
+    "paper-refiner": Config("paper-refiner", vae=_PAPER_VAE, image=_PAPER_IMAGE, data=_PAPER_DATA,
+                            dit=DiTConfig(width=1536, heads=16, layers=21, n_tokens=8192),
+                            train=TrainConfig(stage="refiner", steps=300_000, batch_size=8, lr=1e-4,
+                                              token_schedule=((0, 4096), (50_000, 8192)))),
+}
+INFER_TOKENS = {"tiny": 1024, "paper": 32_768}    # test-time token counts (more than in training)
+
+
+def get_preset(name: str) -> Config:
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+    return PRESETS[name]
+
+
+def tokens_at(schedule: tuple[tuple[int, int], ...], step: int) -> int:
+    """Progressive token schedule: the token count of the last milestone at or before ``step``."""
+    n = schedule[0][1]
+    for start, k in schedule:
+        if step >= start:
+            n = k
+    return n

@@ -1,0 +1,1 @@
+"""Model families of the generator: ShapeVAE, coarse DiT, refiner DiT, image encoders."""

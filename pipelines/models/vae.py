@@ -1,0 +1,92 @@
+"""ShapeVAE: a vector-set VAE (3DShape2VecSet / Hunyuan3D-2.1 lineage) with voxel-anchored tokens.
+
+Encoder: surface points (xyz Fourier features, normal, curvature flag) are attended by
+query tokens placed at centres of occupied 128^3 voxels (not FPS samples), then
+self-attention, then a diagonal Gaussian per token (KL latents). Decoder: latents plus
+their anchor positions -> self-attention -> query points cross-attend -> SDF in the
+training target's convention (positive inside, in units of the truncation band).
+
+Because anchors are voxel centres, the token count is free at test time: subsample the
+occupied voxels to any count (more tokens -> finer detail).
+"""
+
+import torch
+from torch import nn
+
+from pipelines import voxel
+from pipelines.config import VAEConfig
+from pipelines.models.layers import Block, FourierEmbedder, init_weights
+
+
+class ShapeVAE(nn.Module):
+    def __init__(self, cfg: VAEConfig):
+        super().__init__()
+        self.cfg = cfg
+        w = cfg.width
+        self.embed = FourierEmbedder(cfg.n_freqs)
+        e = self.embed.out_dim
+        # --- encoder
+        self.point_in = nn.Linear(e + 4, w)                     # Fourier(xyz), normal, flag
+        self.token_in = nn.Linear(e, w)
+        self.enc_cross = Block(w, cfg.heads, context_dim=w, self_attn=False, qk_norm=cfg.qk_norm)
+        self.enc_self = nn.ModuleList(Block(w, cfg.heads, qk_norm=cfg.qk_norm) for _ in range(cfg.enc_layers))
+        self.enc_norm = nn.LayerNorm(w)
+        self.to_moments = nn.Linear(w, 2 * cfg.latent_dim)
+        # --- decoder
+        self.latent_in = nn.Linear(cfg.latent_dim, w)
+        self.anchor_in = nn.Linear(e, w)
+        self.dec_self = nn.ModuleList(Block(w, cfg.heads, qk_norm=cfg.qk_norm) for _ in range(cfg.dec_layers))
+        self.query_in = nn.Linear(e, w)
+        self.dec_cross = Block(w, cfg.heads, context_dim=w, self_attn=False, qk_norm=cfg.qk_norm)
+        self.out_norm = nn.LayerNorm(w)
+        self.out = nn.Linear(w, 1)
+        init_weights(self)
+
+    # ------------------------------------------------------------------------- encoder
+    def encode(self, surface: torch.Tensor, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """surface (B, N, 7), tokens (B, K, 3) anchor positions -> mean, logvar (B, K, C)."""
+        if self.training and self.cfg.token_jitter:             # off-centre anchors: uniform in the voxel
+            tokens = tokens + (torch.rand_like(tokens) - 0.5) * voxel.VOXEL
+        pts = self.point_in(torch.cat([self.embed(surface[..., :3]), surface[..., 3:7]], dim=-1))  # (B, N, W)
+        x = self.enc_cross(self.token_in(self.embed(tokens)), pts)                               # (B, K, W)
+        for blk in self.enc_self:
+            x = blk(x)
+        mean, logvar = self.to_moments(self.enc_norm(x)).chunk(2, dim=-1)
+        return mean, logvar.clamp(-30.0, 20.0)
+
+    # ------------------------------------------------------------------------- decoder
+    def decode_tokens(self, latents: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
+        """latents (B, K, C), tokens (B, K, 3) -> (B, K, W) decoded token features."""
+        h = self.latent_in(latents) + self.anchor_in(self.embed(tokens))
+        for blk in self.dec_self:
+            h = blk(h)
+        return h
+
+    def query(self, h: torch.Tensor, queries: torch.Tensor) -> torch.Tensor:
+        """h (B, K, W), queries (B, M, 3) -> (B, M) predicted target (positive inside)."""
+        q = self.dec_cross(self.query_in(self.embed(queries)), h)
+        return self.out(self.out_norm(q)).squeeze(-1)
+
+    def decode(self, latents, tokens, queries, chunk: int = 0) -> torch.Tensor:
+        """latents (B, K, C), tokens (B, K, 3), queries (B, M, 3) -> (B, M); ``chunk`` bounds memory."""
+        h = self.decode_tokens(latents, tokens)
+        if not chunk or queries.shape[1] <= chunk:
+            return self.query(h, queries)
+        return torch.cat([self.query(h, q) for q in queries.split(chunk, dim=1)], dim=1)
+
+    # ------------------------------------------------------------------------- training
+    def forward(self, surface, tokens, queries, sample: bool = True):
+        """-> pred (B, M), mean (B, K, C), logvar (B, K, C)."""
+        mean, logvar = self.encode(surface, tokens)
+        z = mean + torch.randn_like(mean) * (0.5 * logvar).exp() if sample else mean
+        return self.decode(z, tokens, queries), mean, logvar
+
+
+def vae_loss(pred: torch.Tensor, target: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor,
+             kl_weight: float) -> tuple[torch.Tensor, dict]:
+    """MSE + L1 on the target plus ``kl_weight`` * KL(q || N(0, I)) (mean over tokens and channels)."""
+    mse = torch.mean((pred - target) ** 2)
+    l1 = torch.mean(torch.abs(pred - target))
+    kl = 0.5 * torch.mean(mean ** 2 + logvar.exp() - 1.0 - logvar)
+    loss = mse + l1 + kl_weight * kl
+    return loss, {"loss": loss.item(), "mse": mse.item(), "l1": l1.item(), "kl": kl.item()}
