@@ -24,6 +24,7 @@ REASONS: dict[str, str] = {
     "load.too_many_faces": "more triangles than load.max_faces",
     "load.non_finite": "vertex coordinates contain NaN or infinity",
     "load.degenerate": "all triangles have zero area after merging vertices",
+    "load.unsupported_primitive": "the glTF's only triangles are TRIANGLE_FAN primitives, which are not decoded",
     # --- normalize ----------------------------------------------------------
     "normalize.zero_extent": "the bounding box has zero size on every axis",
     # --- repair -------------------------------------------------------------

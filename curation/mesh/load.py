@@ -56,8 +56,14 @@ def load_mesh(path: str, cfg: LoadConfig) -> tuple[Asset, dict]:
     check_declared_faces(data, fmt, header, cfg.max_faces)
     parts = _parse_parts(data, fmt, folder, info)
     asset, metrics = _assemble(parts, cfg, info)
-    metrics.update(bytes=n_bytes, n_nodes=len(header.get("nodes", [])) if header else 1)
+    metrics.update(bytes=n_bytes, n_nodes=len(header.get("nodes", [])) if header else 1,
+                   n_skipped_primitives=_count_fans(header))
     return asset, metrics
+
+
+def _count_fans(header: dict | None) -> int:
+    """glTF TRIANGLE_FAN primitives (mode 6): trimesh skips them, so they are counted as skipped."""
+    return sum(p.get("mode", 4) == 6 for m in (header or {}).get("meshes", []) for p in m.get("primitives", []))
 
 
 # --- parsing ------------------------------------------------------------------

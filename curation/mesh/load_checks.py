@@ -16,7 +16,8 @@ import urllib.parse
 from curation import constants as C
 from curation.errors import Reject
 
-_GLTF_TRIANGLE_MODES = (4, 5, 6)       # TRIANGLES, TRIANGLE_STRIP, TRIANGLE_FAN
+_GLTF_TRIANGLE_MODES = (4, 5)          # TRIANGLES, TRIANGLE_STRIP (decoded by trimesh)
+_GLTF_FAN = 6                          # TRIANGLE_FAN: trimesh skips it; counted, or rejected when alone
 _DRACO = "KHR_draco_mesh_compression"
 
 
@@ -65,7 +66,10 @@ def check_gltf(data: bytes, fmt: str, folder: str, info: dict) -> dict:
                 skinned=bool(header.get("skins")), extensions=sorted(used))
     if info["draco"] and not has_dracopy():
         raise Reject("load.draco_unsupported", "pip install DracoPy")
-    if prims and not any(p.get("mode", 4) in _GLTF_TRIANGLE_MODES for p in prims):
+    modes = [p.get("mode", 4) for p in prims]
+    if prims and not any(m in _GLTF_TRIANGLE_MODES for m in modes):
+        if _GLTF_FAN in modes:
+            raise Reject("load.unsupported_primitive", f"{modes.count(_GLTF_FAN)} TRIANGLE_FAN primitives")
         raise Reject("load.no_triangles", "only POINTS/LINES primitives")
     return header
 

@@ -195,6 +195,19 @@ def test_gltf_inside_buffer_data_uri_and_missing(tmp_path, spy):
     assert err.value.code == "load.missing_resource"
 
 
+def test_gltf_fans_rejected_alone_counted_when_mixed(tmp_path):
+    v, f = meshes.box()
+    fan = {"meshes": [{"primitives": [{"attributes": {"POSITION": 0}, "indices": 1, "mode": 6}]}]}
+    _write_glb(tmp_path / "fan.glb", v, f, extra=fan)
+    with pytest.raises(Reject) as err:
+        load_mesh(str(tmp_path / "fan.glb"), CFG)
+    assert err.value.code == "load.unsupported_primitive"
+    prims = [{"attributes": {"POSITION": 0}, "indices": 1}, {"attributes": {"POSITION": 0}, "mode": 6}]
+    _write_glb(tmp_path / "mixed.glb", v, f, extra={"meshes": [{"primitives": prims}]})
+    _, m = load_mesh(str(tmp_path / "mixed.glb"), CFG)
+    assert m["n_faces"] == 12 and m["n_skipped_primitives"] == 1
+
+
 def test_gltf_scene_transforms_and_mirror(tmp_path):
     v, f = meshes.box()
     nodes = {"nodes": [{"children": [1]}, {"mesh": 0, "translation": [10, 0, 0], "scale": [-1, 1, 1]}],
