@@ -6,7 +6,9 @@ not here: these are numerical tolerances and contract constants.
 """
 
 # --- load -------------------------------------------------------------------
-MERGE_DIGITS = 8            # vertices merged by position after rounding to this many decimals (relative to extent)
+MERGE_DIGITS = 6            # vertices merged by position after rounding to this many decimals (relative to extent):
+                            # float32 sources (glTF) keep ~7 digits and node transforms add error; 1e-6 of the
+                            # extent is far below any voxel of the repair grid
 MESH_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply", ".stl", ".off")
 COMPANION_EXTENSIONS = (".bin", ".mtl", ".png", ".jpg", ".jpeg", ".ktx2", ".webp", ".tga", ".bmp")
 ZERO_AREA_REL = 1e-12       # a face is zero-area when |cross| <= this * (largest bbox side)^2 (counted, kept)
