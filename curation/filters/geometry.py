@@ -43,7 +43,7 @@ class GeometryFilterConfig:
     up_axis: str = "+y"                   # the ground plane lies below the object along this axis
     min_area: float = 0.02                # units^2 of the normalized frame (a 2x2 square is 4)
     min_middle_extent: float = 0.01       # second-largest bbox side below this -> a needle
-    thin_max_thickness: float = 0.012     # mean thickness 2V/A below this -> thin shell
+    thin_max_thickness: float = 0.02      # mean thickness 2V/A below this -> thin shell (repair.resolution >= 256)
     voxel_resolution: int = C.VOXEL_GRID_TOKENS   # occupied-voxel grid over [-1, 1]^3
     min_occupied_voxels: int = 2048       # the generator's token count
     primitive_max_vertices: int = 24      # rule 1: this few vertices ...
@@ -229,7 +229,7 @@ def _rules(s: dict, cfg: GeometryFilterConfig):
            f"{s['n_face_directions']} face directions, hull fill {s['hull_fill']:.3f}, sphere dev {s['sphere_dev']:.4f}")
     yield ("filter.geometry.ground_plane",
            s["ground_cover"] >= cfg.ground_min_cover and s["height"] >= cfg.ground_min_height,
-           f"slab top covers {s['ground_cover']:.2f} of the footprint (max {cfg.ground_min_cover})")
+           f"slab top covers {s['ground_cover']:.2f} of the footprint (>= {cfg.ground_min_cover})")
     yield ("filter.geometry.scene_like", s["n_scene_objects"] > cfg.max_scene_objects,
            f"{s['n_scene_objects']} separated objects > {cfg.max_scene_objects}")
     yield ("filter.geometry.too_many_parts", s["n_parts"] > cfg.max_parts,
