@@ -21,9 +21,10 @@ MIN_EXTENT = 1e-12          # source units: a bounding box smaller than this on 
 VOXEL_GRID_TOKENS = 128     # resolution of the occupied-voxel count (the generator's token grid)
 GRID_BOUND = 1.0            # the token grid spans [-GRID_BOUND, GRID_BOUND]^3
 SDF_BAND = 0.05             # |d| up to this is exact (Embree closest point); beyond it bounded (curation.mesh.sdf)
-SDF_FAR_TOLERANCE = 0.005   # beyond the band, |d| is overestimated by at most this (covering-sample k-d tree)
+SDF_GRID_RESOLUTION = 128   # far-field distance-transform grid: cells along the domain's longest side
+SDF_COVER_FRACTION = 0.5    # covering-sample spacing as a fraction of the grid step
 SDF_RAYS = 3                # parity rays per point for the sign (odd: majority vote)
-SDF_MAX_COVER_SAMPLES = 4_000_000   # the covering set is coarsened (bound loosened, reported) past this
+SDF_MAX_COVER_SAMPLES = 8_000_000   # past this the cover spacing grows (the reported bound with it)
 SIGN_CHECK_SIGMAS = 6.0     # space points' inside fraction vs mesh volume: reject past this many std devs
 SIGN_CHECK_SLACK = 0.01     # ... plus this absolute slack on the fraction (thin parts, float noise)
 
@@ -51,6 +52,10 @@ CANON_MARGIN_CLIP = 0.5         # centre-of-mass margin in the support polygon, 
 CANON_SNAP_MAX_DEG = 20.0       # snap up to a convex-hull support plane within this angle of it
 CANON_SNAP_MIN_AREA = 0.04      # ... whose coplanar facets cover at least this fraction of the hull area
 CANON_SNAP_PLANE_DEG = 3.0      # hull facets within this angle are one plane
+CANON_SAME_UP_DEG = 10.0        # options whose up is this close to the chosen one add to its confidence
+CANON_HULL_PLANES = 5           # candidate frames from the largest convex-hull planes (resting ups)
+CANON_HULL_POINTS = 1024        # ... of the hull of this many of the samples
+CANON_SAME_FRAME_COS = 0.996    # two frames whose axes agree up to order and sign this closely are one
 # Linear scores of the geometric method (columns of canon_features.up_features / front_features), fitted by
 # `python -m pipelines.canon.fit_geometric --per-category 40 --seed 1` on procedural shapes (never on the evaluation corpus).
 CANON_UP_WEIGHTS = (4.790, 3.281, 4.642, -4.352, -1.592, -0.535, -2.993, 2.963, 2.334, -0.316, -5.074, -2.003)
@@ -74,6 +79,7 @@ GEOM_HORIZONTAL_COS = 0.97          # ground-plane faces: |n . up| >= this
 GEOM_VOXEL_SAMPLES_PER_VOXEL = 6.0  # surface samples per voxel face area for the occupied-voxel count
 GEOM_MAX_VOXEL_SAMPLES = 2_000_000  # cap on those samples
 GEOM_MAX_CLUSTER_PARTS = 2000       # scene clustering looks at this many largest parts
+GEOM_MAX_HULL_POINTS = 50_000       # convex hull of at most this many vertices (seeded subsample)
 # vae test (curation/filters/vae.py)
 VAE_GRID_BOUND = 1.0                # the decoded SDF grid spans [-VAE_GRID_BOUND, VAE_GRID_BOUND]^3
 # vlm judge (curation/filters/vlm.py)

@@ -80,12 +80,12 @@ def _is_closed(faces: np.ndarray) -> bool:
 
 
 def _parts(n_vertices: int, faces: np.ndarray) -> np.ndarray:
-    """Part label (m,) per face: faces joined through shared vertices."""
+    """Part label (n,) per vertex: vertices joined through faces (unused vertices get their own label)."""
     rows = np.repeat(faces[:, 0], 2)
     cols = faces[:, 1:].ravel()
     graph = scipy.sparse.coo_matrix((np.ones(len(rows), np.int8), (rows, cols)), shape=(n_vertices, n_vertices))
     _, labels = scipy.sparse.csgraph.connected_components(graph, directed=False)
-    return labels[faces[:, 0]]
+    return labels
 
 
 def _sample_surface(tri, area, n, seed) -> np.ndarray:
@@ -96,12 +96,12 @@ def _sample_surface(tri, area, n, seed) -> np.ndarray:
     return tri[idx, 0] * (1 - s) + tri[idx, 1] * (s * (1 - r2)) + tri[idx, 2] * (s * r2)
 
 
-def _voxels(tri, area, res, seed, surface_points=None) -> tuple[int, int]:
+def _voxels(vertices, tri, area, res, seed, surface_points=None) -> tuple[int, int]:
     """(occupied surface voxels, filled voxels) of a res^3 grid over [-1, 1]^3."""
     vs = 2.0 * C.GRID_BOUND / res
     if surface_points is None:
         n = int(min(C.GEOM_MAX_VOXEL_SAMPLES, max(10_000, C.GEOM_VOXEL_SAMPLES_PER_VOXEL * area.sum() / vs ** 2)))
-        pts = np.concatenate([_sample_surface(tri, area, n, seed), tri.reshape(-1, 3)])
+        pts = np.concatenate([_sample_surface(tri, area, n, seed), vertices])
     else:
         pts = np.asarray(surface_points)[:, :3]
     ijk = np.clip(np.floor((pts + C.GRID_BOUND) / vs).astype(np.int64), 0, res - 1)
@@ -117,10 +117,12 @@ def _voxels(tri, area, res, seed, surface_points=None) -> tuple[int, int]:
 
 def _primitive_scores(vertices, normals, area, volume) -> dict:
     axis_frac = float(area[(np.abs(normals) >= C.GEOM_AXIS_COS).any(1)].sum() / area.sum())
-    q = np.round(normals * 20.0).astype(np.int64)                       # ~3 degree direction bins
-    _, inv = np.unique(q, axis=0, return_inverse=True)
-    per_dir = np.sort(np.bincount(inv.ravel(), weights=area))[::-1]
+    q = np.round(normals * 20.0).astype(np.int64) + 20                  # ~3 degree direction bins
+    per_dir = np.bincount((q[:, 0] * 41 + q[:, 1]) * 41 + q[:, 2], weights=area)
+    per_dir = np.sort(per_dir[per_dir > 0])[::-1]
     n_dirs = int(np.searchsorted(np.cumsum(per_dir) / per_dir.sum(), 0.95) + 1)
+    if len(vertices) > C.GEOM_MAX_HULL_POINTS:                          # hull of a seeded subsample (dense meshes)
+        vertices = vertices[np.random.default_rng(0).choice(len(vertices), C.GEOM_MAX_HULL_POINTS, replace=False)]
     try:
         hull_fill = float(volume / ConvexHull(vertices).volume)
     except (QhullError, ValueError):
@@ -131,18 +133,17 @@ def _primitive_scores(vertices, normals, area, volume) -> dict:
             "sphere_dev": sphere_dev}
 
 
-def _ground_scores(tri, normals, area, up_axis: str) -> dict:
+def _ground_scores(vertices, tri, normals, up_axis: str) -> dict:
     axis = "xyz".index(up_axis[-1])
     sign = -1.0 if up_axis.startswith("-") else 1.0
     h = sign * tri[..., axis].mean(1)                                  # face centroid height
-    lo = sign * tri[..., axis]
+    lo = sign * vertices[:, axis]
     bottom = lo.min()
-    nu = sign * normals[:, axis]
     others = [a for a in range(3) if a != axis]
-    ext = tri.reshape(-1, 3).max(0) - tri.reshape(-1, 3).min(0)
+    ext = vertices.max(0) - vertices.min(0)
     footprint = max(float(ext[others[0]] * ext[others[1]]), 1e-12)
     return {"height": float(lo.max() - bottom), "footprint": footprint,
-            "_h": h - bottom, "_nu": nu}
+            "_h": h - bottom, "_nu": sign * normals[:, axis]}
 
 
 def _ground_cover(g: dict, area: np.ndarray, cfg) -> float:
@@ -153,23 +154,29 @@ def _ground_cover(g: dict, area: np.ndarray, cfg) -> float:
     return float(min(area[down].sum(), area[top].sum()) / g["footprint"])
 
 
-def _cluster_parts(labels, tri, area, cfg) -> tuple[int, int]:
-    """(significant parts, significant clusters of parts whose boxes come within ``cfg.scene_gap``)."""
-    n = labels.max() + 1
-    part_area = np.bincount(labels, weights=area, minlength=n)
-    pts = tri.reshape(-1, 3)
-    lab3 = np.repeat(labels, 3)
+def _cluster_parts(vertices, faces, area, cfg) -> tuple[int, int, int]:
+    """(parts, significant parts, significant clusters of parts whose boxes come within ``cfg.scene_gap``)."""
+    used = np.zeros(len(vertices), bool)
+    used[faces.ravel()] = True
+    vlab = _parts(len(vertices), faces)
+    _, vlab = np.unique(vlab, return_inverse=True)
+    n = int(vlab.max()) + 1
+    part_area = np.bincount(vlab[faces[:, 0]], weights=area, minlength=n)
+    order = np.argsort(vlab[used], kind="stable")
+    pts, lab = vertices[used][order], vlab[used][order]
+    starts = np.flatnonzero(np.r_[True, lab[1:] != lab[:-1]])
     lo = np.full((n, 3), np.inf)
     hi = np.full((n, 3), -np.inf)
-    np.minimum.at(lo, lab3, pts)
-    np.maximum.at(hi, lab3, pts)
+    lo[lab[starts]] = np.minimum.reduceat(pts, starts, axis=0)
+    hi[lab[starts]] = np.maximum.reduceat(pts, starts, axis=0)
+    n_parts = int(len(starts))
     keep = np.argsort(part_area)[::-1][:C.GEOM_MAX_CLUSTER_PARTS]
     lo, hi, pa = lo[keep] - cfg.scene_gap / 2, hi[keep] + cfg.scene_gap / 2, part_area[keep]
     touch = ((lo[:, None, :] <= hi[None, :, :]) & (hi[:, None, :] >= lo[None, :, :])).all(-1)
     _, cl = scipy.sparse.csgraph.connected_components(scipy.sparse.csr_matrix(touch), directed=False)
     cl_area = np.bincount(cl, weights=pa)
     total = area.sum()
-    return (int((part_area >= cfg.part_min_area_frac * total).sum()),
+    return (n_parts, int((part_area >= cfg.part_min_area_frac * total).sum()),
             int((cl_area >= cfg.scene_min_cluster_frac * total).sum()))
 
 
@@ -194,7 +201,7 @@ def score_geometry(vertices: np.ndarray, faces: np.ndarray, cfg: GeometryFilterC
     out["area"] = float(area.sum())
     if out["area"] <= 0.0:
         return out
-    occupied, filled = _voxels(tri, area, cfg.voxel_resolution, cfg.seed, surface_points)
+    occupied, filled = _voxels(v, tri, area, cfg.voxel_resolution, cfg.seed, surface_points)
     closed = _is_closed(f)
     vs = 2.0 * C.GRID_BOUND / cfg.voxel_resolution
     volume = abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)) if closed \
@@ -202,13 +209,10 @@ def score_geometry(vertices: np.ndarray, faces: np.ndarray, cfg: GeometryFilterC
     out.update(is_closed=closed, volume=volume, thickness=2.0 * volume / out["area"],
                occupied_voxels=occupied, filled_voxels=filled)
     out.update(_primitive_scores(v, normals, area, volume))
-    g = _ground_scores(tri, normals, area, cfg.up_axis)
+    g = _ground_scores(v, tri, normals, cfg.up_axis)
     out["ground_cover"] = _ground_cover(g, area, cfg)
     out.update(g)
-    labels = _parts(len(v), f)
-    out["n_parts_total"] = int(len(np.unique(labels)))
-    out["n_parts"], out["n_scene_objects"] = _cluster_parts(np.unique(labels, return_inverse=True)[1].ravel(),
-                                                            tri, area, cfg)
+    out["n_parts_total"], out["n_parts"], out["n_scene_objects"] = _cluster_parts(v, f, area, cfg)
     return out
 
 
