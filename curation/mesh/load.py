@@ -32,7 +32,9 @@ class LoadConfig:
 
 
 def sha256_file(path: str) -> str:
-    """Hex sha256 of the file's bytes, read in 1 MiB chunks."""
+    """Hex sha256 of the file's bytes, read in 1 MiB chunks; Reject load.not_found when absent."""
+    if not os.path.isfile(path):
+        raise Reject("load.not_found", path)
     digest = hashlib.sha256()
     with open(path, "rb") as fh:
         for chunk in iter(lambda: fh.read(1 << 20), b""):

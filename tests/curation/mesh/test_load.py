@@ -354,3 +354,6 @@ def test_merge_by_position_and_sha(tmp_path):
     assert len(merged) == 8 and trimesh.Trimesh(merged, faces, process=False).is_watertight
     (tmp_path / "x").write_bytes(b"abc")
     assert sha256_file(str(tmp_path / "x")).startswith("ba7816bf")
+    with pytest.raises(Reject) as err:
+        sha256_file(str(tmp_path / "absent"))
+    assert err.value.code == "load.not_found"
