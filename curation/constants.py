@@ -36,6 +36,7 @@ REPAIR_CROSSING_CHUNK = 4_000_000  # candidate (line, triangle) pairs tested per
 REPAIR_FIELD_EPS = 0.02          # voxels: smallest |field| at a node (no node exactly on the surface)
 REPAIR_MC_CHUNK = 2048           # bricks per marching-cubes call (float32 vertex precision)
 REPAIR_PROPAGATE_STEPS = 2       # side-label propagation steps through uncrossed shell edges
+REPAIR_MAX_HOLE = 8              # voxels: largest repair.max_hole_voxels (wall radius 4 = REPAIR_BRICK / 2)
 
 # --- canonicalize -------------------------------------------------------------
 CANON_EPS = 1e-9                # normalized units: extents below this count as zero

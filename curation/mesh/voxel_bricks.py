@@ -30,12 +30,27 @@ class Bricks:
         return len(self.coords)
 
 
-def make_bricks(nodes: np.ndarray, size: int, grid: int) -> Bricks:
-    """Bricks holding any of ``nodes`` (k, 3) int64, plus their 26 neighbours; grid = bricks per side."""
+def make_bricks(nodes: np.ndarray, size: int, grid: int, reach: int, full: bool = False) -> Bricks:
+    """Band bricks: every brick holding a node within L-infinity distance ``reach`` of ``nodes``.
+
+    nodes: (k, 3) int64 lattice nodes (the shell); reach < size. With ``full`` the band is the
+    shell's bricks plus all 26 neighbours (larger, used as the safe fallback).
+    """
     occ = np.zeros((grid,) * 3, bool)
-    bc = nodes // size
-    occ[bc[:, 0], bc[:, 1], bc[:, 2]] = True
-    occ = ndimage.binary_dilation(occ, structure=np.ones((3, 3, 3), bool))
+    bc, loc = nodes // size, nodes % size
+    if full:
+        occ[bc[:, 0], bc[:, 1], bc[:, 2]] = True
+        occ = ndimage.binary_dilation(occ, structure=np.ones((3, 3, 3), bool))
+    else:
+        side = np.where(loc < reach, 0, np.where(loc >= size - reach, 2, 1))   # per axis: -1 / none / +1
+        code = np.unique(((bc[:, 0] * grid + bc[:, 1]) * grid + bc[:, 2]) * 27
+                         + side[:, 0] * 9 + side[:, 1] * 3 + side[:, 2])
+        key, side = code // 27, np.stack([code % 27 // 9, code % 9 // 3, code % 3], axis=1) - 1
+        bc = np.stack([key // (grid * grid), key // grid % grid, key % grid], axis=1)
+        for o in np.ndindex(2, 2, 2):                        # the brick, and each touched neighbour
+            sel = np.all((np.array(o) == 0) | (side != 0), axis=1)
+            t = bc[sel] + side[sel] * np.array(o)
+            occ[t[:, 0], t[:, 1], t[:, 2]] = True
     coords = np.argwhere(occ).astype(np.int64)
     index = np.full(occ.shape, -1, np.int32)
     index[coords[:, 0], coords[:, 1], coords[:, 2]] = np.arange(len(coords), dtype=np.int32)
@@ -149,3 +164,24 @@ def _face_edges(lab: np.ndarray, bricks: Bricks, coarse_id: np.ndarray, axis: in
 def _unique_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     key = np.unique((a.astype(np.int64) << 32) | b.astype(np.int64))
     return np.stack([key >> 32, key & 0xFFFFFFFF], axis=1)
+
+
+def border_mismatches(values: np.ndarray, bricks: Bricks, coarse: np.ndarray) -> int:
+    """Band nodes touching a non-band brick whose bool value differs from that brick's coarse value.
+
+    values: (nb, B, B, B) bool; coarse: (G, G, G) bool. Zero means the band/empty-space border
+    is consistent (no sign change can hide in a cell that the band does not cover).
+    """
+    s, bad = bricks.size, 0
+    for o in np.ndindex(3, 3, 3):
+        off = np.array(o) - 1
+        if not off.any():
+            continue
+        slot, nc = bricks.index[tuple((bricks.coords + off).T)], bricks.coords + off
+        miss = np.flatnonzero(slot < 0)
+        if len(miss) == 0:
+            continue
+        sl = tuple([miss] + [slice(0, 1) if x < 0 else slice(s - 1, s) if x > 0 else slice(None) for x in off])
+        want = coarse[nc[miss, 0], nc[miss, 1], nc[miss, 2]].reshape(-1, 1, 1, 1)
+        bad += int((values[sl] != want).sum())
+    return bad

@@ -54,22 +54,35 @@ def find_crossings(u: np.ndarray, faces: np.ndarray) -> list[Crossings]:
 def _axis_crossings(tri: np.ndarray, normal: np.ndarray, norm: np.ndarray, a: int) -> Crossings:
     b, c = (a + 1) % 3, (a + 2) % 3
     den = normal[:, a]                                       # 2D signed double area in the (b, c) plane
-    keep = np.abs(den) > REPAIR_INSIDE_TOL * np.maximum(norm, 1e-300)
-    idx = np.flatnonzero(keep)
+    idx = np.flatnonzero(np.abs(den) > REPAIR_INSIDE_TOL * np.maximum(norm, 1e-300))
+    coef = _linear_forms(tri[idx], den[idx], a, b, c)        # (k, 4, 3): lambda_0..2 and u_a, affine in q
     lo_b = np.ceil(tri[idx, :, b].min(axis=1)).astype(np.int64)
     hi_b = np.floor(tri[idx, :, b].max(axis=1)).astype(np.int64)
     lo_c = np.ceil(tri[idx, :, c].min(axis=1)).astype(np.int64)
     hi_c = np.floor(tri[idx, :, c].max(axis=1)).astype(np.int64)
     n_b, n_c = np.maximum(hi_b - lo_b + 1, 0), np.maximum(hi_c - lo_c + 1, 0)
     counts = n_b * n_c
-    parts = []
-    for sel in _chunks(counts, REPAIR_CROSSING_CHUNK):
-        parts.append(_candidates(tri[idx[sel]], den[idx[sel]], lo_b[sel], lo_c[sel], n_c[sel], counts[sel],
-                                 np.abs(den[idx[sel]]) / norm[idx[sel]], a, b, c))
+    cos = np.abs(den[idx]) / norm[idx]
+    parts = [_candidates(coef[sel], lo_b[sel], lo_c[sel], n_c[sel], counts[sel], cos[sel], a, b, c)
+             for sel in _chunks(counts, REPAIR_CROSSING_CHUNK)]
     if not parts:
         return Crossings(a, np.zeros((0, 3), np.int64), np.zeros(0), np.zeros(0))
-    nodes, t, cos = (np.concatenate(p) for p in zip(*parts))
-    return Crossings(a, nodes, t, cos)
+    nodes, t, cs = (np.concatenate(p) for p in zip(*parts))
+    return Crossings(a, nodes, t, cs)
+
+
+def _linear_forms(tri: np.ndarray, den: np.ndarray, a: int, b: int, c: int) -> np.ndarray:
+    """Per triangle, rows (const, d/dq_b, d/dq_c) of lambda_0, lambda_1, lambda_2 and of u_a at (q_b, q_c)."""
+    pb, pc, pa = tri[:, :, b], tri[:, :, c], tri[:, :, a]
+    coef = np.empty((len(tri), 4, 3))
+    for i in range(3):                                       # lambda_i = area(q, P_i+1, P_i+2) / area
+        j, k = (i + 1) % 3, (i + 2) % 3
+        db, dc = pb[:, k] - pb[:, j], pc[:, k] - pc[:, j]
+        coef[:, i, 0] = (dc * pb[:, j] - db * pc[:, j]) / den
+        coef[:, i, 1] = -dc / den
+        coef[:, i, 2] = db / den
+    coef[:, 3] = np.einsum("ki,kij->kj", pa, coef[:, :3])    # u_a = sum_i lambda_i * P_i,a
+    return coef
 
 
 def _chunks(counts: np.ndarray, limit: int):
@@ -84,22 +97,18 @@ def _chunks(counts: np.ndarray, limit: int):
         start = stop
 
 
-def _candidates(tri, den, lo_b, lo_c, n_c, counts, cos, a, b, c):
-    """Test the lattice points (j, k) inside each triangle's (b, c) bounding box."""
-    rep = np.repeat(np.arange(len(tri)), counts)
-    off = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
-    qb = (lo_b[rep] + off // np.maximum(n_c[rep], 1)).astype(np.float64)
-    qc = (lo_c[rep] + off % np.maximum(n_c[rep], 1)).astype(np.float64)
-    p = tri[rep]
-    pb, pc = p[:, :, b], p[:, :, c]
-    w = np.empty((len(rep), 3))
-    for i in range(3):                                       # w_i: double area of (q, P_i+1, P_i+2)
-        j, k = (i + 1) % 3, (i + 2) % 3
-        w[:, i] = (pb[:, k] - pb[:, j]) * (qc - pc[:, j]) - (pc[:, k] - pc[:, j]) * (qb - pb[:, j])
-    d = den[rep]
-    inside = np.all(w * np.sign(d)[:, None] >= -REPAIR_INSIDE_TOL * np.abs(d)[:, None], axis=1)
-    lam = w[inside] / d[inside, None]
-    ua = np.einsum("ij,ij->i", lam, p[inside][:, :, a])
+def _candidates(coef, lo_b, lo_c, n_c, counts, cos, a, b, c):
+    """Test the lattice points (q_b, q_c) inside each triangle's (b, c) bounding box."""
+    rep = np.repeat(np.arange(len(coef)), counts)
+    off = np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
+    ncr = n_c[rep]
+    qb = lo_b[rep] + off // ncr
+    qc = lo_c[rep] + off % ncr
+    fb, fc = qb.astype(np.float64), qc.astype(np.float64)
+    cr = coef[rep]                                           # (k, 4, 3)
+    val = cr[:, :, 0] + cr[:, :, 1] * fb[:, None] + cr[:, :, 2] * fc[:, None]
+    inside = np.all(val[:, :3] >= -REPAIR_INSIDE_TOL, axis=1)
+    ua = val[inside, 3]
     lower = np.floor(ua)
     nodes = np.empty((len(ua), 3), np.int64)
     nodes[:, a], nodes[:, b], nodes[:, c] = lower, qb[inside], qc[inside]

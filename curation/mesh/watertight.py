@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from curation.constants import REPAIR_BRICK, REPAIR_PAD_BRICKS
+from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS
 from curation.errors import Reject
 from curation.mesh.metrics import mesh_stats, normal_consistency
 from curation.mesh.voxel_crossings import find_crossings, lattice_coords, normalized_coords
@@ -30,7 +30,7 @@ from curation.mesh.watertight_surface import extract_surface
 class RepairConfig:
     enabled: bool = True
     resolution: int = 1024            # voxels across [-1, 1] (256-2048); voxel = 2 / resolution
-    max_hole_voxels: int = 6          # gaps up to about this many voxels wide are sealed (0-14)
+    max_hole_voxels: int = 6          # gaps up to about this many voxels wide are sealed (0-8)
     thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
     max_faces: int = 0                # decimate to this many faces if above (0 = keep all); verified watertight
     quality_metrics: bool = True      # Chamfer / F-score / normal consistency against the input (costs time)
@@ -65,8 +65,8 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
 def _check_config(cfg: RepairConfig) -> None:
     if not 16 <= cfg.resolution <= 4096:
         raise ValueError(f"repair.resolution must be in [16, 4096], got {cfg.resolution}")
-    if not 0 <= cfg.max_hole_voxels <= 2 * (REPAIR_BRICK - 1):
-        raise ValueError(f"repair.max_hole_voxels must be in [0, {2 * (REPAIR_BRICK - 1)}]")
+    if not 0 <= cfg.max_hole_voxels <= REPAIR_MAX_HOLE:
+        raise ValueError(f"repair.max_hole_voxels must be in [0, {REPAIR_MAX_HOLE}] (wall radius <= B / 2)")
     if not 0.0 < cfg.thicken_voxels <= 2.0:
         raise ValueError("repair.thicken_voxels must be in (0, 2]")
 

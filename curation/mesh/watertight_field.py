@@ -16,120 +16,135 @@ Steps (all on band bricks, see ``voxel_bricks``):
 Winding and normals are never used.
 """
 
+import dataclasses
+
 import numpy as np
 
 from curation.constants import REPAIR_FIELD_EPS, REPAIR_PROPAGATE_STEPS
-from curation.mesh.voxel_bricks import Bricks, dilate, extend, flood_exterior, locate, make_bricks
+from curation.mesh.voxel_bricks import Bricks, border_mismatches, dilate, flood_exterior, locate, make_bricks
 from curation.mesh.voxel_crossings import Crossings
 
 
-def shell_arrays(crossings: list[Crossings], size: int, grid: int) -> tuple[Bricks, np.ndarray, list, np.ndarray]:
-    """Band bricks and packed shell data: (bricks, S (nb,B,B,B) bool, [X_axis] bool, d float32 voxels)."""
-    ends = []
-    for cr in crossings:
-        up = cr.nodes.copy()
-        up[:, cr.axis] += 1
-        ends += [cr.nodes, up]
-    nodes = np.concatenate(ends) if ends else np.zeros((0, 3), np.int64)
-    if len(nodes) == 0:
-        return None, None, None, None
-    bricks = make_bricks(nodes, size, grid)
-    shape = (bricks.n, size, size, size)
-    shell = np.zeros(shape, bool)
-    dist = np.full(int(np.prod(shape)), np.inf, np.float32)
-    crossed = []
-    for cr in crossings:
-        up = cr.nodes.copy()
-        up[:, cr.axis] += 1
-        lo_i, up_i = locate(bricks, cr.nodes), locate(bricks, up)
-        x = np.zeros(shape, bool)
-        x.reshape(-1)[lo_i] = True
-        crossed.append(x)
-        shell.reshape(-1)[lo_i] = True
-        shell.reshape(-1)[up_i] = True
-        np.minimum.at(dist, lo_i, (cr.t * cr.cos).astype(np.float32))
-        np.minimum.at(dist, up_i, ((1.0 - cr.t) * cr.cos).astype(np.float32))
-    return bricks, shell, crossed, dist.reshape(shape)
+@dataclasses.dataclass
+class Shell:
+    """Shell nodes as a sorted list: keys (ns,) int64 global node keys, coords (ns, 3) int64,
+    dist (ns,) float32 voxels to the nearest crossing triangle's plane, crossed (3, ns) bool: the
+    edge from the node to its +axis neighbour is crossed. n = nodes per lattice side."""
+
+    keys: np.ndarray
+    coords: np.ndarray
+    dist: np.ndarray
+    crossed: np.ndarray
+    n: int
+
+    def find(self, keys: np.ndarray) -> np.ndarray:
+        """Shell index of each key, -1 where the node is not in the shell."""
+        i = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
+        return np.where(self.keys[i] == keys, i, -1)
 
 
-def exterior(bricks: Bricks, shell: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
+def _key(nodes: np.ndarray, n: int) -> np.ndarray:
+    return (nodes[:, 0] * n + nodes[:, 1]) * n + nodes[:, 2]
+
+
+def build_shell(crossings: list[Crossings], n: int) -> Shell | None:
+    """Both end nodes of every crossed edge, with distances and crossing flags; None if no crossing."""
+    lows = [_key(cr.nodes, n) for cr in crossings]
+    steps = [n * n, n, 1]
+    allk = np.concatenate(lows + [k + steps[a] for a, k in enumerate(lows)])
+    if len(allk) == 0:
+        return None
+    keys, inv = np.unique(allk, return_inverse=True)
+    coords = np.stack([keys // (n * n), (keys // n) % n, keys % n], axis=1)
+    dist = np.full(len(keys), np.inf, np.float32)
+    crossed = np.zeros((3, len(keys)), bool)
+    sizes = [len(k) for k in lows]
+    lo_inv = np.split(inv[:sum(sizes)], np.cumsum(sizes)[:-1])
+    up_inv = np.split(inv[sum(sizes):], np.cumsum(sizes)[:-1])
+    for a, cr in enumerate(crossings):
+        crossed[a, lo_inv[a]] = True
+        np.minimum.at(dist, lo_inv[a], (cr.t * cr.cos).astype(np.float32))
+        np.minimum.at(dist, up_inv[a], ((1.0 - cr.t) * cr.cos).astype(np.float32))
+    return Shell(keys, coords, dist, crossed, n)
+
+
+def exterior(bricks: Bricks, shell_mask: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
     """Sealed, eroded-back exterior: (E (nb,B,B,B) bool, coarse_ext (G,G,G) bool)."""
-    wall = dilate(shell, bricks, radius, 0) if radius > 0 else shell
+    wall = dilate(shell_mask, bricks, radius, 0) if radius > 0 else shell_mask
     ext_k, coarse_ext = flood_exterior(~wall, bricks)
     if radius > 0:
         ext_k = dilate(ext_k, bricks, radius, coarse_ext)
-    return ext_k & ~shell, coarse_ext
+    return ext_k & ~shell_mask, coarse_ext
 
 
-def _neighbors(arr: np.ndarray, bricks: Bricks, axis: int, fill):
-    """(value at p - e_axis, value at p + e_axis) for a packed array."""
-    ext = extend(arr, bricks, axis, 1, 1, fill)
-    ax, s = axis + 1, bricks.size
-    minus = [slice(None)] * 4
-    plus = [slice(None)] * 4
-    minus[ax], plus[ax] = slice(0, s), slice(2, s + 2)
-    return ext[tuple(minus)], ext[tuple(plus)]
-
-
-def _edge_terms(bricks: Bricks, crossed: list[np.ndarray]):
-    """Per direction (axis, sign): bool array 'the edge from p in that direction is crossed'."""
+def _directions(shell: Shell, bricks: Bricks, ext: np.ndarray):
+    """Per direction: (neighbour shell index or -1, neighbour is E, edge crossed), each (ns,)."""
+    n, flat_ext = shell.n, ext.reshape(-1)
     out = []
-    for axis in range(3):
-        minus, _ = _neighbors(crossed[axis], bricks, axis, False)
-        out += [(axis, minus), (axis, crossed[axis])]
+    for a, stride in enumerate((n * n, n, 1)):
+        for sign in (-1, 1):
+            nid = shell.find(shell.keys + sign * stride)
+            nc = shell.coords.copy()
+            nc[:, a] += sign
+            is_e = flat_ext[locate(bricks, nc)]
+            crossed = shell.crossed[a] if sign > 0 else np.where(nid >= 0, shell.crossed[a][nid], False)
+            out.append((nid, is_e, crossed))
     return out
 
 
-def _any_neighbor(values: np.ndarray, bricks: Bricks, edges, want_crossed: bool, fill) -> np.ndarray:
-    """OR over the 6 directions of (neighbour value & edge crossed == want_crossed)."""
-    acc = np.zeros(values.shape, bool)
-    nb = {axis: _neighbors(values, bricks, axis, fill) for axis in range(3)}
-    for k, (axis, cross) in enumerate(edges):
-        nv = nb[axis][k % 2]
-        acc |= nv & (cross if want_crossed else ~cross)
+def _any(dirs, term) -> np.ndarray:
+    acc = np.zeros(len(dirs[0][0]), bool)
+    for nid, is_e, crossed in dirs:
+        acc |= term(nid, is_e, crossed)
     return acc
 
 
-def classify_shell(bricks, shell, crossed, ext, coarse_ext):
-    """Shell node sides: (inner, closed_outer, sheet) packed bool arrays."""
-    edges = _edge_terms(bricks, crossed)
-    interior = ~ext & ~shell
-    outer = shell & _any_neighbor(ext, bricks, edges, False, coarse_ext)
-    inner = shell & _any_neighbor(interior, bricks, edges, False, ~coarse_ext)
+def classify_shell(shell: Shell, bricks: Bricks, ext: np.ndarray):
+    """Shell node sides (ns,) bool each: (inner, closed_outer, sheet)."""
+    dirs = _directions(shell, bricks, ext)
+    outer = _any(dirs, lambda nid, e, x: (nid < 0) & e & ~x)
+    inner = _any(dirs, lambda nid, e, x: (nid < 0) & ~e & ~x)
     for _ in range(REPAIR_PROPAGATE_STEPS):
-        outer = outer | (shell & _any_neighbor(outer, bricks, edges, False, False))
-        inner = inner | (shell & _any_neighbor(inner, bricks, edges, False, False))
-    inner = shell & (inner | ~outer)
-    outer = shell & ~inner
-    to_outer = _any_neighbor(outer, bricks, edges, True, False)
-    to_inner = _any_neighbor(inner, bricks, edges, True, False)
+        o, i = outer, inner
+        outer = o | _any(dirs, lambda nid, e, x: (nid >= 0) & ~x & o[np.maximum(nid, 0)])
+        inner = i | _any(dirs, lambda nid, e, x: (nid >= 0) & ~x & i[np.maximum(nid, 0)])
+    inner = inner | ~outer
+    outer = ~inner
+    to_outer = _any(dirs, lambda nid, e, x: (nid >= 0) & x & outer[np.maximum(nid, 0)])
+    to_inner = _any(dirs, lambda nid, e, x: (nid >= 0) & x & inner[np.maximum(nid, 0)])
     closed = outer & to_inner & ~to_outer
     return inner, closed, outer & ~closed
 
 
-def signed_field(ext, shell, dist, inner, closed, sheet, half_thickness: float) -> np.ndarray:
-    """Packed float32 field in voxels: negative inside, positive outside, never within eps of 0."""
+def shell_values(shell: Shell, inner, closed, sheet, half_thickness: float) -> np.ndarray:
+    """(ns,) float32 field at shell nodes, voxels: -d inner, +d closed outer, d - t on sheets; |f| >= eps."""
     eps = REPAIR_FIELD_EPS
-    field = np.where(ext, 1.0, -1.0).astype(np.float32)
-    d = np.where(shell, dist, 1.0).astype(np.float32)
-    field[inner] = -np.maximum(d[inner], eps)
-    field[closed] = np.maximum(d[closed], eps)
+    d = np.minimum(shell.dist, 1.0)
+    val = np.where(inner, -np.maximum(d, eps), np.maximum(d, eps)).astype(np.float32)
     s = d[sheet] - half_thickness                            # positive beyond the half thickness
-    field[sheet] = np.where(np.abs(s) < eps, -eps, s)
-    return field
+    val[sheet] = np.where(np.abs(s) < eps, -eps, s)
+    return val
 
 
 def build_field(crossings, size: int, grid: int, radius: int, half_thickness: float, timer) -> tuple:
     """(bricks, field (nb,B,B,B) float32, coarse_ext (G,G,G) bool, counts dict); bricks None if no crossing."""
-    bricks, shell, crossed, dist = shell_arrays(crossings, size, grid)
-    timer("shell")
-    if bricks is None:
+    shell = build_shell(crossings, grid * size)
+    if shell is None:
         return None, None, None, {}
-    ext, coarse_ext = exterior(bricks, shell, radius)
+    timer("shell")
+    for full in (False, True):
+        bricks = make_bricks(shell.coords, size, grid, max(radius, 1), full=full)
+        shell_mask = np.zeros((bricks.n, size, size, size), bool)
+        flat = locate(bricks, shell.coords)
+        shell_mask.reshape(-1)[flat] = True
+        ext, coarse_ext = exterior(bricks, shell_mask, radius)
+        if full or border_mismatches(ext, bricks, coarse_ext) == 0:
+            break
     timer("flood")
-    inner, closed, sheet = classify_shell(bricks, shell, crossed, ext, coarse_ext)
-    field = signed_field(ext, shell, dist, inner, closed, sheet, half_thickness)
+    inner, closed, sheet = classify_shell(shell, bricks, ext)
+    field = np.where(ext, np.float32(1.0), np.float32(-1.0))
+    field.reshape(-1)[flat] = shell_values(shell, inner, closed, sheet, half_thickness)
     timer("field")
-    counts = {"n_band_bricks": int(bricks.n), "n_shell_nodes": int(shell.sum()),
+    counts = {"n_band_bricks": int(bricks.n), "n_shell_nodes": int(len(shell.keys)), "band_fallback": bool(full),
               "n_sheet_nodes": int(sheet.sum()), "n_inner_shell_nodes": int(inner.sum())}
     return bricks, field, coarse_ext, counts

@@ -12,28 +12,54 @@ import numpy as np
 from skimage.measure import marching_cubes
 
 from curation.constants import REPAIR_MC_CHUNK
-from curation.mesh.voxel_bricks import Bricks, extend
+from curation.mesh.voxel_bricks import Bricks
 
 
-def _blocks(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray) -> np.ndarray:
-    """(nb, B+1, B+1, B+1) float32: each brick with its +1 layer on every axis."""
+def _active_blocks(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Band bricks whose (B+1)^3 block can change sign, and those blocks (k, B+1, B+1, B+1) float32."""
+    flat = field.reshape(len(field), -1)
+    neg, pos = ~coarse_ext, coarse_ext.copy()                # non-band bricks: uniform sign
+    c = bricks.coords
+    neg[c[:, 0], c[:, 1], c[:, 2]] = flat.min(axis=1) < 0
+    pos[c[:, 0], c[:, 1], c[:, 2]] = flat.max(axis=1) > 0
+    any_neg, any_pos = np.zeros(len(c), bool), np.zeros(len(c), bool)
+    for o in np.ndindex(2, 2, 2):
+        t = c + np.array(o)
+        any_neg |= neg[t[:, 0], t[:, 1], t[:, 2]]
+        any_pos |= pos[t[:, 0], t[:, 1], t[:, 2]]
+    active = np.flatnonzero(any_neg & any_pos)
     fill = np.where(coarse_ext, 1.0, -1.0).astype(np.float32)
-    out = field
-    for axis in range(3):
-        out = extend(out, bricks, axis, 0, 1, fill)
+    return active, _gather_blocks(field, bricks, active, fill)
+
+
+def _gather_blocks(field, bricks: Bricks, slots: np.ndarray, fill: np.ndarray) -> np.ndarray:
+    """Each selected brick plus one node layer from its +x/+y/+z neighbours (8 brick gathers)."""
+    s = bricks.size
+    out = np.empty((len(slots), s + 1, s + 1, s + 1), np.float32)
+    for o in np.ndindex(2, 2, 2):
+        nc = bricks.coords[slots] + np.array(o)
+        nslot = bricks.index[nc[:, 0], nc[:, 1], nc[:, 2]]
+        dst = tuple(slice(0, s) if k == 0 else slice(s, s + 1) for k in o)
+        src = tuple(slice(0, s) if k == 0 else slice(0, 1) for k in o)
+        ok = nslot >= 0
+        view = out[(slice(None),) + dst]
+        view[ok] = field[nslot[ok]][(slice(None),) + src]
+        if (~ok).any():
+            view[~ok] = fill[nc[~ok, 0], nc[~ok, 1], nc[~ok, 2]].reshape(-1, 1, 1, 1)
     return out
 
 
 def extract_surface(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray, n_nodes: int):
     """Triangles of the zero level set: (lattice vertices (v, 3) float64, faces (f, 3) int64), outward."""
-    blocks = _blocks(field, bricks, coarse_ext)
+    active, blocks = _active_blocks(field, bricks, coarse_ext)
     flat = blocks.reshape(len(blocks), -1)
-    active = np.flatnonzero((flat.min(axis=1) < 0) & (flat.max(axis=1) > 0))
+    live = (flat.min(axis=1) < 0) & (flat.max(axis=1) > 0)
+    active, blocks = active[live], blocks[live]
     keys, pos, tris = [], [], []
     base = neg_base = 0
     for start in range(0, len(active), REPAIR_MC_CHUNK):
-        sel = active[start:start + REPAIR_MC_CHUNK]
-        k, p, f = _chunk_mc(blocks[sel], bricks.coords[sel] * bricks.size, n_nodes, neg_base)
+        sl = slice(start, start + REPAIR_MC_CHUNK)
+        k, p, f = _chunk_mc(blocks[sl], bricks.coords[active[sl]] * bricks.size, n_nodes, neg_base)
         neg_base += int((k < 0).sum())
         keys.append(k)
         pos.append(p)
