@@ -25,6 +25,7 @@ REASONS: dict[str, str] = {
     "load.non_finite": "vertex coordinates contain NaN or infinity",
     "load.degenerate": "all triangles have zero area after merging vertices",
     "load.unsupported_primitive": "the glTF's only triangles are TRIANGLE_FAN primitives, which are not decoded",
+    "load.unsupported_extension": "the glTF needs a decoder the loader lacks (meshopt, normalized quantized positions)",
     # --- normalize ----------------------------------------------------------
     "normalize.zero_extent": "the bounding box has zero size on every axis",
     # --- repair -------------------------------------------------------------

@@ -19,6 +19,7 @@ from curation.errors import Reject
 _GLTF_TRIANGLE_MODES = (4, 5)          # TRIANGLES, TRIANGLE_STRIP (decoded by trimesh)
 _GLTF_FAN = 6                          # TRIANGLE_FAN: trimesh skips it; counted, or rejected when alone
 _DRACO = "KHR_draco_mesh_compression"
+_MESHOPT = ("EXT_meshopt_compression", "KHR_meshopt_compression")  # trimesh reads their buffers raw
 
 
 def check_file(path: str, max_bytes: int) -> tuple[str, int]:
@@ -50,8 +51,26 @@ def _gltf_json(data: bytes, fmt: str) -> dict:
 
 
 def check_gltf(data: bytes, fmt: str, folder: str, info: dict) -> dict:
-    """Vet a glTF before parsing: URIs confined to ``folder``, buffers present, Draco, modes."""
+    """Vet a glTF before parsing: URIs confined to ``folder``, buffers present, decodable, modes."""
     header = _gltf_json(data, fmt)
+    _check_uris(header, folder)
+    prims = [p for m in header.get("meshes", []) for p in m.get("primitives", [])]
+    used = set(header.get("extensionsUsed", [])) | set(header.get("extensionsRequired", []))
+    info.update(draco=_DRACO in used or any(_DRACO in p.get("extensions", {}) for p in prims),
+                skinned=bool(header.get("skins")), extensions=sorted(used))
+    if info["draco"] and not has_dracopy():
+        raise Reject("load.draco_unsupported", "pip install DracoPy")
+    _check_decodable(header, used, prims)
+    modes = [p.get("mode", 4) for p in prims]
+    if prims and not any(m in _GLTF_TRIANGLE_MODES for m in modes):
+        if _GLTF_FAN in modes:
+            raise Reject("load.unsupported_primitive", f"{modes.count(_GLTF_FAN)} TRIANGLE_FAN primitives")
+        raise Reject("load.no_triangles", "only POINTS/LINES primitives")
+    return header
+
+
+def _check_uris(header: dict, folder: str) -> None:
+    """Every buffer/image URI is data: or a path inside ``folder``; buffers must exist."""
     for kind in ("buffers", "images"):
         for item in header.get(kind, []):
             uri = item.get("uri")
@@ -60,18 +79,18 @@ def check_gltf(data: bytes, fmt: str, folder: str, info: dict) -> dict:
             target = resolve_inside(folder, uri)
             if kind == "buffers" and not os.path.isfile(target):
                 raise Reject("load.missing_resource", f"buffer {uri!r} not found")
-    prims = [p for m in header.get("meshes", []) for p in m.get("primitives", [])]
-    used = set(header.get("extensionsUsed", [])) | set(header.get("extensionsRequired", []))
-    info.update(draco=_DRACO in used or any(_DRACO in p.get("extensions", {}) for p in prims),
-                skinned=bool(header.get("skins")), extensions=sorted(used))
-    if info["draco"] and not has_dracopy():
-        raise Reject("load.draco_unsupported", "pip install DracoPy")
-    modes = [p.get("mode", 4) for p in prims]
-    if prims and not any(m in _GLTF_TRIANGLE_MODES for m in modes):
-        if _GLTF_FAN in modes:
-            raise Reject("load.unsupported_primitive", f"{modes.count(_GLTF_FAN)} TRIANGLE_FAN primitives")
-        raise Reject("load.no_triangles", "only POINTS/LINES primitives")
-    return header
+
+
+def _check_decodable(header: dict, used: set, prims: list) -> None:
+    """Reject what trimesh would read as garbage: meshopt-compressed buffers, normalized positions."""
+    meshopt = used & set(_MESHOPT)
+    if meshopt:
+        raise Reject("load.unsupported_extension", f"{sorted(meshopt)[0]} buffers are not decoded")
+    acc = header.get("accessors", [])
+    for p in prims:
+        pos = p.get("attributes", {}).get("POSITION")
+        if isinstance(pos, int) and 0 <= pos < len(acc) and acc[pos].get("normalized"):
+            raise Reject("load.unsupported_extension", "KHR_mesh_quantization normalized POSITION")
 
 
 def has_dracopy() -> bool:

@@ -208,6 +208,15 @@ def test_gltf_fans_rejected_alone_counted_when_mixed(tmp_path):
     assert m["n_faces"] == 12 and m["n_skipped_primitives"] == 1
 
 
+def test_gltf_undecodable_extensions_rejected(tmp_path):
+    v, f = meshes.box()
+    _write_glb(tmp_path / "mo.glb", v, f, extra={"extensionsUsed": ["EXT_meshopt_compression"],
+                                                "extensionsRequired": ["EXT_meshopt_compression"]})
+    with pytest.raises(Reject) as err:
+        load_mesh(str(tmp_path / "mo.glb"), CFG)
+    assert err.value.code == "load.unsupported_extension"
+
+
 def test_gltf_scene_transforms_and_mirror(tmp_path):
     v, f = meshes.box()
     nodes = {"nodes": [{"children": [1]}, {"mesh": 0, "translation": [10, 0, 0], "scale": [-1, 1, 1]}],
