@@ -244,7 +244,7 @@ def encode_png(image: np.ndarray) -> bytes:
     """PNG bytes of one image (H, W, 3|4) uint8 (RGBA keeps its transparency)."""
     from PIL import Image
     buf = io.BytesIO()
-    Image.fromarray(np.ascontiguousarray(image)).save(buf, format="PNG", optimize=True)
+    Image.fromarray(np.ascontiguousarray(image)).save(buf, format="PNG")
     return buf.getvalue()
 
 
@@ -271,5 +271,5 @@ def grid_image(images: np.ndarray, labels: list[str] | None = None, cols: int = 
         draw.rectangle([x, y, x + w - 1, y + h - 1], outline=(160, 160, 160))
         draw.text((x + 4, y + 3), labels[i], fill=(20, 20, 20))
     buf = io.BytesIO()
-    canvas.save(buf, format="PNG", optimize=True)
+    canvas.save(buf, format="PNG")
     return buf.getvalue()
