@@ -12,6 +12,7 @@ import dataclasses
 import hashlib
 import io
 import os
+import re
 
 import numpy as np
 
@@ -20,6 +21,9 @@ from curation.errors import Reject
 from curation.mesh.load_checks import (FolderResolver, check_declared_faces, check_file, check_gltf,
                                        stl_binary_count)
 from curation.mesh.types import Asset, Material
+
+
+_OFF_HEADER = re.compile(rb"OFF\s*(\d+)\s+(\d+)\s+\d+\s")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,7 +88,8 @@ class _Part:
 def _parse_parts(data: bytes, fmt: str, folder: str, info: dict) -> list:
     """Parse bytes into world-space parts, or Reject load.corrupt / load.no_triangles / load.empty."""
     try:
-        parts, n_other = (_parse_ply(data, info) if fmt == "ply"
+        fast = _parse_off_triangles(data) if fmt == "off" else None
+        parts, n_other = (([fast], 0) if fast is not None else _parse_ply(data, info) if fmt == "ply"
                           else _parse_trimesh(data, fmt, folder, info))
     except Reject:
         raise
@@ -95,6 +100,23 @@ def _parse_parts(data: bytes, fmt: str, folder: str, info: dict) -> list:
             raise Reject("load.no_triangles", "points or lines only")
         raise Reject("load.empty", "no geometry")
     return parts
+
+
+def _parse_off_triangles(data: bytes) -> "_Part | None":
+    """Fast path for the common OFF: plain header (also ModelNet's glued "OFF<nv> <nf> 0"),
+    xyz vertices and triangles only. Anything else (colors, polygons, comments) returns None
+    and goes through trimesh's slower reader."""
+    head = _OFF_HEADER.match(data)
+    if head is None or b"#" in data:
+        return None
+    nv, nf = int(head.group(1)), int(head.group(2))
+    values = np.fromstring(data[head.end():].decode("ascii", "replace"), dtype=np.float64, sep=" ")
+    if len(values) != 3 * nv + 4 * nf:
+        return None
+    faces = values[3 * nv:].reshape(nf, 4).astype(np.int64)
+    if not (faces[:, 0] == 3).all():
+        return None
+    return _Part(values[: 3 * nv].reshape(nv, 3), faces[:, 1:])
 
 
 def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict) -> tuple[list, int]:
@@ -264,14 +286,40 @@ def merge_by_position(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarr
     extent = float(np.ptp(vertices, axis=0).max()) or 1.0
     q = np.round((vertices - lo) * (10.0 ** C.MERGE_DIGITS / extent)).astype(np.int64)
     key = (q[:, 0] * np.int64(0x9E3779B1)) ^ (q[:, 1] * np.int64(0x85EBCA77)) ^ (q[:, 2] << np.int64(21))
-    _, first, inverse = np.unique(key, return_index=True, return_inverse=True)
+    first, inverse = _group(key)
     if not (q[first[inverse]] == q).all():  # a hash collision: fall back to exact row unique
         rows = np.ascontiguousarray(q).view(np.dtype((np.void, 24))).ravel()
         _, first, inverse = np.unique(rows, return_index=True, return_inverse=True)
-    order = np.argsort(first, kind="stable")
+    order = np.argsort(first)
     rank = np.empty_like(order)
     rank[order] = np.arange(len(order))
     return vertices[first[order]], rank[inverse.ravel()][faces]
+
+
+def _group(key: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Equal-key groups of (n,) int64 keys: (first index of each group, group of each key).
+
+    np.unique's return_index needs a stable sort; one quicksort plus reduceat is ~3x faster.
+    """
+    order = np.argsort(key)
+    sorted_key = key[order]
+    start = np.empty(len(key), bool)
+    start[0] = True
+    np.not_equal(sorted_key[1:], sorted_key[:-1], out=start[1:])
+    inverse = np.empty(len(key), np.int64)
+    inverse[order] = np.cumsum(start) - 1
+    return np.minimum.reduceat(order, np.flatnonzero(start)), inverse
+
+
+def _count_duplicate_faces(faces: np.ndarray, n_vertices: int) -> int:
+    """Faces using the same three vertices as an earlier face (any order or winding)."""
+    if len(faces) == 0:
+        return 0
+    s = np.sort(faces, axis=1)
+    if n_vertices < 1 << 21:   # three 21-bit indices fit one int64 key
+        key = np.sort((s[:, 0] << 42) | (s[:, 1] << 21) | s[:, 2])   # sort: np.unique hashes, slower
+        return int((key[1:] == key[:-1]).sum())
+    return len(faces) - len(np.unique(s, axis=0))
 
 
 def _metrics(vertices: np.ndarray, faces: np.ndarray, n_vertices_raw: int, n_faces_raw: int,
@@ -280,11 +328,10 @@ def _metrics(vertices: np.ndarray, faces: np.ndarray, n_vertices_raw: int, n_fac
     tri = vertices[faces]
     area2 = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     extent = float(np.ptp(vertices, axis=0).max()) if len(vertices) else 0.0
-    n_unique = len(np.unique(np.sort(faces, axis=1), axis=0)) if len(faces) else 0
     return dict(n_vertices_raw=n_vertices_raw, n_faces_raw=n_faces_raw, n_faces=len(faces),
                 n_vertices=len(vertices), n_degenerate_faces=n_degenerate,
                 n_zero_area_faces=int((area2 <= C.ZERO_AREA_REL * extent ** 2).sum()),
-                n_duplicate_faces=len(faces) - n_unique, extent=extent)
+                n_duplicate_faces=_count_duplicate_faces(faces, len(vertices)), extent=extent)
 
 
 def _appearance(parts: list, cfg: LoadConfig, info: dict) -> tuple:

@@ -347,6 +347,16 @@ def test_ply_uniform_ngons_are_fanned(tmp_path, k):
     assert area == pytest.approx(0.5 * k * np.sin(2 * np.pi / k))
 
 
+def test_off_fast_path_and_modelnet_header(tmp_path):
+    v, f = meshes.box()
+    body = "".join(f"{x} {y} {z}\n" for x, y, z in v) + "".join(f"3 {a} {b} {c}\n" for a, b, c in f)
+    for name, head in [("plain.off", "OFF\n8 12 0\n"), ("glued.off", "OFF8 12 0\n"),
+                       ("comment.off", "OFF\n# a comment\n8 12 0\n")]:
+        (tmp_path / name).write_text(head + body)
+        asset, m = load_mesh(str(tmp_path / name), CFG)
+        assert m["n_faces"] == 12 and meshes.signed_volume(asset.vertices, asset.faces) == pytest.approx(1.0)
+
+
 @pytest.mark.parametrize("ext", ["ply", "stl", "off", "glb", "obj"])
 def test_round_trip_formats(tmp_path, ext):
     v, f = meshes.torus()
