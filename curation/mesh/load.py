@@ -18,8 +18,7 @@ import numpy as np
 
 from curation import constants as C
 from curation.errors import Reject
-from curation.mesh.load_checks import (FolderResolver, check_declared_faces, check_file, check_gltf,
-                                       stl_binary_count)
+from curation.mesh.load_checks import FolderResolver, check_file, check_header, stl_binary_count
 from curation.mesh.types import Asset, Material
 
 
@@ -58,8 +57,7 @@ def load_mesh(path: str, cfg: LoadConfig) -> tuple[Asset, dict]:
         data = fh.read()
     folder = os.path.dirname(os.path.abspath(path))
     info = {"format": fmt, "format_detail": fmt, "draco": False, "skinned": False}
-    header = check_gltf(data, fmt, folder, info) if fmt in ("glb", "gltf") else None
-    check_declared_faces(data, fmt, header, cfg.max_faces)
+    header = check_header(data, fmt, folder, info, cfg.max_faces)
     parts = _parse_parts(data, fmt, folder, info)
     asset, metrics = _assemble(parts, cfg, info)
     metrics.update(bytes=n_bytes, n_nodes=len(header.get("nodes", [])) if header else 1,

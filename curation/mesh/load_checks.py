@@ -50,6 +50,20 @@ def _gltf_json(data: bytes, fmt: str) -> dict:
         raise Reject("load.corrupt", f"glTF header: {exc}") from None
 
 
+def check_header(data: bytes, fmt: str, folder: str, info: dict, max_faces: int) -> dict | None:
+    """All pre-parse checks of the file's contents; returns the glTF JSON (None for other formats).
+
+    A glTF whose JSON has the wrong structure (a list where an object belongs, a string
+    count, ...) is Reject load.corrupt here rather than an exception deep in a parser.
+    """
+    try:
+        header = check_gltf(data, fmt, folder, info) if fmt in ("glb", "gltf") else None
+        check_declared_faces(data, fmt, header, max_faces)
+    except (TypeError, AttributeError, KeyError, IndexError, ValueError) as exc:
+        raise Reject("load.corrupt", f"glTF structure: {type(exc).__name__}: {str(exc)[:160]}") from None
+    return header
+
+
 def check_gltf(data: bytes, fmt: str, folder: str, info: dict) -> dict:
     """Vet a glTF before parsing: URIs confined to ``folder``, buffers present, decodable, modes."""
     header = _gltf_json(data, fmt)

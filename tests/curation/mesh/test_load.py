@@ -99,8 +99,8 @@ def test_corpus_big_mesh_is_fast(corpus_dir):
 
 # --- generated files ----------------------------------------------------------
 
-def _write_glb(path: Path, vertices, faces, buffer_uri: str | None = None, extra: dict | None = None):
-    """A minimal glb (one node, one triangle primitive); with ``buffer_uri`` the buffer is external."""
+def _gltf_dict(vertices, faces, buffer_uri: str | None = None, extra: dict | None = None):
+    """(glTF JSON dict, binary buffer) of one node with one triangle primitive."""
     blob = vertices.astype("<f4").tobytes() + faces.astype("<u4").tobytes()
     nv = len(vertices) * 12
     gltf = {"asset": {"version": "2.0"}, "scene": 0, "scenes": [{"nodes": [0]}],
@@ -113,6 +113,12 @@ def _write_glb(path: Path, vertices, faces, buffer_uri: str | None = None, extra
                            "min": vertices.min(0).tolist(), "max": vertices.max(0).tolist()},
                           {"bufferView": 1, "componentType": 5125, "count": faces.size, "type": "SCALAR"}]}
     gltf.update(extra or {})
+    return gltf, blob
+
+
+def _write_glb(path: Path, vertices, faces, buffer_uri: str | None = None, extra: dict | None = None):
+    """A minimal glb (one node, one triangle primitive); with ``buffer_uri`` the buffer is external."""
+    gltf, blob = _gltf_dict(vertices, faces, buffer_uri, extra)
     js = json.dumps(gltf).encode()
     js += b" " * (-len(js) % 4)
     chunks = struct.pack("<II", len(js), 0x4E4F534A) + js
@@ -376,3 +382,49 @@ def test_merge_by_position_and_sha(tmp_path):
     with pytest.raises(Reject) as err:
         sha256_file(str(tmp_path / "absent"))
     assert err.value.code == "load.not_found"
+
+
+def test_mutated_files_reject_never_crash(tmp_path):
+    """Seeded byte flips, truncations and insertions of the sample corpus: Reject or load, nothing else."""
+    from curation.mesh.synth import write_sample_corpus
+
+    rng = np.random.default_rng(0)
+    for entry in write_sample_corpus(str(tmp_path / "src"), seed=0):
+        src = Path(entry["uri"]).read_bytes()
+        for k in range(8):
+            data = bytearray(src)
+            cut = int(rng.integers(1, len(data)))
+            if k % 3 == 0:
+                data[cut] = int(rng.integers(256))
+            elif k % 3 == 1:
+                data = data[:cut]
+            else:
+                data[cut:cut] = rng.integers(0, 256, 16).astype(np.uint8).tobytes()
+            path = tmp_path / f"m.{entry['format']}"
+            path.write_bytes(bytes(data))
+            try:
+                load_mesh(str(path), LoadConfig(max_faces=1_000_000))
+            except Reject:
+                pass
+
+
+@pytest.mark.parametrize("mutate", [
+    lambda j: j.__setitem__("buffers", 5),
+    lambda j: j["buffers"][0].__setitem__("uri", 5),
+    lambda j: j["buffers"][0].__setitem__("uri", "a\x00b.bin"),
+    lambda j: j["meshes"][0].__setitem__("primitives", None),
+    lambda j: j["meshes"][0]["primitives"][0].__setitem__("indices", "a"),
+    lambda j: j["accessors"][0].__setitem__("count", "x"),
+    lambda j: j.__setitem__("nodes", "x"),
+    lambda j: j["nodes"][0].__setitem__("matrix", [1, 2]),
+    lambda j: j["bufferViews"][0].__setitem__("byteOffset", 10 ** 9),
+])
+def test_malformed_gltf_json_is_corrupt(tmp_path, mutate):
+    v, f = meshes.box()
+    header, blob = _gltf_dict(v, f, buffer_uri="a.bin")
+    (tmp_path / "a.bin").write_bytes(blob)
+    mutate(header)
+    (tmp_path / "bad.gltf").write_text(json.dumps(header))
+    with pytest.raises(Reject) as err:
+        load_mesh(str(tmp_path / "bad.gltf"), CFG)
+    assert err.value.code == "load.corrupt"
