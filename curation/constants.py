@@ -13,6 +13,7 @@ MESH_EXTENSIONS = (".glb", ".gltf", ".obj", ".ply", ".stl", ".off")
 COMPANION_EXTENSIONS = (".bin", ".mtl", ".png", ".jpg", ".jpeg", ".ktx2", ".webp", ".tga", ".bmp")
 ZERO_AREA_REL = 1e-12       # a face is zero-area when |cross| <= this * (largest bbox side)^2 (counted, kept)
 DEFAULT_BASE_COLOR = (0.8, 0.8, 0.8, 1.0)  # RGBA of geometry with no material
+MAX_TEXTURE_PIXELS = 8192 * 8192  # larger base-color textures are skipped (decoding them costs GBs)
 
 # --- normalize --------------------------------------------------------------
 MIN_EXTENT = 1e-12          # source units: a bounding box smaller than this on every axis is zero

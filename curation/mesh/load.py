@@ -376,13 +376,14 @@ def _rgba(color) -> np.ndarray:
 
 def _texture(image, max_size: int) -> np.ndarray | None:
     """(H, W, 4) uint8 RGBA from a PIL image, downscaled so its longest side is <= max_size."""
-    if image is None:
+    if image is None or image.width * image.height > C.MAX_TEXTURE_PIXELS:
         return None
     try:
+        image.draft("RGB", (max_size, max_size))  # JPEG decodes at a reduced scale; no-op otherwise
         image = image.convert("RGBA")
         if max(image.size) > max_size:
             s = max_size / max(image.size)
             image = image.resize((max(1, round(image.width * s)), max(1, round(image.height * s))))
         return np.asarray(image, dtype=np.uint8)
-    except (OSError, ValueError):  # a truncated or undecodable texture: render untextured
+    except Exception:  # noqa: BLE001 -- a truncated/undecodable texture (PIL raises many types): untextured
         return None

@@ -174,6 +174,19 @@ def test_gltf_external_uri_refused_and_never_opened(tmp_path, spy, uri):
     assert not spy.connects
 
 
+def test_gltf_symlink_leaving_folder_refused(tmp_path, spy):
+    v, f = meshes.box()
+    (tmp_path / "asset").mkdir()
+    blob = _write_glb(tmp_path / "asset" / "a.glb", v, f, buffer_uri="link.bin")
+    (tmp_path / "outside.bin").write_bytes(blob)
+    (tmp_path / "asset" / "link.bin").symlink_to(tmp_path / "outside.bin")
+    spy.active = True
+    with pytest.raises(Reject) as err:
+        load_mesh(str(tmp_path / "asset" / "a.glb"), CFG)
+    assert err.value.code == "load.external_uri"
+    assert not any(p.endswith(("outside.bin", "link.bin")) for p in spy.opened), spy.opened
+
+
 def test_gltf_external_image_refused(tmp_path):
     v, f = meshes.box()
     _write_glb(tmp_path / "a.glb", v, f, extra={"images": [{"uri": "../tex.png"}]})
