@@ -20,6 +20,8 @@ class VAEConfig:
     n_freqs: int = 8             # Fourier frequencies 2^k * pi, k < n_freqs
     token_jitter: bool = True    # training: tokens uniform within their 128^3 voxel
     qk_norm: bool = False        # LayerNorm on q, k: bounds the logits (soft attention), slows local fits
+    rope: bool = False           # 3D RoPE (continuous voxel coordinates) in every attention: locality bias
+    rope_base: float = 100.0
 
 
 @dataclass(frozen=True)

@@ -44,24 +44,27 @@ class TimestepEmbedder(nn.Module):
 
 # ----------------------------------------------------------------------------- 3D RoPE
 def rope_3d(idx: torch.Tensor, head_dim: int, base: float = 100.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Rotary angles for integer voxel indices.
+    """Rotary angles for (integer or continuous) voxel coordinates.
 
-    idx: (B, K, 3) voxel indices (x, y, z), any real dtype. The head dimension is split in
-    three equal even parts, one per axis (head_dim must be divisible by 6).
-    Returns cos, sin: (B, 1, K, head_dim // 2) each, broadcast over heads.
+    idx: (B, K, 3) voxel indices (x, y, z), any real dtype. The rotated part of the head
+    dimension, ``6 * (head_dim // 6)``, is split in three equal parts, one per axis; the
+    remaining ``head_dim % 6`` channels pass through unrotated.
+    Returns cos, sin: (B, 1, K, rot_dim // 2) each, broadcast over heads.
     """
-    if head_dim % 6:
-        raise ValueError(f"3D RoPE needs a head dimension divisible by 6, got {head_dim}")
     n = head_dim // 6                                           # frequency pairs per axis
+    if n == 0:
+        raise ValueError(f"3D RoPE needs a head dimension of at least 6, got {head_dim}")
     inv = 1.0 / (base ** (torch.arange(n, device=idx.device, dtype=torch.float32) / n))
-    ang = (idx.float()[..., None] * inv).flatten(-2)            # (B, K, 3n) = (B, K, Dh/2)
+    ang = (idx.float()[..., None] * inv).flatten(-2)            # (B, K, 3n)
     return ang.cos()[:, None], ang.sin()[:, None]
 
 
 def apply_rope(x: torch.Tensor, cos: torch.Tensor, sin: torch.Tensor) -> torch.Tensor:
-    """x (B, H, K, Dh) rotated pairwise (even, odd) by the angles of :func:`rope_3d`."""
-    x1, x2 = x[..., 0::2], x[..., 1::2]
-    return torch.stack([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1).flatten(-2)
+    """x (B, H, K, Dh): the first 2 * cos.shape[-1] channels rotated pairwise by :func:`rope_3d`'s angles."""
+    r = 2 * cos.shape[-1]
+    x1, x2 = x[..., 0:r:2], x[..., 1:r:2]
+    rot = torch.stack([x1 * cos - x2 * sin, x1 * sin + x2 * cos], dim=-1).flatten(-2)
+    return rot if r == x.shape[-1] else torch.cat([rot, x[..., r:]], dim=-1)
 
 
 # ----------------------------------------------------------------------------- attention
@@ -69,7 +72,8 @@ class Attention(nn.Module):
     """Multi-head attention; self-attention when ``context`` is None.
 
     x: (B, N, D); context: (B, M, Dc); mask: (B, M) bool, True = attend;
-    rope: (cos, sin) from :func:`rope_3d` for self-attention. Returns (B, N, D).
+    rope: (cos, sin) from :func:`rope_3d` for the queries (and the keys in self-attention);
+    rope_k: the keys' angles in cross-attention. Returns (B, N, D).
     """
 
     def __init__(self, width: int, heads: int, context_dim: int | None = None, qk_norm: bool = True):
@@ -81,14 +85,15 @@ class Attention(nn.Module):
         self.q_norm = nn.LayerNorm(width // heads) if qk_norm else nn.Identity()
         self.k_norm = nn.LayerNorm(width // heads) if qk_norm else nn.Identity()
 
-    def forward(self, x, context=None, mask=None, rope=None):
+    def forward(self, x, context=None, mask=None, rope=None, rope_k=None):
         B, N, D = x.shape
         ctx = x if context is None else context
         q = self.q(x).view(B, N, self.heads, -1).transpose(1, 2)                 # (B, H, N, Dh)
         k, v = self.kv(ctx).view(B, ctx.shape[1], 2, self.heads, -1).permute(2, 0, 3, 1, 4)
         q, k = self.q_norm(q), self.k_norm(k)
         if rope is not None:
-            q, k = apply_rope(q, *rope), apply_rope(k, *rope)
+            q = apply_rope(q, *rope)
+            k = apply_rope(k, *(rope if context is None else rope_k))
         attn_mask = None if mask is None else mask[:, None, None, :]
         out = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask)       # (B, H, N, Dh)
         return self.proj(out.transpose(1, 2).reshape(B, N, D))
@@ -113,11 +118,13 @@ class Block(nn.Module):
         self.norm2 = nn.LayerNorm(width)
         self.mlp = mlp(width)
 
-    def forward(self, x, context=None, mask=None, rope=None):
+    def forward(self, x, context=None, mask=None, rope=None, rope_cross=None):
+        """rope: self-attention angles of x; rope_cross: (angles of x, angles of context)."""
         if self.attn is not None:
             x = x + self.attn(self.norm1(x), rope=rope)
         if self.cross is not None:
-            x = x + self.cross(self.norm_x(x), self.norm_c(context), mask=mask)
+            rq, rk = rope_cross if rope_cross is not None else (None, None)
+            x = x + self.cross(self.norm_x(x), self.norm_c(context), mask=mask, rope=rq, rope_k=rk)
         return x + self.mlp(self.norm2(x))
 
 

@@ -15,7 +15,7 @@ from torch import nn
 
 from pipelines import voxel
 from pipelines.config import VAEConfig
-from pipelines.models.layers import Block, FourierEmbedder, init_weights
+from pipelines.models.layers import Block, FourierEmbedder, init_weights, rope_3d
 
 
 class ShapeVAE(nn.Module):
@@ -42,29 +42,41 @@ class ShapeVAE(nn.Module):
         self.out = nn.Linear(w, 1)
         init_weights(self)
 
+    def _rope(self, xyz: torch.Tensor):
+        """3D RoPE angles of continuous positions in 128^3-voxel units (None when ``cfg.rope`` is off)."""
+        if not self.cfg.rope:
+            return None
+        return rope_3d((xyz + 1.0) * (voxel.RES / 2.0), self.cfg.width // self.cfg.heads, self.cfg.rope_base)
+
     # ------------------------------------------------------------------------- encoder
     def encode(self, surface: torch.Tensor, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """surface (B, N, 7), tokens (B, K, 3) anchor positions -> mean, logvar (B, K, C)."""
         if self.training and self.cfg.token_jitter:             # off-centre anchors: uniform in the voxel
             tokens = tokens + (torch.rand_like(tokens) - 0.5) * voxel.VOXEL
         pts = self.point_in(torch.cat([self.embed(surface[..., :3]), surface[..., 3:7]], dim=-1))  # (B, N, W)
-        x = self.enc_cross(self.token_in(self.embed(tokens)), pts)                               # (B, K, W)
+        rt = self._rope(tokens)
+        rc = (rt, self._rope(surface[..., :3])) if rt is not None else None
+        x = self.enc_cross(self.token_in(self.embed(tokens)), pts, rope_cross=rc)               # (B, K, W)
         for blk in self.enc_self:
-            x = blk(x)
+            x = blk(x, rope=rt)
         mean, logvar = self.to_moments(self.enc_norm(x)).chunk(2, dim=-1)
         return mean, logvar.clamp(-30.0, 20.0)
 
     # ------------------------------------------------------------------------- decoder
     def decode_tokens(self, latents: torch.Tensor, tokens: torch.Tensor) -> torch.Tensor:
-        """latents (B, K, C), tokens (B, K, 3) -> (B, K, W) decoded token features."""
+        """latents (B, K, C), tokens (B, K, 3) -> ((B, K, W) decoded token features, RoPE angles or None)."""
         h = self.latent_in(latents) + self.anchor_in(self.embed(tokens))
+        rt = self._rope(tokens)
         for blk in self.dec_self:
-            h = blk(h)
-        return h
+            h = blk(h, rope=rt)
+        return h, rt
 
-    def query(self, h: torch.Tensor, queries: torch.Tensor) -> torch.Tensor:
-        """h (B, K, W), queries (B, M, 3) -> (B, M) predicted target (positive inside)."""
-        q = self.dec_cross(self.query_in(self.embed(queries)), h)
+    def query(self, h, queries: torch.Tensor) -> torch.Tensor:
+        """h: (token features (B, K, W), their RoPE angles) from :meth:`decode_tokens`,
+        queries (B, M, 3) -> (B, M) predicted target (positive inside)."""
+        h, rt = h
+        rc = (self._rope(queries), rt) if rt is not None else None
+        q = self.dec_cross(self.query_in(self.embed(queries)), h, rope_cross=rc)
         return self.out(self.out_norm(q)).squeeze(-1)
 
     def decode(self, latents, tokens, queries, chunk: int = 0) -> torch.Tensor:

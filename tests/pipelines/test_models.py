@@ -20,8 +20,10 @@ def _image(b=B):
     return img
 
 
-def test_vae_shapes():
+@pytest.mark.parametrize("rope", [False, True])
+def test_vae_shapes(rope):
     cfg = get_preset("tiny-vae")
+    cfg = dataclasses.replace(cfg, vae=dataclasses.replace(cfg.vae, rope=rope))
     vae = build_model(cfg).eval()
     surface, tokens, q = torch.randn(B, N, 7), torch.rand(B, K, 3) * 2 - 1, torch.rand(B, M, 3)
     pred, mean, logvar = vae(surface, tokens, q, sample=False)
@@ -54,8 +56,10 @@ def test_rope_depends_only_on_relative_voxel_offsets():
         cos, sin = rope_3d(idx + shift, 24)
         scores.append(apply_rope(q, cos, sin) @ apply_rope(k, cos, sin).transpose(-1, -2))
     assert torch.allclose(scores[0], scores[1], atol=1e-4)
-    with pytest.raises(ValueError, match="divisible by 6"):
-        rope_3d(idx, 16)
+    cos, _ = rope_3d(idx, 16)                                       # 12 of 16 channels rotated
+    assert cos.shape[-1] == 6
+    with pytest.raises(ValueError, match="at least 6"):
+        rope_3d(idx, 4)
 
 
 def test_conditioner_masks_background_and_dropped_images():
