@@ -1,0 +1,339 @@
+"""Fast signed distance to a watertight triangle mesh: exact near the surface, bounded error far away.
+
+Why not just ``RaycastingScene.compute_signed_distance``: Embree's closest-point query cannot prune
+far from the surface (deep inside a sphere every triangle is about equally far), so it runs at
+~5-100 K points/s there against ~0.5 M points/s near the surface. A k-d tree over surface samples
+has the same problem (measured: 1-30 K points/s inside a sphere).
+
+Algorithm (:class:`MeshDistance`), with ``h`` the grid step and ``eps_c = cover_spacing / sqrt(3)``:
+
+1. Sign: ray parity, Open3D ``compute_occupancy`` with ``n_rays`` rays per point (majority vote;
+   Embree ray casts run at millions of points per second). Negative inside.
+2. Covering samples S: every vertex, plus a barycentric lattice on each face longer than the cover
+   spacing. Every point of a triangle lies within (longest edge) / sqrt(3) of a corner (the
+   circumradius of an acute triangle, at most half an edge otherwise), so every surface point is
+   within ``eps_c`` of a sample.
+3. Grid: the voxels (step h, over ``domain``) holding a sample are marked, one sample kept per
+   voxel; ``scipy.ndimage.distance_transform_edt`` gives every voxel centre n its exact distance
+   E(n) to the nearest marked centre and which one it is (linear time, no matter how deep).
+4. For a query x and the 8 voxel centres n_i around it: upper bound U = min_i |x - s_i| over the
+   samples kept in the nearest marked voxels of the n_i (samples lie on the surface, so U >= |d|);
+   lower bound L = max_i (E(n_i) - |x - n_i|) - eps_c - h*sqrt(3)/2 (1-Lipschitz; every surface point
+   is within eps_c + h*sqrt(3)/2 of a marked centre), minus x's distance to the grid if outside it.
+5. Points with L <= band (which includes every point with |d| <= band) get the exact Embree
+   distance, which is fast there. The others get U (or a caller's tighter known upper bound).
+
+Guarantee: exact (float32) wherever ``|d| <= band``; elsewhere ``0 <= |d_est| - |d| <= U - L``,
+reported per call (``far_bound_max``) and never above ``2*sqrt(3)*h + eps_c`` (the worst case);
+measured errors are far smaller (see bench/bench_sampling.py). The sign is the ray-parity sign.
+"""
+
+import math
+import time
+
+import numpy as np
+from scipy import ndimage
+
+from curation.constants import (PSEUDO_NORMAL_TOL, SDF_BAND, SDF_COVER_FRACTION, SDF_GRID_RESOLUTION,
+                                SDF_MAX_COVER_SAMPLES, SDF_RAYS)
+
+
+def _o3d():
+    """Open3D, imported lazily (it is slow to import and only this module needs it)."""
+    import open3d as o3d
+    return o3d
+
+
+def _scene(vertices: np.ndarray, faces: np.ndarray, n_threads: int):
+    o3d = _o3d()
+    scene = o3d.t.geometry.RaycastingScene(nthreads=n_threads)
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(faces, np.uint32)))
+    return scene
+
+
+def _spread_bits(x: np.ndarray) -> np.ndarray:
+    """Interleave two zero bits after each of the low 21 bits of x (int64): the Morton-code step."""
+    x = x & 0x1FFFFF
+    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
+                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
+        x = (x | (x << shift)) & mask
+    return x
+
+
+def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
+    """(k,) int64 permutation sorting (k, 3) points along a Z-order curve over their bounding box.
+
+    Embree's queries run about 1.8x faster on spatially coherent batches (measured, armadillo).
+    """
+    lo, hi = points.min(0), points.max(0)
+    g = ((points - lo) / max(float((hi - lo).max()), 1e-30) * ((1 << bits) - 1)).astype(np.int64)
+    code = _spread_bits(g[:, 0]) | (_spread_bits(g[:, 1]) << 1) | (_spread_bits(g[:, 2]) << 2)
+    return np.argsort(code, kind="stable")
+
+
+def cover_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
+    """Points on the surface such that every surface point is within ``spacing / sqrt(3)`` of one.
+
+    vertices: (n, 3) float64; faces: (m, 3) int64; spacing: the longest lattice edge, same units.
+    Returns (k, 3) float64: the referenced vertices plus barycentric lattices on faces whose
+    longest edge exceeds ``spacing`` (points shared by neighbouring faces may repeat).
+    """
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    longest = np.sqrt(np.max([((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)], axis=0))
+    steps = np.ceil(longest / spacing).astype(np.int64)
+    parts = [vertices[np.unique(faces)]]
+    for k in np.unique(steps[steps > 1]):
+        sel = np.flatnonzero(steps == k)
+        i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
+        keep = (i + j <= k) & ~(((i == 0) | (i == k)) & (j == 0) | ((i == 0) & (j == k)))
+        u, w = i[keep] / k, j[keep] / k                                   # (p,) barycentric of b and c
+        pts = a[sel, None] + u[None, :, None] * (b - a)[sel, None] + w[None, :, None] * (c - a)[sel, None]
+        parts.append(pts.reshape(-1, 3))
+    return np.concatenate(parts)
+
+
+def _n_cover(faces_longest: np.ndarray, n_vertices: int, spacing: float) -> int:
+    """How many points :func:`cover_samples` makes (to coarsen before allocating)."""
+    k = np.maximum(np.ceil(faces_longest / spacing), 1)
+    return int(n_vertices + ((k + 1) * (k + 2) / 2 - 3).sum())
+
+
+class _PseudoNormals:
+    """Angle-weighted pseudo-normals (Baerentzen & Aanaes 2005) of a closed, consistently wound mesh.
+
+    The sign of ``(x - c) . N`` with c the closest surface point of x and N the pseudo-normal of the
+    face, edge or vertex that c lies on is the inside/outside sign, exactly, for a watertight
+    edge-manifold mesh. ``ok`` is False when the winding is inconsistent (then rays are used).
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
+        a, b, c = (vertices[faces[:, k]] for k in range(3))
+        cross = np.cross(b - a, c - a)
+        volume = float(np.einsum("ij,ij->i", a, cross).sum())
+        n = cross / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)[:, None] * (1.0 if volume >= 0 else -1.0)
+        self.face = n
+        corner = np.zeros((len(faces), 3))
+        for k, (p, q, r) in enumerate(((a, b, c), (b, c, a), (c, a, b))):
+            e1, e2 = q - p, r - p
+            corner[:, k] = np.arctan2(np.linalg.norm(np.cross(e1, e2), axis=1), np.einsum("ij,ij->i", e1, e2))
+        self.vertex = np.zeros((len(vertices), 3))
+        for k in range(3):
+            np.add.at(self.vertex, faces[:, k], corner[:, k, None] * n)
+        directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+        self.n_vertices = np.int64(len(vertices))
+        key = directed.min(1) * self.n_vertices + directed.max(1)
+        order = np.argsort(key, kind="stable")
+        self.edge_key = key[order]
+        forward = (directed[:, 0] < directed[:, 1])[order]
+        self.ok = bool(len(key) % 2 == 0 and np.all(self.edge_key[0::2] == self.edge_key[1::2])
+                       and np.all(forward[0::2] != forward[1::2]))
+        if self.ok:
+            self.edge_key = self.edge_key[0::2]
+            self.edge = n[order[0::2] // 3] + n[order[1::2] // 3]     # (e, 3) per unique edge
+        self.faces = faces
+
+    def normal(self, face: np.ndarray, uv: np.ndarray) -> np.ndarray:
+        """(k, 3) pseudo-normal at closest points given by face id (k,) and Embree barycentrics uv (k, 2)."""
+        w = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)    # weights of corners 0, 1, 2
+        small = w < PSEUDO_NORMAL_TOL
+        n_small = small.sum(1)
+        out = self.face[face].copy()
+        at_vertex = n_small >= 2
+        out[at_vertex] = self.vertex[self.faces[face[at_vertex], np.argmax(w[at_vertex], axis=1)]]
+        at_edge = np.flatnonzero(n_small == 1)
+        if len(at_edge):
+            zero = np.argmax(small[at_edge], axis=1)                       # the corner opposite the edge
+            f = self.faces[face[at_edge]]
+            p, q = f[np.arange(len(at_edge)), (zero + 1) % 3], f[np.arange(len(at_edge)), (zero + 2) % 3]
+            key = np.minimum(p, q) * self.n_vertices + np.maximum(p, q)
+            out[at_edge] = self.edge[np.searchsorted(self.edge_key, key)]
+        return out
+
+
+class MeshDistance:
+    """Prepared signed-distance queries against one watertight mesh (build once, query many times).
+
+    vertices: (n, 3) float64, faces: (m, 3) int64, any frame (distances come out in its units).
+    domain: (lo (3,), hi (3,)) box of the far-field grid (queries outside it stay correct, with a
+    looser bound); default the mesh bounding box grown by 25% of its longest side on every side.
+    band: |d| up to this is exact; resolution: grid cells along the domain's longest side;
+    n_rays: odd number of parity rays for the sign; n_threads: 0 = all cores.
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, domain: tuple | None = None,
+                 band: float = SDF_BAND, resolution: int = SDF_GRID_RESOLUTION, n_rays: int = SDF_RAYS,
+                 n_threads: int = 0):
+        t0 = time.perf_counter()
+        vertices = np.asarray(vertices, np.float64)
+        faces = np.asarray(faces, np.int64)
+        self.band, self.n_rays, self.n_threads = float(band), int(n_rays), int(n_threads)
+        self.scene = _scene(vertices, faces, self.n_threads)
+        self.pseudo = _PseudoNormals(vertices, faces)
+        if domain is None:
+            lo, hi = vertices.min(0), vertices.max(0)
+            pad = 0.25 * float((hi - lo).max())
+            domain = (lo - pad, hi + pad)
+        self._build_grid(vertices, faces, np.asarray(domain[0], np.float64), np.asarray(domain[1], np.float64),
+                         int(resolution))
+        self.build_s = time.perf_counter() - t0
+
+    def _build_grid(self, vertices, faces, lo, hi, resolution):
+        self.h = float((hi - lo).max()) / resolution
+        self.shape = tuple(int(n) for n in np.maximum(np.ceil((hi - lo) / self.h), 2))
+        self.lo = lo
+        a, b, c = (vertices[faces[:, i]] for i in range(3))
+        longest = np.sqrt(np.max([((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)], axis=0))
+        spacing = SDF_COVER_FRACTION * self.h
+        while _n_cover(longest, len(vertices), spacing) > SDF_MAX_COVER_SAMPLES:
+            spacing *= 1.5
+        samples = cover_samples(vertices, faces, spacing)
+        cell = np.clip(np.floor((samples - lo) / self.h).astype(np.int64), 0, np.array(self.shape) - 1)
+        flat = np.ravel_multi_index(cell.T, self.shape)
+        flat, first = np.unique(flat, return_index=True)
+        sample_of = np.full(int(np.prod(self.shape)), -1, np.int64)
+        sample_of[flat] = np.arange(len(flat))
+        empty = np.ones(self.shape, bool)
+        empty.flat[flat] = False
+        # outside the samples' voxels the shift to the centre is at most half the diagonal
+        self.eps = spacing / math.sqrt(3.0) + self.h * math.sqrt(3.0) / 2.0
+        index = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
+        nearest = np.ravel_multi_index(tuple(index), self.shape).ravel()          # nearest marked voxel
+        sq = np.zeros(self.shape, np.float32)
+        for k in range(3):
+            axis = np.arange(self.shape[k], dtype=np.int32).reshape([-1 if i == k else 1 for i in range(3)])
+            sq += np.square((index[k] - axis).astype(np.float32))
+        self.node_e = (np.sqrt(sq) * np.float32(self.h)).ravel()                 # E(n), exact
+        self.node_s = samples[first][sample_of[nearest]].astype(np.float32)       # its kept sample
+        self.n_cover_samples = len(samples)
+        self.cover_spacing = spacing
+
+    def _tensor(self, points: np.ndarray):
+        return _o3d().core.Tensor(np.ascontiguousarray(points, np.float32))
+
+    def is_inside(self, points: np.ndarray) -> np.ndarray:
+        """(k,) bool: ray-parity inside test (majority of ``n_rays`` rays) for (k, 3) points."""
+        occ = self.scene.compute_occupancy(self._tensor(points), nthreads=self.n_threads, nsamples=self.n_rays)
+        return occ.numpy() > 0.5
+
+    def exact_distance(self, points: np.ndarray) -> np.ndarray:
+        """(k,) float32 exact unsigned distance (Embree closest point); slow far from the surface."""
+        if len(points) == 0:
+            return np.zeros(0, np.float32)
+        return self.scene.compute_distance(self._tensor(points), nthreads=self.n_threads).numpy()
+
+    def exact_signed_distance(self, points: np.ndarray) -> np.ndarray:
+        """(k,) float64 exact signed distance: Embree closest point, sign from its pseudo-normal."""
+        if len(points) == 0:
+            return np.zeros(0)
+        r = self.scene.compute_closest_points(self._tensor(points), nthreads=self.n_threads)
+        diff = points - r["points"].numpy().astype(np.float64)
+        normal = self.pseudo.normal(r["primitive_ids"].numpy().astype(np.int64), r["primitive_uvs"].numpy())
+        dist = np.linalg.norm(diff, axis=1)
+        return np.where(np.einsum("ij,ij->i", diff, normal) < 0, -dist, dist)
+
+    def grid_bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Certified (lower, upper) bounds (k,) float64 on the unsigned distance of (k, 3) points."""
+        g = (points - self.lo) / self.h - 0.5                   # voxel-centre coordinates
+        inside = np.clip(g, 0.0, np.array(self.shape) - 1.0)
+        outside = np.linalg.norm(g - inside, axis=1) * self.h
+        base = np.minimum(np.floor(inside).astype(np.int64), np.array(self.shape) - 2)
+        flat = np.ravel_multi_index(base.T, self.shape)
+        strides = np.ravel_multi_index(np.array(list(np.ndindex(2, 2, 2))).T, self.shape)
+        lower = np.full(len(points), -np.inf, np.float32)
+        upper = np.full(len(points), np.inf, np.float32)
+        p32 = points.astype(np.float32)
+        frac = (inside - base).astype(np.float32) * np.float32(self.h)          # x - n_000
+        h = np.float32(self.h)
+        for corner, stride in zip(np.ndindex(2, 2, 2), strides):
+            node = flat + stride
+            t = frac - np.asarray(corner, np.float32) * h
+            lower = np.maximum(lower, self.node_e[node] - np.sqrt(np.einsum("ij,ij->i", t, t)))  # E(n_i) - |x - n_i|
+            t = p32 - self.node_s[node]
+            upper = np.minimum(upper, np.einsum("ij,ij->i", t, t))
+        upper = np.sqrt(upper)
+        lower = lower.astype(np.float64) - self.eps - outside - 1e-6 * (1.0 + np.abs(lower))  # float32 slack
+        return np.maximum(lower, 0.0), upper.astype(np.float64)
+
+    def split(self, points: np.ndarray, upper_bound: np.ndarray | None) -> tuple:
+        """Which points need the exact query: (near mask (k,), far index, far estimate, far lower bound)."""
+        n = len(points)
+        bound = np.full(n, np.inf) if upper_bound is None else np.asarray(upper_bound, np.float64)
+        near = bound <= self.band
+        rest = np.flatnonzero(~near)
+        lower, upper = self.grid_bounds(points[rest])
+        upper = np.minimum(upper, bound[rest])
+        is_far = lower > self.band
+        near[rest[~is_far]] = True
+        return near, rest[is_far], upper[is_far], lower[is_far]
+
+    def signed_distance(self, points: np.ndarray, upper_bound: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+        """(k,) float32 signed distance, negative inside, and an info dict (counts, seconds, error bound).
+
+        points: (k, 3) float, mesh frame; upper_bound: optional (k,) float, known ``>= |d|`` per point.
+        Exact where ``|d| <= band`` (sign from pseudo-normals, or rays if the winding is inconsistent);
+        elsewhere the grid estimate, overestimating ``|d|`` by at most ``info["far_bound_max"]``,
+        with the ray-parity sign.
+        """
+        points = np.asarray(points, np.float64).reshape(-1, 3)
+        if len(points) == 0:
+            return np.zeros(0, np.float32), {"n_points": 0, "n_exact": 0, "n_far": 0}
+        t0 = time.perf_counter()
+        perm = morton_order(points)
+        points = points[perm]
+        upper_bound = None if upper_bound is None else np.asarray(upper_bound, np.float64)[perm]
+        near, far, estimate, lower = self.split(points, upper_bound)
+        t1 = time.perf_counter()
+        out = np.empty(len(points), np.float64)
+        ray = far if self.pseudo.ok else np.arange(len(points))
+        if self.pseudo.ok:
+            out[near] = self.exact_signed_distance(points[near])
+        else:
+            out[near] = self.exact_distance(points[near])
+        out[far] = estimate
+        t2 = time.perf_counter()
+        inside = self.is_inside(points[ray]) if len(ray) else np.zeros(0, bool)
+        out[ray] = np.where(inside, -np.abs(out[ray]), np.abs(out[ray]))
+        width = estimate - lower
+        info = {"n_points": len(points), "n_exact": int(near.sum()), "n_far": int(len(far)),
+                "n_rays_cast": int(len(ray)) * self.n_rays, "grid_s": t1 - t0, "exact_s": t2 - t1,
+                "sign_s": time.perf_counter() - t2, "far_bound_max": float(width.max()) if len(far) else 0.0,
+                "far_bound_mean": float(width.mean()) if len(far) else 0.0, "pseudo_normal_sign": self.pseudo.ok}
+        values = np.empty(len(points), np.float32)
+        values[perm] = out
+        return values, info
+
+
+def signed_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                    upper_bound: np.ndarray | None = None, band: float = SDF_BAND,
+                    resolution: int = SDF_GRID_RESOLUTION, n_rays: int = SDF_RAYS,
+                    n_threads: int = 0) -> tuple[np.ndarray, dict]:
+    """Signed distance from (k, 3) points to a watertight mesh, negative inside.
+
+    vertices: (n, 3) float64, faces: (m, 3) int64; points: (k, 3) float, same frame and units.
+    upper_bound: optional (k,) float with ``|d| <= upper_bound`` known per point (saves grid work).
+    Returns (values (k,) float32, info dict). Exact (float32) wherever ``|d| <= band``; elsewhere
+    ``|values|`` overestimates ``|d|`` by at most ``info["far_bound_max"]`` (certified, per call).
+    The grid spans the bounding box of the mesh and the points. Build a :class:`MeshDistance` to
+    query one mesh repeatedly.
+    """
+    points = np.asarray(points, np.float64).reshape(-1, 3)
+    both = np.concatenate([np.asarray(vertices, np.float64), points])
+    lo, hi = both.min(0), both.max(0)
+    pad = 0.02 * float((hi - lo).max())
+    field = MeshDistance(vertices, faces, domain=(lo - pad, hi + pad), band=band, resolution=resolution,
+                         n_rays=n_rays, n_threads=n_threads)
+    values, info = field.signed_distance(points, upper_bound)
+    info.update(build_s=field.build_s, n_cover_samples=field.n_cover_samples, grid_step=field.h)
+    return values, info
+
+
+def signed_distance_naive(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
+                          n_threads: int = 0) -> np.ndarray:
+    """Reference: Open3D ``RaycastingScene.compute_signed_distance`` (exact everywhere, slow far away).
+
+    Same frames and sign as :func:`signed_distance`; returns (k,) float32.
+    """
+    scene = _scene(vertices, faces, n_threads)
+    query = _o3d().core.Tensor(np.ascontiguousarray(points, np.float32))
+    return scene.compute_signed_distance(query, nthreads=n_threads).numpy()
