@@ -58,7 +58,7 @@ def load_mesh(path: str, cfg: LoadConfig) -> tuple[Asset, dict]:
     folder = os.path.dirname(os.path.abspath(path))
     info = {"format": fmt, "format_detail": fmt, "draco": False, "skinned": False}
     header = check_header(data, fmt, folder, info, cfg.max_faces)
-    parts = _parse_parts(data, fmt, folder, info)
+    parts = _parse_parts(data, fmt, folder, info, cfg.max_faces)
     asset, metrics = _assemble(parts, cfg, info)
     metrics.update(bytes=n_bytes, n_nodes=len(header.get("nodes", [])) if header else 1,
                    n_skipped_primitives=_count_fans(header))
@@ -83,12 +83,12 @@ class _Part:
     material: object = None
 
 
-def _parse_parts(data: bytes, fmt: str, folder: str, info: dict) -> list:
+def _parse_parts(data: bytes, fmt: str, folder: str, info: dict, max_faces: int) -> list:
     """Parse bytes into world-space parts, or Reject load.corrupt / load.no_triangles / load.empty."""
     try:
         fast = _parse_off_triangles(data) if fmt == "off" else None
         parts, n_other = (([fast], 0) if fast is not None else _parse_ply(data, info) if fmt == "ply"
-                          else _parse_trimesh(data, fmt, folder, info))
+                          else _parse_trimesh(data, fmt, folder, info, max_faces))
     except Reject:
         raise
     except Exception as exc:  # any parser failure is the file's fault
@@ -117,8 +117,11 @@ def _parse_off_triangles(data: bytes) -> "_Part | None":
     return _Part(values[: 3 * nv].reshape(nv, 3), faces[:, 1:])
 
 
-def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict) -> tuple[list, int]:
-    """Parse with trimesh through a folder-confined resolver; flatten the scene graph."""
+def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict, max_faces: int) -> tuple[list, int]:
+    """Parse with trimesh through a folder-confined resolver; flatten the scene graph.
+
+    Instanced faces are counted before any instance is transformed, so a scene that
+    instances a mesh thousands of times is refused (load.too_many_faces) cheaply."""
     import trimesh
 
     resolver = FolderResolver(folder, info)
@@ -126,8 +129,12 @@ def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict) -> tuple[list
                          force="scene", process=False)
     if fmt == "stl":
         info["format_detail"] = "stl-ascii" if stl_binary_count(data) is None else "stl-binary"
+    nodes = scene.graph.nodes_geometry
+    n_faces = sum(len(getattr(scene.geometry[scene.graph[n][1]], "faces", ())) for n in nodes)
+    if n_faces > max_faces:
+        raise Reject("load.too_many_faces", f"{n_faces} instanced faces > max_faces {max_faces}")
     parts, n_other = [], 0
-    for node in scene.graph.nodes_geometry:
+    for node in nodes:
         transform, name = scene.graph[node]
         geom = scene.geometry[name]
         if not hasattr(geom, "faces") or len(geom.faces) == 0:

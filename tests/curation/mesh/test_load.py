@@ -236,6 +236,16 @@ def test_gltf_undecodable_extensions_rejected(tmp_path):
     assert err.value.code == "load.unsupported_extension"
 
 
+def test_gltf_instancing_counted_before_flattening(tmp_path):
+    v, f = meshes.icosphere(2)
+    nodes = [{"mesh": 0, "translation": [3.0 * i, 0, 0]} for i in range(50)]
+    _write_glb(tmp_path / "many.glb", v, f, extra={"nodes": nodes, "scenes": [{"nodes": list(range(50))}]})
+    assert load_mesh(str(tmp_path / "many.glb"), CFG)[1]["n_faces"] == 50 * len(f)
+    with pytest.raises(Reject) as err:
+        load_mesh(str(tmp_path / "many.glb"), LoadConfig(max_faces=49 * len(f)))
+    assert err.value.code == "load.too_many_faces"
+
+
 def test_gltf_scene_transforms_and_mirror(tmp_path):
     v, f = meshes.box()
     nodes = {"nodes": [{"children": [1]}, {"mesh": 0, "translation": [10, 0, 0], "scale": [-1, 1, 1]}],
