@@ -18,8 +18,9 @@ Rules, in the order ``decide_geometry`` checks them:
 - ``filter.geometry.primitive``: few vertices and mostly axis-aligned faces; or a convex
   polyhedron with few face directions (a box, tetrahedron, slab, however finely tessellated);
   or a sphere.
-- ``filter.geometry.ground_plane``: a thin horizontal slab at the bottom (along ``up_axis``)
-  whose exposed top covers most of the footprint, with the object rising above it.
+- ``filter.geometry.ground_plane``: a thin slab at the bottom (along ``up_axis``) whose
+  underside and exposed top both cover most of the footprint (projected areas), with the
+  object rising above it.
 - ``filter.geometry.scene_like``: more than ``max_scene_objects`` well-separated clusters of parts.
 - ``filter.geometry.too_many_parts``: more than ``max_parts`` significant connected parts.
 """
@@ -48,7 +49,7 @@ class GeometryFilterConfig:
     min_occupied_voxels: int = 2048       # the generator's token count
     primitive_max_vertices: int = 24      # rule 1: this few vertices ...
     primitive_min_axis_frac: float = 0.8  # ... and this much area on axis-aligned faces
-    primitive_max_directions: int = 8     # rule 2: 95% of the area on this few face directions ...
+    primitive_max_directions: int = 16    # rule 2: 95% of the area on this few face directions ...
     primitive_min_hull_fill: float = 0.9  # ... and volume / convex-hull volume above this
     primitive_max_sphere_dev: float = 0.01    # rule 3: radial std / mean radius below this
     ground_max_thickness: float = 0.08    # slab: its top within this of the bottom
@@ -147,11 +148,15 @@ def _ground_scores(vertices, tri, normals, up_axis: str) -> dict:
 
 
 def _ground_cover(g: dict, area: np.ndarray, cfg) -> float:
-    """Exposed slab-top area over the footprint, or 0 when there is no thin slab at the bottom."""
+    """Projected area of a thin slab at the bottom over the footprint: min(its underside, its exposed top).
+
+    Projected (area times the normal's up component) so that a repaired, stair-stepped
+    slab counts like a flat one.
+    """
     h, nu = g.pop("_h"), g.pop("_nu")
-    down = (nu <= -C.GEOM_HORIZONTAL_COS) & (h <= cfg.ground_max_thickness * 0.5)
-    top = (nu >= C.GEOM_HORIZONTAL_COS) & (h > 0) & (h <= cfg.ground_max_thickness)
-    return float(min(area[down].sum(), area[top].sum()) / g["footprint"])
+    down = (nu < 0) & (h <= cfg.ground_max_thickness * 0.5)
+    top = (nu > 0) & (h > 0) & (h <= cfg.ground_max_thickness)
+    return float(min(-(area * nu)[down].sum(), (area * nu)[top].sum()) / g["footprint"])
 
 
 def _cluster_parts(vertices, faces, area, cfg) -> tuple[int, int, int]:
@@ -181,12 +186,14 @@ def _cluster_parts(vertices, faces, area, cfg) -> tuple[int, int, int]:
 
 
 def score_geometry(vertices: np.ndarray, faces: np.ndarray, cfg: GeometryFilterConfig = GeometryFilterConfig(),
-                   surface_points: np.ndarray | None = None) -> dict:
+                   surface_points: np.ndarray | None = None, parts_mesh: tuple | None = None) -> dict:
     """Measure a mesh for the geometric rules; plain Python numbers, normalized-frame units.
 
     vertices: (n, 3) float, normalized frame; faces: (m, 3) int. surface_points: optional
     (k, >=3) float surface samples (xyz first) used for the occupied-voxel count instead of
-    sampling the faces here. Keys: n_vertices, n_faces, area, volume (|signed volume| when
+    sampling the faces here. parts_mesh: optional (vertices, faces) of the mesh before repair,
+    same frame: the part and scene counts are measured on it when given (repair fuses touching
+    and nearby parts into one surface, so after repair nearly everything is one part). Keys: n_vertices, n_faces, area, volume (|signed volume| when
     closed, else the volume of the voxels strictly inside the filled surface voxels), is_closed, extent_min/mid/max, thickness (2V/A),
     occupied_voxels, filled_voxels, axis_aligned_frac, n_face_directions, hull_fill,
     sphere_dev, height, footprint, ground_cover, n_parts (significant), n_parts_total,
@@ -212,7 +219,11 @@ def score_geometry(vertices: np.ndarray, faces: np.ndarray, cfg: GeometryFilterC
     g = _ground_scores(v, tri, normals, cfg.up_axis)
     out["ground_cover"] = _ground_cover(g, area, cfg)
     out.update(g)
-    out["n_parts_total"], out["n_parts"], out["n_scene_objects"] = _cluster_parts(v, f, area, cfg)
+    if parts_mesh is not None:
+        pv, pf = np.asarray(parts_mesh[0], np.float64), np.asarray(parts_mesh[1], np.int64).reshape(-1, 3)
+        v, f, area = pv, pf, _face_geometry(pv, pf)[2]
+    out["n_parts_total"], out["n_parts"], out["n_scene_objects"] = _cluster_parts(v, f, area, cfg) \
+        if len(f) else (0, 0, 0)
     return out
 
 

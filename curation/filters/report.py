@@ -68,7 +68,7 @@ def _row(path: Path, args, vae) -> dict:
         return row
     row["t"]["load"] = time.perf_counter() - t0
     v, f = normalize(asset.vertices, NormalizeConfig().margin), asset.faces
-    row["faces_raw"] = len(f)
+    row["faces_raw"], raw = len(f), (v, f)
     if args.repair_resolution:
         from curation.mesh.watertight import RepairConfig, make_watertight
         t0 = time.perf_counter()
@@ -80,7 +80,7 @@ def _row(path: Path, args, vae) -> dict:
         row["t"]["repair"] = time.perf_counter() - t0
     row["faces"] = len(f)
     t0 = time.perf_counter()
-    scores = score_geometry(v, f, GeometryFilterConfig())
+    scores = score_geometry(v, f, GeometryFilterConfig(), parts_mesh=raw if args.repair_resolution else None)
     decision = decide_geometry(scores, GeometryFilterConfig())
     row["t"]["geometry"] = time.perf_counter() - t0
     row.update(scores=scores, verdict=decision.code if decision else "keep", detail=decision.detail if decision else "")
@@ -163,7 +163,8 @@ def main(argv=None) -> int:
 
 def _write(args, rows, gates, has_vae) -> None:
     cfg = dataclasses.asdict(GeometryFilterConfig())
-    mesh = f"repaired with make_watertight at resolution {args.repair_resolution}" if args.repair_resolution \
+    mesh = f"repaired with make_watertight at resolution {args.repair_resolution} (parts and scene objects " \
+        "counted on the loaded mesh before repair)" if args.repair_resolution \
         else "the RAW loaded mesh (not repaired: volumes of open meshes come from filled 128^3 voxels)"
     lines = [
         "# Geometric quality rules: decision table", "",

@@ -81,6 +81,15 @@ def test_scene_like_and_too_many_parts():
     assert _code(*_merge(*moved)) == "filter.geometry.too_many_parts"
 
 
+def test_parts_measured_on_the_mesh_before_repair():
+    spheres = [M.icosphere(2, radius=0.3, center=(3.0 * i, 0, 3.0 * j)) for i in range(3) for j in range(2)]
+    v, f = _normalized(*_merge(*spheres))
+    fused = _normalized(*M.torus())                                    # stands in for the repaired surface
+    s = score_geometry(*fused, CFG, parts_mesh=(v, f))
+    assert s["n_parts"] == 6 and s["n_scene_objects"] == 6
+    assert decide_geometry(s, CFG).code == "filter.geometry.scene_like"
+
+
 def test_too_few_voxels_and_thresholds_are_config():
     cfg = dataclasses.replace(CFG, min_occupied_voxels=10 ** 7)
     assert _code(*M.torus(), cfg=cfg) == "filter.geometry.too_few_voxels"
