@@ -235,11 +235,11 @@ def _assemble(parts: list, cfg: LoadConfig, info: dict) -> tuple[Asset, dict]:
     vertices = np.concatenate([p.vertices for p in parts])
     if not np.isfinite(vertices).all():
         raise Reject("load.non_finite", f"{int((~np.isfinite(vertices)).sum())} non-finite coordinates")
+    if any(len(p.faces) and (p.faces.min() < 0 or p.faces.max() >= len(p.vertices)) for p in parts):
+        raise Reject("load.corrupt", "face index out of range")
     n_collapsed = _guard_collapsed(parts, info)
     offsets = np.cumsum([0] + [len(p.vertices) for p in parts])[:-1]
     faces = np.concatenate([p.faces + o for p, o in zip(parts, offsets)])
-    if len(faces) and (faces.min() < 0 or faces.max() >= len(vertices)):
-        raise Reject("load.corrupt", "face index out of range")
     face_uv, face_material, materials = _appearance(parts, cfg, info)
     merged, faces = merge_by_position(vertices, faces)
     keep = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])

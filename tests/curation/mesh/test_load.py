@@ -261,6 +261,7 @@ def test_gltf_scene_transforms_and_mirror(tmp_path):
                                        ("bad.ply", b"ply\nformat binary_little_endian 1.0\nelement vertex 5\n"
                                                    b"property float x\nend_header\n\x00"),
                                        ("bad.off", b"OFF\n3 1 0\n0 0 0\n1 0\n"),
+                                       ("index.off", b"OFF\n3 1 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n"),
                                        ("bad.stl", b"\x00" * 80 + b"\xe8\x03\x00\x00" + b"\xff" * 30)])
 def test_corrupt_bytes(tmp_path, name, data):
     (tmp_path / name).write_bytes(data)
