@@ -31,11 +31,10 @@ def write_sample_corpus(out_dir: str, seed: int = 0) -> list[dict]:
 
     os.makedirs(out_dir, exist_ok=True)
     rng = np.random.default_rng(seed)
-    jitter = lambda: float(rng.uniform(0.95, 1.05))  # noqa: E731
     entries = []
     for name, build in _BUILDERS:
         path = os.path.join(os.path.abspath(out_dir), name)
-        case, expect, faces = build(trimesh, path, jitter)
+        case, expect, faces = build(trimesh, path, _Jitter(rng))
         entries.append({"uri": path, "uid": None if name in _NO_UID else "synth-" + name.split(".")[0],
                         "license": LICENSE, "expect": expect, "case": case, "faces": int(faces),
                         "format": name.rsplit(".", 1)[1]})
@@ -43,6 +42,16 @@ def write_sample_corpus(out_dir: str, seed: int = 0) -> list[dict]:
         for e in entries:
             fh.write(json.dumps({k: e[k] for k in ("uri", "uid", "license")}) + "\n")
     return entries
+
+
+class _Jitter:
+    """``j()`` is a proportion factor in [0.95, 1.05]; ``j.rng`` the generator it draws from."""
+
+    def __init__(self, rng: np.random.Generator):
+        self.rng = rng
+
+    def __call__(self) -> float:
+        return float(self.rng.uniform(0.95, 1.05))
 
 
 # --- primitives (trimesh.Trimesh, canonical frame) ----------------------------
@@ -223,8 +232,7 @@ def _bowl_stl(tm, path, j):
 
 def _point_cloud(tm, path, j):
     """Points sampled on a capsule surface, no faces: the loader must reject it."""
-    rng = np.random.default_rng(int(j() * 1e6))
-    points = tm.creation.capsule(height=0.6, radius=0.2, transform=_Z_TO_Y).sample(3000, seed=rng)
+    points = tm.creation.capsule(height=0.6, radius=0.2, transform=_Z_TO_Y).sample(3000, seed=j.rng)
     tm.PointCloud(points).export(path, encoding="binary")
     return "point_cloud", "load.no_triangles", 0
 
