@@ -59,6 +59,11 @@ def _subdivide(v: np.ndarray, f: np.ndarray) -> Mesh:
     return v, f
 
 
+def subdivide(vertices: np.ndarray, faces: np.ndarray) -> Mesh:
+    """Split every triangle into 4 at its edge midpoints (shared between faces); shape unchanged."""
+    return _mesh(*_subdivide(np.asarray(vertices, float), np.asarray(faces, np.int64)))
+
+
 def icosphere(subdiv: int = 2, radius: float = 1.0, center=(0.0, 0.0, 0.0)) -> Mesh:
     """Closed sphere from a subdivided icosahedron: 20 * 4**subdiv faces."""
     v, f = _icosahedron()
