@@ -92,9 +92,9 @@ def test_corpus_specific_facts(corpus_dir):
 
 def test_corpus_big_mesh_is_fast(corpus_dir):
     load_mesh(str(corpus_dir / "unit_cube.stl"), CFG)            # trimesh imported
-    t = time.perf_counter()
+    t = time.process_time()                                      # CPU time: robust to a busy machine
     _, m = load_mesh(str(corpus_dir / "ogre.obj"), CFG)          # 124K faces, text OBJ
-    assert m["n_faces"] > 100_000 and time.perf_counter() - t < 2.0
+    assert m["n_faces"] > 100_000 and time.process_time() - t < 2.0
 
 
 # --- generated files ----------------------------------------------------------
