@@ -35,7 +35,8 @@ import numpy as np
 from scipy import ndimage
 
 from curation.constants import (PSEUDO_NORMAL_TOL, SDF_BAND, SDF_COVER_FRACTION, SDF_GRID_RESOLUTION,
-                                SDF_MAX_COVER_SAMPLES, SDF_RAYS)
+                                SDF_MAX_COVER_SAMPLES, SDF_RAYS, SIGN_CHECK_CLEARANCE, SIGN_CHECK_MAX_DISAGREE,
+                                SIGN_CHECK_POINTS)
 
 
 def _o3d():
@@ -69,7 +70,7 @@ def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
     lo, hi = points.min(0), points.max(0)
     g = ((points - lo) / max(float((hi - lo).max()), 1e-30) * ((1 << bits) - 1)).astype(np.int64)
     code = _spread_bits(g[:, 0]) | (_spread_bits(g[:, 1]) << 1) | (_spread_bits(g[:, 2]) << 2)
-    return np.argsort(code, kind="stable")
+    return np.argsort(code)
 
 
 def cover_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
@@ -232,28 +233,56 @@ class MeshDistance:
         dist = np.linalg.norm(diff, axis=1)
         return np.where(np.einsum("ij,ij->i", diff, normal) < 0, -dist, dist)
 
-    def grid_bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Certified (lower, upper) bounds (k,) float64 on the unsigned distance of (k, 3) points."""
+    def _signs_agree(self, points: np.ndarray, signed: np.ndarray) -> bool:
+        """Cross-check pseudo-normal signs against ray parity on a few points clear of the surface.
+
+        A self-intersecting or doubly covered mesh can be consistently wound and still have
+        pseudo-normal signs that contradict parity; then the caller uses rays everywhere.
+        """
+        clear = np.flatnonzero(np.abs(signed) > SIGN_CHECK_CLEARANCE)
+        if len(clear) == 0:
+            return True
+        pick = clear[np.linspace(0, len(clear) - 1, min(len(clear), SIGN_CHECK_POINTS)).astype(np.int64)]
+        disagree = np.mean(self.is_inside(points[pick]) != (signed[pick] < 0))
+        return bool(disagree <= SIGN_CHECK_MAX_DISAGREE)
+
+    def _corners(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Flat index (k,) of the lower voxel centre around each point, x - that centre (k, 3) float32,
+        and each point's distance (k,) to the box of voxel centres (0 inside)."""
         g = (points - self.lo) / self.h - 0.5                   # voxel-centre coordinates
         inside = np.clip(g, 0.0, np.array(self.shape) - 1.0)
         outside = np.linalg.norm(g - inside, axis=1) * self.h
         base = np.minimum(np.floor(inside).astype(np.int64), np.array(self.shape) - 2)
-        flat = np.ravel_multi_index(base.T, self.shape)
-        strides = np.ravel_multi_index(np.array(list(np.ndindex(2, 2, 2))).T, self.shape)
+        frac = ((inside - base) * self.h).astype(np.float32)
+        return np.ravel_multi_index(base.T, self.shape), frac, outside
+
+    def _strides(self):
+        return zip(np.ndindex(2, 2, 2), np.ravel_multi_index(np.array(list(np.ndindex(2, 2, 2))).T, self.shape))
+
+    def grid_lower(self, points: np.ndarray) -> np.ndarray:
+        """(k,) float64 certified lower bound on the unsigned distance of (k, 3) points (module doc, step 4)."""
+        flat, frac, outside = self._corners(points)
         lower = np.full(len(points), -np.inf, np.float32)
-        upper = np.full(len(points), np.inf, np.float32)
-        p32 = points.astype(np.float32)
-        frac = (inside - base).astype(np.float32) * np.float32(self.h)          # x - n_000
         h = np.float32(self.h)
-        for corner, stride in zip(np.ndindex(2, 2, 2), strides):
-            node = flat + stride
+        for corner, stride in self._strides():
             t = frac - np.asarray(corner, np.float32) * h
-            lower = np.maximum(lower, self.node_e[node] - np.sqrt(np.einsum("ij,ij->i", t, t)))  # E(n_i) - |x - n_i|
-            t = p32 - self.node_s[node]
+            lower = np.maximum(lower, self.node_e[flat + stride] - np.sqrt(np.einsum("ij,ij->i", t, t)))
+        lower = lower.astype(np.float64)
+        return np.maximum(lower - self.eps - outside - 1e-6 * (1.0 + np.abs(lower)), 0.0)   # float32 slack
+
+    def grid_upper(self, points: np.ndarray) -> np.ndarray:
+        """(k,) float64 upper bound (the estimate): distance to the nearest of 8 kept surface samples."""
+        flat, _, _ = self._corners(points)
+        p32 = points.astype(np.float32)
+        upper = np.full(len(points), np.inf, np.float32)
+        for _, stride in self._strides():
+            t = p32 - self.node_s[flat + stride]
             upper = np.minimum(upper, np.einsum("ij,ij->i", t, t))
-        upper = np.sqrt(upper)
-        lower = lower.astype(np.float64) - self.eps - outside - 1e-6 * (1.0 + np.abs(lower))  # float32 slack
-        return np.maximum(lower, 0.0), upper.astype(np.float64)
+        return np.sqrt(upper).astype(np.float64)
+
+    def grid_bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Certified (lower, upper) bounds (k,) float64 on the unsigned distance of (k, 3) points."""
+        return self.grid_lower(points), self.grid_upper(points)
 
     def split(self, points: np.ndarray, upper_bound: np.ndarray | None) -> tuple:
         """Which points need the exact query: (near mask (k,), far index, far estimate, far lower bound)."""
@@ -261,11 +290,11 @@ class MeshDistance:
         bound = np.full(n, np.inf) if upper_bound is None else np.asarray(upper_bound, np.float64)
         near = bound <= self.band
         rest = np.flatnonzero(~near)
-        lower, upper = self.grid_bounds(points[rest])
-        upper = np.minimum(upper, bound[rest])
+        lower = self.grid_lower(points[rest])
         is_far = lower > self.band
         near[rest[~is_far]] = True
-        return near, rest[is_far], upper[is_far], lower[is_far]
+        far = rest[is_far]
+        return near, far, np.minimum(self.grid_upper(points[far]), bound[far]), lower[is_far]
 
     def signed_distance(self, points: np.ndarray, upper_bound: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
         """(k,) float32 signed distance, negative inside, and an info dict (counts, seconds, error bound).
@@ -285,20 +314,22 @@ class MeshDistance:
         near, far, estimate, lower = self.split(points, upper_bound)
         t1 = time.perf_counter()
         out = np.empty(len(points), np.float64)
-        ray = far if self.pseudo.ok else np.arange(len(points))
-        if self.pseudo.ok:
+        use_pseudo = self.pseudo.ok
+        if use_pseudo:
             out[near] = self.exact_signed_distance(points[near])
+            use_pseudo = self._signs_agree(points[near], out[near])
         else:
             out[near] = self.exact_distance(points[near])
         out[far] = estimate
         t2 = time.perf_counter()
+        ray = far if use_pseudo else np.arange(len(points))
         inside = self.is_inside(points[ray]) if len(ray) else np.zeros(0, bool)
         out[ray] = np.where(inside, -np.abs(out[ray]), np.abs(out[ray]))
         width = estimate - lower
         info = {"n_points": len(points), "n_exact": int(near.sum()), "n_far": int(len(far)),
                 "n_rays_cast": int(len(ray)) * self.n_rays, "grid_s": t1 - t0, "exact_s": t2 - t1,
                 "sign_s": time.perf_counter() - t2, "far_bound_max": float(width.max()) if len(far) else 0.0,
-                "far_bound_mean": float(width.mean()) if len(far) else 0.0, "pseudo_normal_sign": self.pseudo.ok}
+                "far_bound_mean": float(width.mean()) if len(far) else 0.0, "pseudo_normal_sign": use_pseudo}
         values = np.empty(len(points), np.float32)
         values[perm] = out
         return values, info

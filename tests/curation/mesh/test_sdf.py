@@ -133,3 +133,12 @@ def test_deterministic(rng):
     a, _ = signed_distance(v, f, pts)
     b, _ = signed_distance(v, f, pts)
     assert np.array_equal(a, b)
+
+
+def test_doubly_covered_mesh_falls_back_to_parity(rng):
+    v, f = meshes.nested_spheres(0.8, 0.4, subdiv=3)             # both outward: consistent winding, wrong pseudo sign
+    pts = _queries(rng, v, f, n_near=2000, n_space=500)
+    values, info = signed_distance(v, f, pts)
+    assert info["pseudo_normal_sign"] is False
+    exact = signed_distance_naive(v, f, pts)
+    assert np.mean(np.sign(values) == np.sign(exact)) >= 0.999
