@@ -16,6 +16,7 @@ A developer tool: it prints progress to stderr.
 import argparse
 import csv
 import dataclasses
+import os
 import statistics
 import sys
 import time
@@ -146,6 +147,7 @@ def main(argv=None) -> int:
     ap.add_argument("--vae-encoder", default="", help="also run the VAE gate with this encoder (and decoder)")
     ap.add_argument("--vae-decoder", default="")
     args = ap.parse_args(argv)
+    args.load_before = os.getloadavg()[0]
     vae = _vae(args)
     grid_png(np.zeros((3, 3)), np.zeros((1, 3), np.int64))          # import Open3D outside the timings
     rows = []
@@ -171,7 +173,9 @@ def _write(args, rows, gates, has_vae) -> None:
         f"Command: `python -m curation.filters.report {' '.join(sys.argv[1:])}`", "",
         f"Input per object: {mesh}, normalized to [-1, 1]. Thresholds: the defaults of GeometryFilterConfig:", "",
         "`" + ", ".join(f"{k}={v}" for k, v in cfg.items()) + "`", "",
-        "Seconds are wall time on one core (OMP_NUM_THREADS=1 recommended); render = a 2x2 grid at 256^2.", "",
+        "Seconds are wall time on one core (OMP_NUM_THREADS=1 recommended); render = a 2x2 grid at 256^2. "
+        f"Machine load average during the run: {args.load_before:.1f} at the start, "
+        f"{os.getloadavg()[0]:.1f} at the end, on {os.cpu_count()} CPUs (timings inflate with load).", "",
         "## Summary", "", *_summary(rows, gates), "", "## Per object", "", *_table(rows, gates, has_vae), "",
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)
