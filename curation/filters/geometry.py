@@ -143,8 +143,8 @@ def _ground_scores(vertices, tri, normals, up_axis: str) -> dict:
     others = [a for a in range(3) if a != axis]
     ext = vertices.max(0) - vertices.min(0)
     footprint = max(float(ext[others[0]] * ext[others[1]]), 1e-12)
-    return {"height": float(lo.max() - bottom), "footprint": footprint,
-            "_h": h - bottom, "_nu": sign * normals[:, axis]}
+    nu = sign * normals[:, axis]
+    return {"height": float(lo.max() - bottom), "footprint": footprint, "_h": h - bottom, "_nu": nu}
 
 
 def _ground_cover(g: dict, area: np.ndarray, cfg) -> float:
@@ -196,7 +196,8 @@ def score_geometry(vertices: np.ndarray, faces: np.ndarray, cfg: GeometryFilterC
     and nearby parts into one surface, so after repair nearly everything is one part). Keys: n_vertices, n_faces, area, volume (|signed volume| when
     closed, else the volume of the voxels strictly inside the filled surface voxels), is_closed, extent_min/mid/max, thickness (2V/A),
     occupied_voxels, filled_voxels, axis_aligned_frac, n_face_directions, hull_fill,
-    sphere_dev, height, footprint, ground_cover, n_parts (significant), n_parts_total,
+    sphere_dev, height, footprint, horizontal_frac (area share of faces facing up or down),
+    ground_cover, n_parts (significant), n_parts_total,
     n_scene_objects.
     """
     v = np.asarray(vertices, np.float64)
@@ -217,6 +218,7 @@ def score_geometry(vertices: np.ndarray, faces: np.ndarray, cfg: GeometryFilterC
                occupied_voxels=occupied, filled_voxels=filled)
     out.update(_primitive_scores(v, normals, area, volume))
     g = _ground_scores(v, tri, normals, cfg.up_axis)
+    out["horizontal_frac"] = float(area[np.abs(g["_nu"]) >= C.GEOM_HORIZONTAL_COS].sum() / out["area"])
     out["ground_cover"] = _ground_cover(g, area, cfg)
     out.update(g)
     if parts_mesh is not None:

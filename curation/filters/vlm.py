@@ -74,7 +74,7 @@ class VlmConfig:
     concurrency: int = 8              # requests in flight per judge (one per stage actor)
     timeout_s: float = 60.0           # per request
     max_retries: int = 3              # extra attempts after the first, on 5xx/429/timeouts/malformed answers
-    backoff_s: float = 0.5            # retry k waits backoff_s * 2**k seconds (capped at VLM_BACKOFF_MAX_S)
+    backoff_s: float = C.VLM_BACKOFF_BASE_S   # retry k waits backoff_s * 2**k seconds (capped at VLM_BACKOFF_MAX_S)
     prompt_version: str = PROMPT_VERSION
     cache_dir: str = ""               # "" = no cache
     response_format: str = "json_schema"   # "json_schema" | "json_object" | "none"
