@@ -102,14 +102,46 @@ def extend(arr: np.ndarray, bricks: Bricks, axis: int, lo: int, hi: int, fill) -
 
 
 def dilate(mask: np.ndarray, bricks: Bricks, radius: int, fill) -> np.ndarray:
-    """Box (L-infinity) dilation of a packed bool mask by ``radius`` nodes (radius < B), separable."""
-    out = mask
-    for axis in range(3):
-        ext = extend(out.view(np.uint8), bricks, axis, radius, radius, fill)
-        ext = ndimage.maximum_filter1d(ext, 2 * radius + 1, axis=axis + 1)
-        sl = [slice(None)] * 4
-        sl[axis + 1] = slice(radius, radius + bricks.size)
-        out = ext[tuple(sl)].astype(bool)
+    """Box (L-infinity) dilation of a packed bool mask by ``radius`` nodes (radius < B = 8), separable.
+
+    The z axis is bit-packed (one uint8 per (x, y) column of a brick), so the work is 8x smaller:
+    z shifts are bit shifts, x and y are ORs of shifted slices. fill: scalar or (G, G, G) bool.
+    """
+    if bricks.size != 8:
+        raise ValueError("bit-packed dilation needs 8-node bricks")
+    bits = np.packbits(mask, axis=3)                         # (nb, 8, 8, 1); z = 0 is the high bit
+    fill8 = np.uint8(255 if fill else 0) if np.isscalar(fill) else np.where(fill, 255, 0).astype(np.uint8)
+    for axis in (0, 1):
+        ext = extend(bits, bricks, axis, radius, radius, fill8)
+        out = np.zeros_like(bits)
+        for k in range(2 * radius + 1):
+            sl = [slice(None)] * 4
+            sl[axis + 1] = slice(k, k + bricks.size)
+            out |= ext[tuple(sl)]
+        bits = out
+    bits = _dilate_bits_z(bits, bricks, radius, fill8)
+    return np.unpackbits(bits, axis=3).astype(bool)
+
+
+def _dilate_bits_z(bits: np.ndarray, bricks: Bricks, radius: int, fill8) -> np.ndarray:
+    """Dilate along the bit-packed z axis, with the spill from the z-1 / z+1 neighbour bricks."""
+    lo, _ = _neighbor(bricks, 2, -1)
+    hi, _ = _neighbor(bricks, 2, 1)
+    nbr = []
+    for slot, step in ((lo, -1), (hi, 1)):
+        v = bits[np.maximum(slot, 0)].copy()
+        miss = slot < 0
+        if miss.any():
+            if np.isscalar(fill8) or np.ndim(fill8) == 0:
+                v[miss] = fill8
+            else:
+                nc = bricks.coords[miss] + np.array([0, 0, step])
+                v[miss] = fill8[nc[:, 0], nc[:, 1], nc[:, 2]].reshape(-1, 1, 1, 1)
+        nbr.append(v)
+    out = bits.copy()
+    for k in range(1, radius + 1):
+        out |= (bits >> k) | (bits << k)                    # uint8 shifts drop the bits that leave the brick
+        out |= (nbr[0] << (8 - k)) | (nbr[1] >> (8 - k))
     return out
 
 
@@ -149,20 +181,21 @@ def _face_edges(lab: np.ndarray, bricks: Bricks, coarse_id: np.ndarray, axis: in
         band = slot >= 0
         if step > 0 and band.any():
             other = np.take(lab[slot[band]], 0, axis=ax).reshape(int(band.sum()), -1)
-            mine = own[band]
-            ok = (mine > 0) & (other > 0)
-            out.append(_unique_pairs(mine[ok], other[ok]))
+            out.append(_face_pairs(own[band], other))
         if (~band).any():
             cid = coarse_id[nc[~band, 0], nc[~band, 1], nc[~band, 2]]
             mine = own[~band]
-            cc = np.broadcast_to(cid[:, None], mine.shape)
-            ok = mine > 0
-            out.append(_unique_pairs(mine[ok], cc[ok]))
+            out.append(_face_pairs(mine, np.broadcast_to(cid[:, None], mine.shape)))
     return out
 
 
-def _unique_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    key = np.unique((a.astype(np.int64) << 32) | b.astype(np.int64))
+def _face_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Distinct (a, b) label pairs with both labels > 0, from (faces, nodes) arrays: sorted per face first."""
+    key = np.where((a > 0) & (b > 0), (a.astype(np.int64) << 32) | b.astype(np.int64), -1)
+    key = np.sort(key, axis=1)
+    first = np.ones(key.shape, bool)
+    first[:, 1:] = key[:, 1:] != key[:, :-1]
+    key = np.unique(key[first & (key >= 0)])
     return np.stack([key >> 32, key & 0xFFFFFFFF], axis=1)
 
 

@@ -21,6 +21,7 @@ import numpy as np
 from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS
 from curation.errors import Reject
 from curation.mesh.metrics import mesh_stats, normal_consistency
+from curation.mesh.watertight_check import check_topology, drop_cavities
 from curation.mesh.voxel_crossings import find_crossings, lattice_coords, normalized_coords
 from curation.mesh.watertight_field import build_field
 from curation.mesh.watertight_surface import extract_surface
@@ -56,9 +57,9 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
         raise Reject("repair.failed", "no finite triangles")
     if np.abs(vertices).max() > 1.0 + 1e-6:
         raise ValueError("make_watertight expects the normalized frame: vertices must fit in [-1, 1]^3")
-    out_v, out_f = _repair(vertices, faces, cfg, metrics, timer)
-    out_v, out_f = _decimate(out_v, out_f, cfg, metrics, timer)
-    _add_metrics(vertices, faces, out_v, out_f, cfg, metrics, timer)
+    out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer)
+    out_v, out_f, topo = _decimate(out_v, out_f, topo, cfg, metrics, timer)
+    _add_metrics(vertices, faces, out_v, out_f, topo, cfg, metrics, timer)
     return out_v, out_f, metrics
 
 
@@ -92,7 +93,14 @@ def _repair(vertices, faces, cfg, metrics, timer):
     out_v = normalized_coords(lat_v, res, pad)
     if _volume(out_v, out_f) < 0:
         out_f = out_f[:, ::-1].copy()
-    return out_v, out_f
+    out_f, metrics["n_cavities_removed"], topo = drop_cavities(out_v, out_f)
+    if metrics["n_cavities_removed"]:
+        used = np.unique(out_f)
+        remap = np.full(len(out_v), -1, np.int64)
+        remap[used] = np.arange(len(used))
+        out_v, out_f = out_v[used], remap[out_f]
+    timer("check")
+    return out_v, out_f, topo
 
 
 def _volume(v: np.ndarray, f: np.ndarray) -> float:
@@ -100,11 +108,11 @@ def _volume(v: np.ndarray, f: np.ndarray) -> float:
     return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
 
 
-def _decimate(v, f, cfg, metrics, timer):
+def _decimate(v, f, topo, cfg, metrics, timer):
     """Quadric decimation to cfg.max_faces (pymeshlab, topology preserving); kept only if still watertight."""
     metrics["decimated"] = False
     if cfg.max_faces <= 0 or len(f) <= cfg.max_faces:
-        return v, f
+        return v, f, topo
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -114,16 +122,15 @@ def _decimate(v, f, cfg, metrics, timer):
     m = ms.current_mesh()
     dv, df = m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
     timer("decimate")
-    st = mesh_stats(dv, df)
-    if st["is_watertight"] and st["is_manifold"] and st["is_winding_consistent"] and st["volume"] > 0:
+    st = check_topology(dv, df)
+    if st["is_watertight"] and st["is_manifold"] and st["volume"] > 0:
         metrics["decimated"] = True
-        return dv, df
-    return v, f
+        return dv, df, st
+    return v, f, topo
 
 
-def _add_metrics(vin, fin, vout, fout, cfg, metrics, timer):
-    st = mesh_stats(vout, fout)
-    metrics.update(faces_out=st["n_faces"], vertices_out=st["n_vertices"], components_out=st["n_components"],
+def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
+    metrics.update(faces_out=st["n_faces"], vertices_out=int(len(vout)), components_out=st["n_components"],
                    is_watertight=st["is_watertight"], is_manifold=st["is_manifold"],
                    is_winding_consistent=st["is_winding_consistent"], volume=st["volume"], area_out=st["area"])
     if cfg.quality_metrics:
@@ -135,7 +142,9 @@ def _add_metrics(vin, fin, vout, fout, cfg, metrics, timer):
         metrics.update(normal_consistency(pa, na, pb, nb))
     timer("metrics")
     metrics["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
-    metrics["seconds_total"] = sum(v for k, v in metrics.items() if k.startswith("seconds_"))
+    metrics["seconds_repair"] = sum(v for k, v in metrics.items()
+                                    if k.startswith("seconds_") and k not in ("seconds_check", "seconds_metrics"))
+    metrics["seconds_total"] = sum(v for k, v in metrics.items() if k.startswith("seconds_") and k != "seconds_repair")
 
 
 def sample_surface(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generator):
@@ -181,12 +190,15 @@ def _point_mesh_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray) -> np
 
 
 class _Timer:
-    """Records seconds since the previous call under metrics['seconds_<name>']."""
+    """Records CPU seconds of this process since the previous call under metrics['seconds_<name>']
+    (CPU time, so a shared, oversubscribed machine does not inflate the per-step figures), and the
+    wall-clock total under metrics['wall_seconds']."""
 
     def __init__(self, metrics: dict):
-        self.metrics, self.t = metrics, time.perf_counter()
+        self.metrics, self.t, self.wall0 = metrics, time.process_time(), time.perf_counter()
 
     def __call__(self, name: str) -> None:
-        now = time.perf_counter()
+        now = time.process_time()
         self.metrics[f"seconds_{name}"] = self.metrics.get(f"seconds_{name}", 0.0) + now - self.t
+        self.metrics["wall_seconds"] = time.perf_counter() - self.wall0
         self.t = now

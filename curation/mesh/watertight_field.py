@@ -77,18 +77,29 @@ def exterior(bricks: Bricks, shell_mask: np.ndarray, radius: int) -> tuple[np.nd
     return ext_k & ~shell_mask, coarse_ext
 
 
-def _directions(shell: Shell, bricks: Bricks, ext: np.ndarray):
-    """Per direction: (neighbour shell index or -1, neighbour is E, edge crossed), each (ns,)."""
-    n, flat_ext = shell.n, ext.reshape(-1)
+def _directions(shell: Shell, bricks: Bricks, ext: np.ndarray, flat: np.ndarray):
+    """Per direction: (neighbour shell index or -1, neighbour is E, edge crossed), each (ns,).
+
+    flat: (ns,) packed flat index of each shell node. Neighbours inside the same brick are found
+    by index arithmetic, the others through the brick index.
+    """
+    s = bricks.size
+    sid = np.full(ext.size, -1, np.int32)
+    sid[flat] = np.arange(len(flat), dtype=np.int32)
+    flat_ext = ext.reshape(-1)
+    loc = shell.coords % s
     out = []
-    for a, stride in enumerate((n * n, n, 1)):
+    for a, stride in enumerate((s * s, s, 1)):
         for sign in (-1, 1):
-            nid = shell.find(shell.keys + sign * stride)
-            nc = shell.coords.copy()
-            nc[:, a] += sign
-            is_e = flat_ext[locate(bricks, nc)]
+            nflat = flat + sign * stride
+            edge = loc[:, a] == (0 if sign < 0 else s - 1)
+            if edge.any():
+                nc = shell.coords[edge].copy()
+                nc[:, a] += sign
+                nflat[edge] = locate(bricks, nc)
+            nid = sid[nflat].astype(np.int64)
             crossed = shell.crossed[a] if sign > 0 else np.where(nid >= 0, shell.crossed[a][nid], False)
-            out.append((nid, is_e, crossed))
+            out.append((nid, flat_ext[nflat], crossed))
     return out
 
 
@@ -99,14 +110,14 @@ def _any(dirs, term) -> np.ndarray:
     return acc
 
 
-def classify_shell(shell: Shell, bricks: Bricks, ext: np.ndarray):
-    """Shell node sides (ns,) bool each: (inner, closed_outer, sheet)."""
-    dirs = _directions(shell, bricks, ext)
+def classify_shell(shell: Shell, bricks: Bricks, ext: np.ndarray, flat: np.ndarray):
+    """Shell node sides (ns,) bool each: (inner, closed_outer, sheet); flat: packed index per shell node."""
+    dirs = _directions(shell, bricks, ext, flat)
     outer = _any(dirs, lambda nid, e, x: (nid < 0) & e & ~x)
     inner = _any(dirs, lambda nid, e, x: (nid < 0) & ~e & ~x)
-    for _ in range(REPAIR_PROPAGATE_STEPS):
-        o, i = outer, inner
-        outer = o | _any(dirs, lambda nid, e, x: (nid >= 0) & ~x & o[np.maximum(nid, 0)])
+    for _ in range(REPAIR_PROPAGATE_STEPS):                  # a node reached by both sides counts as inner
+        o, i = outer & ~inner, inner                         # and does not pass "outer" on
+        outer = outer | _any(dirs, lambda nid, e, x: (nid >= 0) & ~x & o[np.maximum(nid, 0)])
         inner = i | _any(dirs, lambda nid, e, x: (nid >= 0) & ~x & i[np.maximum(nid, 0)])
     inner = inner | ~outer
     outer = ~inner
@@ -141,7 +152,7 @@ def build_field(crossings, size: int, grid: int, radius: int, half_thickness: fl
         if full or border_mismatches(ext, bricks, coarse_ext) == 0:
             break
     timer("flood")
-    inner, closed, sheet = classify_shell(shell, bricks, ext)
+    inner, closed, sheet = classify_shell(shell, bricks, ext, flat)
     field = np.where(ext, np.float32(1.0), np.float32(-1.0))
     field.reshape(-1)[flat] = shell_values(shell, inner, closed, sheet, half_thickness)
     timer("field")

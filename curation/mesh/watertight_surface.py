@@ -55,27 +55,32 @@ def extract_surface(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray, n
     flat = blocks.reshape(len(blocks), -1)
     live = (flat.min(axis=1) < 0) & (flat.max(axis=1) > 0)
     active, blocks = active[live], blocks[live]
-    keys, pos, tris = [], [], []
+    keys, pos, tris, border = [], [], [], []
     base = neg_base = 0
     for start in range(0, len(active), REPAIR_MC_CHUNK):
         sl = slice(start, start + REPAIR_MC_CHUNK)
-        k, p, f = _chunk_mc(blocks[sl], bricks.coords[active[sl]] * bricks.size, n_nodes, neg_base)
+        k, p, f, b = _chunk_mc(blocks[sl], bricks.coords[active[sl]] * bricks.size, n_nodes, neg_base)
         neg_base += int((k < 0).sum())
+        border.append(b)
         keys.append(k)
         pos.append(p)
         tris.append(f + base)
         base += len(k)
     if not keys:
         return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    keys, pos, tris = np.concatenate(keys), np.concatenate(pos), np.concatenate(tris)
-    uniq, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
-    faces = inverse[tris]
+    keys, pos, tris, border = (np.concatenate(x) for x in (keys, pos, tris, border))
+    _, first, inverse = np.unique(keys[border], return_index=True, return_inverse=True)
+    n_in = int((~border).sum())                              # vertices inside one block are unique already
+    newid = np.empty(len(keys), np.int64)
+    newid[~border] = np.arange(n_in)
+    newid[border] = n_in + inverse
+    faces = newid[tris]
     good = (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
-    return pos[first], faces[good].astype(np.int64)
+    return np.concatenate([pos[~border], pos[border][first]]), faces[good]
 
 
 def _chunk_mc(blocks: np.ndarray, origins: np.ndarray, n_nodes: int, neg_base: int):
-    """Marching cubes on stacked blocks: (edge keys (v,), lattice positions (v, 3), faces (f, 3))."""
+    """Marching cubes on stacked blocks: (edge keys (v,), lattice positions (v, 3), faces (f, 3), border (v,))."""
     nb, e = len(blocks), blocks.shape[1]                     # e = B + 1
     vol = blocks.reshape(nb * e, e, e)
     mask = np.ones(vol.shape, bool)
@@ -106,5 +111,8 @@ def _chunk_mc(blocks: np.ndarray, origins: np.ndarray, n_nodes: int, neg_base: i
     node = origins[slot] + lower
     key = ((node[:, 0] * n_nodes + node[:, 1]) * n_nodes + node[:, 2]) * 3 + axis
     key[~on_edge] = -1 - neg_base - np.arange(int((~on_edge).sum()), dtype=np.int64)
-    return key, g, faces.astype(np.int64)
+    other = (lower == 0) | (lower == e - 1)
+    other[rows, axis] = False                                # the edge's own axis does not make it shared
+    border = on_edge & other.any(axis=1)                     # on a block face: shared with a neighbour block
+    return key, g, faces.astype(np.int64), border
 
