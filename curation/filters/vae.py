@@ -9,7 +9,10 @@ reconstruction falls apart (``filter.vae.fragmented``) or lands far from the inp
   Optionally also ``mean`` and ``logvar`` of the posterior: then ``sample_latent=True``
   decodes ``mean + exp(logvar / 2) * eps`` (eps seeded), False decodes ``mean``; with
   ``latents`` alone the encoder's output is decoded and ``sample_latent=True`` is a
-  configuration error. A fixed N in the input's shape wins over ``n_points``.
+  configuration error. A fixed N in the input's shape wins over ``n_points``; ``n_points`` 0
+  takes ``recommended_surface_points`` from a ``vae.json`` beside the encoder (as
+  ``pipelines/export_onnx.py`` writes it), else 8192. The rows are a seeded random subset,
+  uniform rows (flag 0) first: an encoder may take its token anchors from the first rows.
 - ``vae_decoder.onnx``: inputs ``latents`` (as the encoder gives them) and ``queries``
   float32 (B, M, 3), normalized frame; output ``sdf`` float32 (B, M), negative inside.
 
@@ -21,6 +24,7 @@ watertight mesh in the normalized frame.
 """
 
 import dataclasses
+import json
 import os
 from pathlib import Path
 
@@ -32,6 +36,7 @@ from curation.errors import ConfigError, Reject
 from curation.mesh.metrics import chamfer_fscore
 
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+DEFAULT_POINTS = 8192          # encoder rows when neither the config, the graph nor vae.json says
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,7 +45,7 @@ class VaeFilterConfig:
     score_only: bool = False             # record the scores, never reject (calibration)
     encoder_path: str = ""               # "" = curation/models/vae_encoder.onnx (shipped)
     decoder_path: str = ""               # "" = curation/models/vae_decoder.onnx (shipped)
-    n_points: int = 8192                 # surface samples given to the encoder (unless its N is fixed)
+    n_points: int = 0                    # surface rows given to the encoder; 0 = vae.json's recommended_surface_points, else 8192
     sample_latent: bool = False          # decode a posterior sample instead of the mean (needs mean/logvar outputs)
     grid_resolution: int = 64            # decoded SDF grid points per axis over [-1, 1]
     query_batch: int = 65536             # decoder queries per call
@@ -129,7 +134,14 @@ class VaeFilter:
             raise ConfigError("vae.sample_latent=true needs an encoder with 'mean' and 'logvar' outputs; "
                               f"this one gives {self._enc_outputs}: set vae.sample_latent=false")
         n = enc.get_inputs()[0].shape[1]
-        self._n_points = n if isinstance(n, int) and n > 0 else self.cfg.n_points
+        self._n_points = n if isinstance(n, int) and n > 0 else (self.cfg.n_points or self._recommended_points())
+
+    def _recommended_points(self) -> int:
+        meta = Path(_model_path(self.cfg.encoder_path, "vae_encoder.onnx")).with_name("vae.json")
+        try:
+            return int(json.loads(meta.read_text()).get("recommended_surface_points", DEFAULT_POINTS))
+        except (OSError, ValueError, TypeError):
+            return DEFAULT_POINTS
 
     # --- encode / decode ---------------------------------------------------------
 
@@ -138,6 +150,7 @@ class VaeFilter:
         rng = np.random.default_rng(seed)
         n = self._n_points
         idx = rng.choice(len(surface), size=n, replace=len(surface) < n)
+        idx = idx[np.argsort(surface[idx, 6] > 0.5, kind="stable")]   # uniform rows first (token anchors)
         out = dict(zip(self._enc_outputs, self._enc.run(None, {"surface": surface[idx][None].astype(np.float32)})))
         if self.cfg.sample_latent:
             eps = rng.standard_normal(out["mean"].shape).astype(np.float32)

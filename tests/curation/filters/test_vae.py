@@ -70,6 +70,22 @@ def test_sample_latent_needs_posterior_outputs(tmp_path):
     assert np.allclose(mean, _filter(tmp_path, posterior=True).encode(surf, seed=0))
 
 
+def test_points_from_vae_json_and_uniform_rows_first(tmp_path):
+    import json
+    enc, dec = write_pair(tmp_path)
+    (tmp_path / "vae.json").write_text(json.dumps({"recommended_surface_points": 1234}))
+    f = VaeFilter(VaeFilterConfig(encoder_path=enc, decoder_path=dec))
+    f.setup()
+    assert f._n_points == 1234
+    seen = []
+    f._enc = type("Spy", (), {"run": lambda self, _, feeds: seen.append(feeds["surface"]) or [np.zeros((1, 1, 4))]})()
+    surf = sample_surface(*M.icosphere(2), 3000)
+    surf[::2, 6] = 1.0                                               # half curvature rows
+    f.encode(surf, seed=0)
+    flags = seen[0][0, :, 6]
+    assert len(flags) == 1234 and (np.diff(flags) >= 0).all()          # uniform rows first
+
+
 def test_missing_model_is_a_config_error(tmp_path):
     cfg = VaeFilterConfig(encoder_path=str(tmp_path / "nope.onnx"), decoder_path=str(tmp_path / "nope2.onnx"))
     with pytest.raises(ConfigError, match="does not exist"):
