@@ -5,8 +5,9 @@ sample is a dict of tensors:
 
 - ``surface``  (Ns, 7) float32: xyz (normalized frame), unit outward normal, flag
   (0 = area-uniform row, 1 = curvature-weighted row); half of each.
-- ``tokens``   (T, 3) float32: centres of occupied 128^3 voxels of the surface, a random
-  order (any prefix is a uniform subsample); ``token_idx`` (T, 3) int64 their indices.
+- ``token_points`` (T, 7) float32: one area-uniform surface row per occupied 128^3 voxel, a
+  random order (any prefix is a uniform subsample of the occupied voxels); ``tokens`` (T, 3)
+  float32 their voxel centres (the anchors); ``token_idx`` (T, 3) int64 the voxel indices.
 - ``queries``  (M, 3) float32 and ``target`` (M,) float32: the training target
   ``clip(-sdf, -t, t) / t`` in [-1, 1], POSITIVE INSIDE (the shards store negative inside).
 - ``image``    (4, S, S) float32 RGBA in [0, 1] and ``has_image`` () float32, when
@@ -88,6 +89,26 @@ def sample_surface(points: np.ndarray, normals: np.ndarray, n_uniform: int, n: i
     return np.concatenate([points[idx], normals[idx], flag[:, None]], axis=1).astype(np.float32)
 
 
+def sample_token_points(points: np.ndarray, normals: np.ndarray, n_uniform: int, k: int,
+                        rng: np.random.Generator) -> np.ndarray:
+    """Token rows: one area-uniform surface row per occupied 128^3 voxel, random order -> (k, 7).
+
+    Rows are xyz, normal, flag (0) like ``surface``; their voxels are distinct unless the
+    shape occupies fewer than ``k`` voxels (then rows repeat). Any prefix is a uniform
+    subsample of the occupied voxels, which the progressive token schedule relies on.
+    """
+    n_uniform = min(int(n_uniform), len(points)) or len(points)
+    order = rng.permutation(n_uniform)
+    idx = voxel.voxel_index(points[order])
+    flat = (idx[:, 0] * voxel.RES + idx[:, 1]) * voxel.RES + idx[:, 2]
+    _, first = np.unique(flat, return_index=True)               # one row per occupied voxel
+    rows = order[first[rng.permutation(len(first))]]
+    if len(rows) < k:
+        rows = np.concatenate([rows, rows[rng.integers(0, len(rows), size=k - len(rows))]])
+    rows = rows[:k]
+    return np.concatenate([points[rows], normals[rows], np.zeros((k, 1), np.float32)], axis=1).astype(np.float32)
+
+
 def sample_queries(arrs: dict, n: int, mix: tuple[float, ...], rng: np.random.Generator):
     """Draw ``n`` SDF samples mixed over the three sets -> ((n, 3) points, (n,) sdf, shard sign)."""
     counts = np.floor(np.asarray(mix, dtype=np.float64) / sum(mix) * n).astype(int)
@@ -125,9 +146,11 @@ def make_sample(row: dict, cfg: DataConfig, rng: np.random.Generator) -> dict:
     arrs = schemas_io.row_arrays(row)
     pts, nrm = arrs["surface_points"], arrs["surface_normals"]
     surface = sample_surface(pts, nrm, row["n_surface_uniform"], cfg.n_surface, rng)
-    tok_idx = voxel.sample_voxels(voxel.occupied_voxels(pts), cfg.n_tokens_max, rng)
+    tok = sample_token_points(pts, nrm, row["n_surface_uniform"], cfg.n_tokens_max, rng)
+    tok_idx = voxel.voxel_index(tok[:, :3])
     q, sdf = sample_queries(arrs, cfg.n_queries, cfg.query_mix, rng)
     out = {"surface": torch.from_numpy(surface),
+           "token_points": torch.from_numpy(tok),
            "tokens": torch.from_numpy(voxel.voxel_centres(tok_idx)),
            "token_idx": torch.from_numpy(tok_idx),
            "queries": torch.from_numpy(q),

@@ -18,7 +18,7 @@ from schemas import io as schemas_io
 
 from pipelines import voxel
 from pipelines.checkpoint import load_model
-from pipelines.data import GEOMETRY_COLUMNS, iter_rows, sample_surface
+from pipelines.data import GEOMETRY_COLUMNS, iter_rows, sample_surface, sample_token_points
 
 
 def iou(pred_inside: np.ndarray, true_inside: np.ndarray) -> float:
@@ -32,10 +32,11 @@ def row_iou(vae, row: dict, n_surface: int, n_tokens: int, seed: int = 0, chunk:
     rng = np.random.default_rng(seed)
     arrs = schemas_io.row_arrays(row)
     surf = sample_surface(arrs["surface_points"], arrs["surface_normals"], row["n_surface_uniform"], n_surface, rng)
-    idx = voxel.sample_voxels(voxel.occupied_voxels(arrs["surface_points"]), n_tokens, rng)
-    tokens = torch.from_numpy(voxel.voxel_centres(idx))[None]
-    mean, _ = vae.encode(torch.from_numpy(surf)[None], tokens)
-    q = torch.from_numpy(arrs["sdf_space_points"])[None]
+    tp = torch.from_numpy(sample_token_points(arrs["surface_points"], arrs["surface_normals"],
+                                              row["n_surface_uniform"], n_tokens, rng))[None]
+    tokens = voxel.snap_to_centres(tp[..., :3])
+    mean, _ = vae.encode(torch.from_numpy(surf)[None], tp)
+    q = torch.from_numpy(arrs["sdf_space_points"].copy())[None]
     pred = vae.decode(mean, tokens, q, chunk=chunk)[0].numpy()
     return iou(pred > 0, arrs["sdf_space_values"] < 0)
 

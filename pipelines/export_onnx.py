@@ -39,8 +39,9 @@ class EncoderGraph(nn.Module):
         self.vae, self.n_tokens = vae.eval(), n_tokens
 
     def forward(self, surface: torch.Tensor) -> torch.Tensor:
-        tokens = voxel.snap_to_centres(surface[:, : self.n_tokens, :3])      # (B, K, 3)
-        mean, _ = self.vae.encode(surface, tokens)                           # (B, K, C)
+        rows = surface[:, : self.n_tokens]                                   # (B, K, 7) token rows
+        tokens = voxel.snap_to_centres(rows[..., :3])                        # (B, K, 3) anchors
+        mean, _ = self.vae.encode(surface, rows, tokens)                     # (B, K, C)
         return torch.cat([tokens, mean], dim=-1)
 
 

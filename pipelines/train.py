@@ -77,14 +77,14 @@ def _keep(batch: dict, p_drop: float, device) -> torch.Tensor:
 
 def vae_step(model, batch, cfg: Config, step: int, **_):
     k = tokens_at(cfg.train.token_schedule, step)
-    pred, mean, logvar = model(batch["surface"], batch["tokens"][:, :k], batch["queries"])
+    pred, mean, logvar = model(batch["surface"], batch["token_points"][:, :k], batch["queries"])
     return vae_loss(pred, batch["target"], mean, logvar, cfg.train.kl_weight)
 
 
 @torch.no_grad()
 def encode_latents(vae, batch, k: int) -> torch.Tensor:
     """Posterior means (B, k, C) at the first ``k`` voxel anchors of each sample."""
-    return vae.encode(batch["surface"], batch["tokens"][:, :k])[0]
+    return vae.encode(batch["surface"], batch["token_points"][:, :k])[0]
 
 
 def dit_step(model, batch, cfg: Config, step: int, vae=None, core=None):

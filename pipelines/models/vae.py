@@ -1,7 +1,9 @@
 """ShapeVAE: a vector-set VAE (3DShape2VecSet / Hunyuan3D-2.1 lineage) with voxel-anchored tokens.
 
 Encoder: surface points (xyz Fourier features, normal, curvature flag) are attended by
-query tokens placed at centres of occupied 128^3 voxels (not FPS samples), then
+query tokens anchored at centres of occupied 128^3 voxels (not FPS samples): a token is
+one surface row inside its voxel, embedded as Fourier(anchor) plus the row's offset from
+the anchor and its normal (3DShape2VecSet's point queries, snapped to the voxel grid); then
 self-attention, then a diagonal Gaussian per token (KL latents). Decoder: latents plus
 their anchor positions -> self-attention -> query points cross-attend -> SDF in the
 training target's convention (positive inside, in units of the truncation band).
@@ -27,7 +29,7 @@ class ShapeVAE(nn.Module):
         e = self.embed.out_dim
         # --- encoder
         self.point_in = nn.Linear(e + 4, w)                     # Fourier(xyz), normal, flag
-        self.token_in = nn.Linear(e, w)
+        self.token_in = nn.Linear(e + 6, w)                     # Fourier(anchor), offset / voxel, normal
         self.enc_cross = Block(w, cfg.heads, context_dim=w, self_attn=False, qk_norm=cfg.qk_norm)
         self.enc_self = nn.ModuleList(Block(w, cfg.heads, qk_norm=cfg.qk_norm) for _ in range(cfg.enc_layers))
         self.enc_norm = nn.LayerNorm(w)
@@ -49,14 +51,25 @@ class ShapeVAE(nn.Module):
         return rope_3d((xyz + 1.0) * (voxel.RES / 2.0), self.cfg.width // self.cfg.heads, self.cfg.rope_base)
 
     # ------------------------------------------------------------------------- encoder
-    def encode(self, surface: torch.Tensor, tokens: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """surface (B, N, 7), tokens (B, K, 3) anchor positions -> mean, logvar (B, K, C)."""
-        if self.training and self.cfg.token_jitter:             # off-centre anchors: uniform in the voxel
-            tokens = tokens + (torch.rand_like(tokens) - 0.5) * voxel.VOXEL
+    def anchors(self, token_points: torch.Tensor) -> torch.Tensor:
+        """token_points (B, K, >=3) -> (B, K, 3) anchors: voxel centres, jittered uniformly within
+        the voxel in training when ``cfg.token_jitter`` (robustness to off-centre anchors)."""
+        a = voxel.snap_to_centres(token_points[..., :3])
+        if self.training and self.cfg.token_jitter:
+            a = a + (torch.rand_like(a) - 0.5) * voxel.VOXEL
+        return a
+
+    def encode(self, surface: torch.Tensor, token_points: torch.Tensor,
+               anchors: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """surface (B, N, 7), token_points (B, K, 7) one surface row per token, anchors (B, K, 3)
+        (default: their voxel centres) -> mean, logvar (B, K, C)."""
+        tokens = voxel.snap_to_centres(token_points[..., :3]) if anchors is None else anchors
         pts = self.point_in(torch.cat([self.embed(surface[..., :3]), surface[..., 3:7]], dim=-1))  # (B, N, W)
+        offset = (token_points[..., :3] - tokens) / voxel.VOXEL
+        tq = self.token_in(torch.cat([self.embed(tokens), offset, token_points[..., 3:6]], dim=-1))  # (B, K, W)
         rt = self._rope(tokens)
         rc = (rt, self._rope(surface[..., :3])) if rt is not None else None
-        x = self.enc_cross(self.token_in(self.embed(tokens)), pts, rope_cross=rc)               # (B, K, W)
+        x = self.enc_cross(tq, pts, rope_cross=rc)                                             # (B, K, W)
         for blk in self.enc_self:
             x = blk(x, rope=rt)
         mean, logvar = self.to_moments(self.enc_norm(x)).chunk(2, dim=-1)
@@ -87,11 +100,13 @@ class ShapeVAE(nn.Module):
         return torch.cat([self.query(h, q) for q in queries.split(chunk, dim=1)], dim=1)
 
     # ------------------------------------------------------------------------- training
-    def forward(self, surface, tokens, queries, sample: bool = True):
-        """-> pred (B, M), mean (B, K, C), logvar (B, K, C)."""
-        mean, logvar = self.encode(surface, tokens)
+    def forward(self, surface, token_points, queries, sample: bool = True):
+        """surface (B, N, 7), token_points (B, K, 7), queries (B, M, 3)
+        -> pred (B, M), mean (B, K, C), logvar (B, K, C)."""
+        anchors = self.anchors(token_points)
+        mean, logvar = self.encode(surface, token_points, anchors)
         z = mean + torch.randn_like(mean) * (0.5 * logvar).exp() if sample else mean
-        return self.decode(z, tokens, queries), mean, logvar
+        return self.decode(z, anchors, queries), mean, logvar
 
 
 def vae_loss(pred: torch.Tensor, target: torch.Tensor, mean: torch.Tensor, logvar: torch.Tensor,

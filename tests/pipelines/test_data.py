@@ -15,6 +15,8 @@ CFG = DataConfig(n_surface=256, n_queries=300, n_tokens_max=64, image_size=32, s
 def test_sample_shapes_and_target_sign(sphere_shards):
     s = next(iter(ShardDataset(sphere_shards, CFG, seed=0)))
     assert s["surface"].shape == (256, 7) and s["tokens"].shape == (64, 3) and s["token_idx"].dtype == torch.int64
+    assert s["token_points"].shape == (64, 7) and s["token_points"][:, 6].sum() == 0
+    assert len(np.unique(s["token_idx"].numpy(), axis=0)) == 64           # one token per occupied voxel
     assert s["queries"].shape == (300, 3) and s["target"].shape == (300,)
     assert s["image"].shape == (4, 32, 32) and float(s["has_image"]) == 1.0
     # half uniform (flag 0), half curvature (flag 1); normals unit
@@ -25,8 +27,9 @@ def test_sample_shapes_and_target_sign(sphere_shards):
     inside = s["queries"].norm(dim=1) < r - 0.02
     outside = s["queries"].norm(dim=1) > r + 0.02
     assert torch.all(s["target"][inside] == 1.0) and torch.all(s["target"][outside] == -1.0)
-    # tokens are voxel centres of the surface
+    # tokens are voxel centres of the surface, the voxels of the token rows
     assert torch.allclose(s["tokens"], torch.from_numpy(voxel.voxel_centres(s["token_idx"].numpy())))
+    assert torch.equal(voxel.snap_to_centres(s["token_points"][:, :3]), s["tokens"])
     assert torch.all((s["tokens"].norm(dim=1) - r).abs() < voxel.VOXEL)
 
 

@@ -5,6 +5,7 @@ import dataclasses
 import pytest
 import torch
 
+from pipelines import voxel
 from pipelines.checkpoint import build_model
 from pipelines.config import ImageConfig, get_preset
 from pipelines.flow import flow_loss, sample_euler
@@ -25,13 +26,15 @@ def test_vae_shapes(rope):
     cfg = get_preset("tiny-vae")
     cfg = dataclasses.replace(cfg, vae=dataclasses.replace(cfg.vae, rope=rope))
     vae = build_model(cfg).eval()
-    surface, tokens, q = torch.randn(B, N, 7), torch.rand(B, K, 3) * 2 - 1, torch.rand(B, M, 3)
-    pred, mean, logvar = vae(surface, tokens, q, sample=False)
+    surface, q = torch.randn(B, N, 7), torch.rand(B, M, 3)
+    pred, mean, logvar = vae(surface, surface[:, :K], q, sample=False)
     assert pred.shape == (B, M) and mean.shape == logvar.shape == (B, K, cfg.vae.latent_dim)
     # token count is free at test time; chunked decoding equals one pass
-    more = torch.rand(B, 3 * K, 3) * 2 - 1
+    more = torch.cat([surface, surface], dim=1)[:, : 3 * K]
     z = vae.encode(surface, more)[0]
-    assert torch.allclose(vae.decode(z, more, q), vae.decode(z, more, q, chunk=7), atol=1e-5)
+    anchors = voxel.snap_to_centres(more[..., :3])
+    assert torch.allclose(vae.decode(z, anchors, q), vae.decode(z, anchors, q, chunk=7), atol=1e-5)
+    assert torch.allclose(vae.anchors(more), anchors)             # no jitter in eval mode
 
 
 def test_dit_and_refiner_shapes():

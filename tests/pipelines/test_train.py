@@ -31,7 +31,7 @@ def test_overfit_one_batch(sphere_shards):
     opt = torch.optim.Adam(vae.parameters(), 2e-3)
     losses = []
     for _ in range(60):
-        pred, mean, logvar = vae(batch["surface"], batch["tokens"], batch["queries"])
+        pred, mean, logvar = vae(batch["surface"], batch["token_points"], batch["queries"])
         loss, _ = vae_loss(pred, batch["target"], mean, logvar, 1e-4)
         opt.zero_grad()
         loss.backward()
@@ -48,7 +48,8 @@ def test_checkpoint_round_trip_and_resume(sphere_shards, tmp_path):
     assert set(state) >= {"model", "ema", "optimizer", "config", "step"}
     vae, cfg2 = load_model(tmp_path / "last.pt")
     assert cfg2 == cfg
-    x = (torch.randn(1, 64, 7), torch.rand(1, 16, 3), torch.rand(1, 20, 3))
+    surface = torch.randn(1, 64, 7)
+    x = (surface, surface[:, :16], torch.rand(1, 20, 3))
     vae2 = build_model(cfg2).eval()
     vae2.load_state_dict(state["ema"])
     save_checkpoint(tmp_path / "copy.pt", vae2, vae2, None, 3, cfg2)
