@@ -258,8 +258,8 @@ def run_one(method: str, path: Path, limit: float, n_points: int) -> dict:
 
 def table(records: list[dict]) -> str:
     rows = ["| method | n | ok | watertight+manifold | Chamfer-L1 median | p90 | F@0.005 median | F@0.01 median "
-            "| ext. parts lost | inner shells left | s/mesh median | max | peak RSS MB median | max |",
-            "|" + "---|" * 15]
+            "| ext. parts lost | inner shells left | CPU s/mesh median | max | wall s median | peak RSS MB median | max |",
+            "|" + "---|" * 16]
     records = [r for r in records if r["status"] != "skipped"]
     for m in dict.fromkeys(r["method"] for r in records):
         rs = [r for r in records if r["method"] == m]
@@ -269,7 +269,8 @@ def table(records: list[dict]) -> str:
         rows.append(f"| {m} | {len(rs)} | {len(ok)} | {wt}/{len(rs)} | {q('chamfer_l1'):.5f} | {q('chamfer_l1', 90):.5f} "
                     f"| {q('fscore@0.005'):.3f} | {q('fscore@0.01'):.3f} "
                     f"| {sum(r.get('parts_lost', 0) for r in ok)}/{sum(r.get('exterior_parts', 0) for r in ok)} "
-                    f"| {sum(r.get('inner_shells', 0) for r in ok)} | {q('seconds'):.2f} | {q('seconds', 100):.1f} "
+                    f"| {sum(r.get('inner_shells', 0) for r in ok)} | {q('cpu_seconds'):.2f} | {q('cpu_seconds', 100):.1f} "
+                    f"| {q('seconds'):.1f} "
                     f"| {q('peak_rss_mb'):.0f} | {q('peak_rss_mb', 100):.0f} |")
     return "\n".join(rows)
 

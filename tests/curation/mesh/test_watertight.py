@@ -142,3 +142,25 @@ def test_metrics_and_rejects():
         make_watertight(v * 3, f, RepairConfig(resolution=64))
     with pytest.raises(ValueError):
         make_watertight(v, f, RepairConfig(resolution=64, max_hole_voxels=20))
+
+
+def test_decimation_stays_watertight():
+    v, f = M.icosphere(3)
+    v = v * 0.9
+    ov, of, m = make_watertight(v, f, RepairConfig(resolution=96, max_faces=4000, quality_metrics=False))
+    assert m["decimated"] and len(of) <= 4000
+    st = mesh_stats(ov, of)
+    assert st["is_watertight"] and st["is_manifold"] and st["volume"] > 0
+
+
+def test_fast_check_agrees_with_mesh_stats():
+    from curation.mesh.watertight_check import check_topology
+
+    v, f = M.icosphere(2)
+    holed = M.with_holes((v, f), n_holes=1)
+    for mesh in ((v, f), M.two_spheres(), holed, M.flipped((v, f))):
+        a, b = check_topology(*mesh), mesh_stats(*mesh)
+        assert a["is_watertight"] == b["is_watertight"]
+        assert a["is_manifold"] == (b["is_manifold"] and b["is_winding_consistent"])
+        if a["is_watertight"]:
+            assert a["n_components"] == b["n_components"] and a["volume"] == pytest.approx(b["volume"])
