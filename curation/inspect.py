@@ -66,8 +66,9 @@ def draw_object(shards: list[Path], png: str, uid: str | None = None, size: int 
 
     row = _find_row(shards, uid)
     pts, nrm = row["surface_points"], row["surface_normals"]
-    front = _splat(pts[:, [0, 1]], -pts[:, 2], _shade(nrm), size)
-    side = _splat(pts[:, [2, 1]], pts[:, 0], _shade(nrm), size)
+    f, s = nrm[:, 2] > 0, nrm[:, 0] > 0  # back-face culling: only samples facing the viewer
+    front = _splat(pts[f][:, [0, 1]], pts[f, 2], _shade(nrm[f]), size)  # from +Z: x right, nearest = largest z
+    side = _splat(np.stack([-pts[s, 2], pts[s, 1]], 1), pts[s, 0], _shade(nrm[s]), size)  # from +X: -z right
     panels = [front, side, _sdf_slice(row, size)]
     img = Image.new("RGB", (3 * size, size + 24), (255, 255, 255))
     draw = ImageDraw.Draw(img)
@@ -92,8 +93,9 @@ def _splat(xy: np.ndarray, depth: np.ndarray, colors: np.ndarray, size: int) -> 
     img = np.full((size, size, 3), 255, np.uint8)
     px = np.clip(((xy[:, 0] + 1) * 0.5 * (size - 1)).astype(int), 0, size - 1)
     py = np.clip(((1 - xy[:, 1]) * 0.5 * (size - 1)).astype(int), 0, size - 1)
-    order = np.argsort(-depth)[::-1]
-    img[py[order], px[order]] = colors[order]
+    order = np.argsort(depth)  # far first, so the nearest point of a pixel is drawn last
+    for dy, dx in ((0, 0), (0, 1), (1, 0), (1, 1)):  # 2x2 splats close the gaps between samples
+        img[np.minimum(py[order] + dy, size - 1), np.minimum(px[order] + dx, size - 1)] = colors[order]
     return img
 
 
