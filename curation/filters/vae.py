@@ -49,6 +49,7 @@ class VaeFilterConfig:
     sample_latent: bool = False          # decode a posterior sample instead of the mean (needs mean/logvar outputs)
     grid_resolution: int = 64            # decoded SDF grid points per axis over [-1, 1]
     query_batch: int = 65536             # decoder queries per call
+    coarse_to_fine: bool = True          # decode a half-resolution grid first, refine near the surface only
     n_eval_points: int = 20000           # surface samples per side for the Chamfer distance
     component_min_frac: float = 0.01     # inside components below this fraction of the largest are ignored
     max_extra_components: int = 2        # decoded components beyond the input's above this -> fragmented
@@ -157,15 +158,39 @@ class VaeFilter:
             return out["mean"] + np.exp(0.5 * out["logvar"]) * eps
         return out["mean"] if "mean" in out else out["latents"]
 
-    def decode_grid(self, latents: np.ndarray) -> np.ndarray:
-        """SDF (R, R, R) float32 on ``grid_points(R)``; negative inside."""
-        r = self.cfg.grid_resolution
-        q = grid_points(r)
+    def _query(self, latents: np.ndarray, q: np.ndarray) -> np.ndarray:
         sdf = np.empty(len(q), np.float32)
         for i in range(0, len(q), self.cfg.query_batch):
             chunk = q[i:i + self.cfg.query_batch][None]
             sdf[i:i + len(chunk[0])] = self._dec.run(["sdf"], {"latents": latents, "queries": chunk})[0][0]
-        return sdf.reshape(r, r, r)
+        return sdf
+
+    def decode_grid(self, latents: np.ndarray) -> np.ndarray:
+        """SDF (R, R, R) float32 on ``grid_points(R)``; negative inside.
+
+        With ``coarse_to_fine`` the decoder runs on a grid of half the resolution first;
+        fine points are decoded only where the trilinear upsampling of it is near the surface
+        (within two coarse steps, or not saturated for a truncated SDF), dilated by one
+        point; elsewhere the upsampled value is kept. Features thinner than the coarse step
+        that no coarse point comes near can be missed.
+        """
+        r = self.cfg.grid_resolution
+        if not self.cfg.coarse_to_fine or r < 16:
+            return self._query(latents, grid_points(r)).reshape(r, r, r)
+        rc = r // 2
+        coarse = self._query(latents, grid_points(rc)).reshape(rc, rc, rc)
+        idx = np.linspace(0.0, rc - 1.0, r)                           # fine points in coarse index units
+        up = scipy.ndimage.map_coordinates(coarse, np.stack(np.meshgrid(idx, idx, idx, indexing="ij")).reshape(3, -1),
+                                           order=1, mode="nearest").reshape(r, r, r)
+        band = min(2.0 * 2.0 * C.VAE_GRID_BOUND / (rc - 1), 0.999 * float(np.abs(coarse).max()))
+        near = scipy.ndimage.binary_dilation(np.abs(up) < band, np.ones((3, 3, 3), bool))
+        fine = up.ravel().copy()
+        sel = np.flatnonzero(near.ravel())
+        if rc ** 3 + len(sel) >= r ** 3:                              # no gain (an unsaturated, busy field)
+            sel = np.arange(r ** 3)
+        fine[sel] = self._query(latents, grid_points(r)[sel])
+        self.last_queries = int(rc ** 3 + len(sel))
+        return fine.reshape(r, r, r)
 
     # --- score / decide ---------------------------------------------------------------
 

@@ -3,7 +3,8 @@
 Test fixtures, not models: the encoder averages the surface points into a sphere
 (centre = mean xyz, radius = mean distance to it) and the decoder returns the analytic
 SDF of that sphere, ``|q - c| - r``. ``kind="lattice"`` decodes a lattice of small balls
-instead (a fragmented reconstruction); ``posterior=True`` adds ``mean`` and ``logvar``
+instead (a fragmented reconstruction), ``kind="sphere_tsdf"`` the sphere's SDF clipped to
++-0.01 (truncated, like the project's VAE); ``posterior=True`` adds ``mean`` and ``logvar``
 outputs to the encoder for the ``sample_latent`` path.
 """
 
@@ -46,7 +47,7 @@ def _encoder(posterior: bool) -> onnx.ModelProto:
 
 def _decoder(kind: str) -> onnx.ModelProto:
     nodes = [_const("ax2", [2])]
-    if kind == "sphere":
+    if kind in ("sphere", "sphere_tsdf"):
         nodes += [_const("s0", [0]), _const("s3", [3]), _const("s4", [4]), helper.make_node("Slice", ["latents", "s0", "s3", "ax2"], ["c"]),
                   helper.make_node("Slice", ["latents", "s3", "s4", "ax2"], ["r"]),
                   helper.make_node("Sub", ["queries", "c"], ["d"])]
@@ -62,8 +63,13 @@ def _decoder(kind: str) -> onnx.ModelProto:
     nodes += [helper.make_node("Mul", ["d", "d"], ["d2"]),
               helper.make_node("ReduceSum", ["d2", "ax2"], ["n2"], keepdims=1),
               helper.make_node("Sqrt", ["n2"], ["n"]),
-              helper.make_node("Sub", ["n", "r"], ["s"]),
-              helper.make_node("Squeeze", ["s", "ax2"], ["sdf"])]
+              helper.make_node("Sub", ["n", "r"], ["s0d"])]
+    if kind == "sphere_tsdf":                                          # truncated like the project's VAE
+        nodes += [_const("lo", -0.01, np.float32), _const("hi", 0.01, np.float32),
+                  helper.make_node("Clip", ["s0d", "lo", "hi"], ["s"])]
+    else:
+        nodes += [helper.make_node("Identity", ["s0d"], ["s"])]
+    nodes += [helper.make_node("Squeeze", ["s", "ax2"], ["sdf"])]
     graph = helper.make_graph(nodes, f"{kind}_decoder",
                               [helper.make_tensor_value_info("latents", TensorProto.FLOAT, ["B", 1, 4]),
                                helper.make_tensor_value_info("queries", TensorProto.FLOAT, ["B", "M", 3])],

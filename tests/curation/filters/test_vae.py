@@ -13,8 +13,8 @@ from tests.curation.filters.onnx_fixtures import write_pair
 
 def _filter(tmp_path, kind="sphere", posterior=False, **kw):
     enc, dec = write_pair(tmp_path, kind=kind, posterior=posterior)
-    cfg = VaeFilterConfig(enabled=True, encoder_path=enc, decoder_path=dec, grid_resolution=40,
-                          n_points=2048, n_eval_points=4000, **kw)
+    kw = {"grid_resolution": 40, "n_points": 2048, "n_eval_points": 4000, **kw}
+    cfg = VaeFilterConfig(enabled=True, encoder_path=enc, decoder_path=dec, **kw)
     f = VaeFilter(cfg)
     f.setup()
     return f
@@ -27,6 +27,27 @@ def test_sphere_reconstructs(tmp_path):
     assert s["vae_components"] == 1 and s["vae_input_components"] == 1
     assert s["vae_iou"] > 0.9 and s["vae_chamfer"] < 0.03
     assert f.decide(s) is None
+
+
+def test_coarse_to_fine_matches_the_dense_grid(tmp_path):
+    f = _filter(tmp_path, grid_resolution=48)
+    dense = VaeFilter(dataclasses.replace(f.cfg, coarse_to_fine=False))
+    dense.setup()
+    v, faces = M.icosphere(3, radius=0.8)
+    lat = f.encode(sample_surface(v, faces, 3000))
+    a, b = f.decode_grid(lat), dense.decode_grid(lat)
+    assert f.last_queries < 0.6 * 48 ** 3
+    assert ((a < 0) == (b < 0)).mean() > 0.999
+    near = np.abs(b) < 0.05
+    assert np.allclose(a[near], b[near], atol=1e-5)
+
+
+def test_coarse_to_fine_saves_queries_on_a_truncated_field(tmp_path):
+    f = _filter(tmp_path, kind="sphere_tsdf", grid_resolution=64)
+    v, faces = M.icosphere(3, radius=0.8)
+    s = f.score(v, faces)
+    assert f.last_queries < 0.35 * 64 ** 3
+    assert s["vae_iou"] > 0.9 and s["vae_chamfer"] < 0.03 and f.decide(s) is None
 
 
 def test_given_surface_samples_are_used(tmp_path):
