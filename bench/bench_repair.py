@@ -257,9 +257,10 @@ def run_one(method: str, path: Path, limit: float, n_points: int) -> dict:
 
 
 def table(records: list[dict]) -> str:
-    rows = ["| method | n | ok | watertight+manifold | Chamfer-L1 median | p90 | F@0.005 median | F@0.01 median "
+    rows = ["| method | n | ok | watertight+manifold | Chamfer-L1 median | p90 | F@0.005 median | F@0.005 median, failed=0 "
+            "| F@0.01 median "
             "| ext. parts lost | inner shells left | CPU s/mesh median | max | wall s median | peak RSS MB median | max |",
-            "|" + "---|" * 16]
+            "|" + "---|" * 17]
     records = [r for r in records if r["status"] != "skipped"]
     for m in dict.fromkeys(r["method"] for r in records):
         rs = [r for r in records if r["method"] == m]
@@ -267,12 +268,19 @@ def table(records: list[dict]) -> str:
         wt = sum(bool(r.get("is_watertight") and r.get("is_manifold")) for r in ok)
         q = lambda k, p=50: np.percentile([r[k] for r in ok if k in r], p) if any(k in r for r in ok) else float("nan")
         rows.append(f"| {m} | {len(rs)} | {len(ok)} | {wt}/{len(rs)} | {q('chamfer_l1'):.5f} | {q('chamfer_l1', 90):.5f} "
-                    f"| {q('fscore@0.005'):.3f} | {q('fscore@0.01'):.3f} "
+                    f"| {q('fscore@0.005'):.3f} | {_strict_f(rs):.3f} | {q('fscore@0.01'):.3f} "
                     f"| {sum(r.get('parts_lost', 0) for r in ok)}/{sum(r.get('exterior_parts', 0) for r in ok)} "
                     f"| {sum(r.get('inner_shells', 0) for r in ok)} | {q('cpu_seconds'):.2f} | {q('cpu_seconds', 100):.1f} "
                     f"| {q('seconds'):.1f} "
                     f"| {q('peak_rss_mb'):.0f} | {q('peak_rss_mb', 100):.0f} |")
     return "\n".join(rows)
+
+
+def _strict_f(rs: list[dict]) -> float:
+    """Median F@0.005 where a failed, timed-out or non-watertight/non-manifold output scores 0."""
+    vals = [r.get("fscore@0.005", 0.0) if r["status"] == "ok" and r.get("is_watertight") and r.get("is_manifold")
+            else 0.0 for r in rs]
+    return float(np.median(vals)) if vals else float("nan")
 
 
 def main(argv=None) -> None:

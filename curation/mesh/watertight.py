@@ -20,8 +20,8 @@ import numpy as np
 
 from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS
 from curation.errors import Reject
-from curation.mesh.metrics import mesh_stats, normal_consistency
-from curation.mesh.watertight_check import check_topology, drop_cavities
+from curation.mesh.metrics import normal_consistency
+from curation.mesh.watertight_check import check_topology, count_parts, drop_cavities
 from curation.mesh.voxel_crossings import find_crossings, lattice_coords, normalized_coords
 from curation.mesh.watertight_field import build_field
 from curation.mesh.watertight_surface import extract_surface
@@ -134,7 +134,7 @@ def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
                    is_watertight=st["is_watertight"], is_manifold=st["is_manifold"],
                    is_winding_consistent=st["is_winding_consistent"], volume=st["volume"], area_out=st["area"])
     if cfg.quality_metrics:
-        metrics["components_in"] = mesh_stats(vin, fin)["n_components"]
+        metrics["components_in"] = count_parts(fin, len(vin))
         rng = np.random.default_rng(cfg.seed)
         pa, na = sample_surface(vout, fout, cfg.metric_points, rng)
         pb, nb = sample_surface(vin, fin, cfg.metric_points, rng)

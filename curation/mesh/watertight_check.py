@@ -38,6 +38,17 @@ def check_topology(vertices: np.ndarray, faces: np.ndarray) -> dict:
     return out
 
 
+def count_parts(faces: np.ndarray, n_vertices: int) -> int:
+    """Connected parts of any triangle mesh: faces joined through shared vertices."""
+    nf = len(faces)
+    if nf == 0:
+        return 0
+    g = coo_matrix((np.ones(3 * nf, np.int8), (np.repeat(np.arange(nf), 3), faces.reshape(-1) + nf)),
+                   shape=(nf + n_vertices,) * 2)
+    lab = connected_components(g, directed=False)[1]
+    return int(len(np.unique(lab[:nf])))
+
+
 def _face_parts(twin: np.ndarray, nf: int) -> tuple[int, np.ndarray]:
     adj = coo_matrix((np.ones(3 * nf, np.int8), (np.repeat(np.arange(nf), 3), twin // 3)), shape=(nf, nf))
     return connected_components(adj, directed=False)

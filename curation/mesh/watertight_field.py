@@ -8,7 +8,7 @@ Steps (all on band bricks, see ``voxel_bricks``):
 3. the wall is eroded back: E = (E_k dilated by r) minus S, which cannot cross S, so closed
    walls are not offset; D = the rest of the non-shell nodes (interior, sealed plugs);
 4. each shell node is given its side from uncrossed edges to E (outer) or D (inner), spread a
-   few steps through the shell; an outer node joined by a crossed edge to another outer node
+   few steps through the shell (a node reached from both sides is inner and passes nothing on); an outer node joined by a crossed edge to another outer node
    lies on a sheet (exterior on both sides) and becomes a thin solid;
 5. field (voxels): +1 on E, -1 on D, -d inner, +d outer, d - t on sheets (t = half thickness), where d
    is the distance to the crossing triangle's plane. Inner shells, having interior on both
@@ -36,11 +36,6 @@ class Shell:
     dist: np.ndarray
     crossed: np.ndarray
     n: int
-
-    def find(self, keys: np.ndarray) -> np.ndarray:
-        """Shell index of each key, -1 where the node is not in the shell."""
-        i = np.minimum(np.searchsorted(self.keys, keys), len(self.keys) - 1)
-        return np.where(self.keys[i] == keys, i, -1)
 
 
 def _key(nodes: np.ndarray, n: int) -> np.ndarray:
