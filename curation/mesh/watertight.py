@@ -34,6 +34,7 @@ class RepairConfig:
     max_hole_voxels: int = 6          # gaps up to about this many voxels wide are sealed (0-8)
     thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
     max_faces: int = 0                # decimate to this many faces if above (0 = keep all); verified watertight
+    require_watertight: bool = True   # raise Reject("repair.not_watertight") if the output fails the check
     quality_metrics: bool = True      # Chamfer / F-score / normal consistency against the input (costs time)
     metric_points: int = 30000        # surface samples per mesh for the quality metrics
     seed: int = 0                     # for the metric sampling only
@@ -46,7 +47,8 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
     Returns (vertices (v, 3) float64 normalized frame, faces (f, 3) int64, metrics dict with
     is_watertight, is_manifold, components/faces in and out, volume, chamfer_l1, fscore@0.005,
     fscore@0.01, normal_consistency, seconds_<step>, peak_rss_mb, band counts).
-    Raises Reject("repair.failed") when no surface results.
+    Raises Reject("repair.failed") when no surface results, and Reject("repair.not_watertight") when
+    cfg.require_watertight and the output fails the closed / 2-manifold / outward check.
     """
     _check_config(cfg)
     vertices = np.asarray(vertices, np.float64).reshape(-1, 3)
@@ -60,6 +62,9 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
     out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer)
     out_v, out_f, topo = _decimate(out_v, out_f, topo, cfg, metrics, timer)
     _add_metrics(vertices, faces, out_v, out_f, topo, cfg, metrics, timer)
+    if cfg.require_watertight and not (topo["is_watertight"] and topo["is_manifold"] and topo["volume"] > 0):
+        raise Reject("repair.not_watertight", f"watertight={topo['is_watertight']} manifold={topo['is_manifold']}",
+                     metrics=metrics)
     return out_v, out_f, metrics
 
 
