@@ -256,7 +256,7 @@ def grid_image(images: np.ndarray, labels: list[str] | None = None, cols: int = 
     ``"front"`` or ``"view 3"``) in its top-left corner; the default labels are
     ``"1".."V"``. Transparent pixels show ``background`` (RGB 0-255).
     """
-    from PIL import Image, ImageDraw
+    from PIL import Image, ImageDraw, ImageFont
     images = np.asarray(images)
     n, h, w = images.shape[:3]
     cols = cols or int(np.ceil(np.sqrt(n)))
@@ -264,12 +264,13 @@ def grid_image(images: np.ndarray, labels: list[str] | None = None, cols: int = 
     labels = labels if labels is not None else [str(i + 1) for i in range(n)]
     canvas = Image.new("RGB", (cols * w, rows * h), tuple(background))
     draw = ImageDraw.Draw(canvas)
+    font = ImageFont.load_default(size=max(10, h // 16))
     for i in range(n):
         tile = Image.fromarray(images[i]).convert("RGBA")
         x, y = (i % cols) * w, (i // cols) * h
         canvas.paste(tile, (x, y), tile)
         draw.rectangle([x, y, x + w - 1, y + h - 1], outline=(160, 160, 160))
-        draw.text((x + 4, y + 3), labels[i], fill=(20, 20, 20))
+        draw.text((x + 4, y + 3), labels[i], fill=(20, 20, 20), font=font)
     buf = io.BytesIO()
     canvas.save(buf, format="PNG")
     return buf.getvalue()
