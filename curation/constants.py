@@ -63,9 +63,9 @@ CANON_HULL_PLANES = 5           # candidate frames from the largest convex-hull 
 CANON_HULL_POINTS = 1024        # ... of the hull of this many of the samples
 CANON_SAME_FRAME_COS = 0.996    # two frames whose axes agree up to order and sign this closely are one
 # Linear scores of the geometric method (columns of canon_features.up_features / front_features), fitted by
-# `python -m pipelines.canon.fit_geometric --per-category 40 --seed 1` on procedural shapes (never on the evaluation corpus).
-CANON_UP_WEIGHTS = (4.790, 3.281, 4.642, -4.352, -1.592, -0.535, -2.993, 2.963, 2.334, -0.316, -5.074, -2.003)
-CANON_FRONT_WEIGHTS = (2.949, -2.949, -0.985, -1.107, -0.275, -2.116, 2.933, -0.164)
+# `python -m pipelines.canon.fit_geometric --per-category 15 --rotations 1 --seed 1` on procedural shapes (never on the evaluation corpus).
+CANON_UP_WEIGHTS = (4.325, 3.869, 5.396, -3.615, -1.199, 0.345, -0.804, 8.428, 3.023, -0.292, -3.765, -1.350)
+CANON_FRONT_WEIGHTS = (3.121, -3.121, -2.543, -1.738, -0.282, 1.508, 2.378, -1.605)
 
 # --- filters ------------------------------------------------------------------
 # render (curation/mesh/render.py)

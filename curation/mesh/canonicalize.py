@@ -1,12 +1,190 @@
-"""Pose canonicalization to +Y up, +Z front.
+"""Pose canonicalization to +Y up, +Z front (the Hunyuan3D / UltraShape convention).
 
-(OWNED BY THE CANONICALIZATION HELPER: being implemented.)
+Input: a mesh in the normalized frame (bbox centre at the origin, fits [-1, 1]). Output: a proper
+rotation ``R`` (3, 3) float64, det +1, with ``v_canonical = v @ R.T`` (so ``R[1]`` is the input-frame
+direction that becomes +Y up and ``R[2]`` the one that becomes +Z front), a confidence in [0, 1] and
+a metrics dict of scalars.
+
+Every method first proposes candidate frames ``F_m`` (``canon_features.candidate_frames``: the object's
+Manhattan-aligned axes for man-made shapes, its principal axes, and one frame per large convex-hull plane,
+whose inward normal is the up of the object resting on it), scores all options ``(m, k)``: the 24
+axis-aligned rotations ``G_k`` of each frame, and returns ``R = G_k @ F_m`` of the best, finally snapping
+up onto a convex-hull support plane when one is within CANON_SNAP_MAX_DEG (the resting plane).
+
+- ``geometric``: hand-made features per candidate up (support polygon area, centre-of-mass margin inside it
+  and height, flat area at the bottom and top, reflection symmetry of the other axes, ...) and per
+  candidate front (bilateral symmetry of the side axis, mass offsets along the front), each scored by a
+  linear model whose weights were fitted on procedural shapes (``pipelines/canon/fit_geometric.py``;
+  weights in ``curation/constants.py``). Works without any model file.
+- ``learned``: an ONNX model (``pipelines/canon``: a kernel-point field of 1024 frame points, scored by an
+  MLP under each of the 24 rotations, so its logits are rotation-equivariant) gives logits (M, 24).
+- ``ensemble``: the sum of the two log-distributions over all options (a product of experts: on each
+  object the more confident method dominates).
+
+Confidence is the probability of the chosen *up* axis (front is less certain by nature: a table's
+front is ambiguous); the front's conditional probability is in ``metrics["front_confidence"]``.
 """
 
 import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
+
+from curation import constants as K
+from curation.errors import ConfigError, Reject
+from curation.mesh import canon_features as cf
+
+DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "canon.onnx"
+METHODS = ("geometric", "learned", "ensemble")
 
 
 @dataclasses.dataclass(frozen=True)
 class CanonicalizeConfig:
     enabled: bool = False
-    method: str = "geometric"
+    method: str = "geometric"       # geometric | learned | ensemble
+    model_path: str = ""            # ONNX file of the learned method; "" = the shipped curation/models/canon.onnx
+    min_confidence: float = 0.5     # up-axis probability below this is low confidence
+    on_low_confidence: str = "flag"  # flag (keep, mark) | reject (canonicalize.low_confidence)
+    snap_up: bool = True            # refine up onto a convex-hull support plane near the chosen up
+
+
+def make_canonicalizer(cfg: CanonicalizeConfig):
+    """The canonicalizer object for ``cfg.method``; call ``setup()`` once, then ``obj(v, f, seed)``."""
+    if cfg.method not in METHODS:
+        raise ConfigError(f"canonicalize.method must be one of {METHODS}, got {cfg.method!r}")
+    if cfg.on_low_confidence not in ("flag", "reject"):
+        raise ConfigError(f"canonicalize.on_low_confidence must be 'flag' or 'reject', got {cfg.on_low_confidence!r}")
+    return Canonicalizer(cfg)
+
+
+class Canonicalizer:
+    """Callable ``(vertices (n, 3) float64, faces (m, 3) int64, seed) -> (R (3, 3), confidence, metrics)``."""
+
+    def __init__(self, cfg: CanonicalizeConfig):
+        self.cfg = cfg
+        self._session = None
+        self._meta: dict = {}
+
+    def setup(self) -> None:
+        """Load the ONNX session for learned/ensemble (a missing file makes each call raise model_missing)."""
+        if self.cfg.method == "geometric" or self._session is not None:
+            return
+        path = Path(self.cfg.model_path or DEFAULT_MODEL)
+        if not path.is_file():
+            return
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+        self._session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        meta = path.with_suffix(".json")
+        self._meta = json.loads(meta.read_text()) if meta.is_file() else {}
+
+    def __call__(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[np.ndarray, float, dict]:
+        if self.cfg.method != "geometric" and self._session is None:
+            self.setup()
+            if self._session is None:
+                raise Reject("canonicalize.model_missing", str(self.cfg.model_path or DEFAULT_MODEL))
+        pts, nrm = cf.sample_surface(np.asarray(vertices, float), np.asarray(faces, np.int64),
+                                     K.CANON_SAMPLE_POINTS, seed)
+        frames, finfo = cf.candidate_frames(pts, nrm)
+        framed = np.stack([cf.to_frame(pts, f) for f in frames])              # (M, n, 3)
+        logp = np.zeros((len(frames), 24))
+        metrics: dict = {"method": self.cfg.method, "frame": finfo["frame"], "manhattan": finfo["manhattan"],
+                         "n_frames": len(frames)}
+        if self.cfg.method in ("geometric", "ensemble"):
+            logp += _log_softmax(np.stack([geometric_scores(p, nrm @ f.T) for p, f in zip(framed, frames)]))
+        if self.cfg.method in ("learned", "ensemble"):
+            logp += _log_softmax(learned_scores(self._session, framed[:, : K.CANON_NET_POINTS]))
+        return _decide(logp, frames, pts, self.cfg.snap_up, metrics)
+
+
+def option_rotations(frames: np.ndarray) -> np.ndarray:
+    """All (M, 24, 3, 3) candidate canonicalizing rotations G_k @ F_m of frames (M, 3, 3)."""
+    return np.einsum("kij,mjl->mkil", cf.rotations_24(), frames)
+
+
+def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, snap: bool, metrics: dict):
+    """Pick the most probable option of logp (M, 24); confidence = probability mass of options with that up."""
+    prob = np.exp(logp - logp.max()).ravel()
+    prob /= prob.sum()
+    rots = option_rotations(frames).reshape(-1, 3, 3)
+    k = int(np.argmax(prob))
+    rot = rots[k]
+    same_up = rots[:, 1] @ rot[1] > np.cos(np.radians(K.CANON_SAME_UP_DEG))
+    p_up = float(prob[same_up].sum())
+    snap_deg = 0.0
+    if snap:
+        rot, snap_deg = snap_up(rot, pts)
+    metrics.update({"up_confidence": p_up, "front_confidence": float(prob[k]) / max(p_up, 1e-12),
+                    "snap_deg": snap_deg, "option": k})
+    return rot, float(np.clip(p_up, 0.0, 1.0)), metrics
+
+
+def _log_softmax(s: np.ndarray) -> np.ndarray:
+    """log-softmax over all entries of s (any shape)."""
+    s = s - s.max()
+    return s - np.log(np.exp(s).sum())
+
+
+def geometric_scores(p: np.ndarray, nrm: np.ndarray) -> np.ndarray:
+    """Scores (24,) of the axis-aligned poses of one frame: p (n, 3) frame points, nrm (n, 3) frame normals.
+
+    Linear up score of the pose's up axis plus the log-probability of its front among the 4 for that up;
+    comparable across frames (the caller normalizes over all frames and poses).
+    """
+    sub = p[:: max(1, len(p) // 2048)]
+    sym = cf.symmetry_residuals(sub, cKDTree(sub))
+    up_s = cf.up_features(p, nrm, sym) @ np.asarray(K.CANON_UP_WEIGHTS)
+    out = np.empty(24)
+    eye = np.eye(3)
+    for u in range(6):
+        up = eye[u // 2] * (1 if u % 2 == 0 else -1)
+        front_s = cf.front_features(p, up, sym) @ np.asarray(K.CANON_FRONT_WEIGHTS)
+        out[4 * u: 4 * u + 4] = up_s[u] + _log_softmax(front_s)
+    return out
+
+
+def learned_scores(session, framed: np.ndarray) -> np.ndarray:
+    """Logits (M, 24) of the ONNX model for framed points (M, n, 3) (``to_frame`` of each candidate frame)."""
+    name = session.get_inputs()[0].name
+    return session.run(None, {name: framed.astype(np.float32)})[0].astype(float)
+
+
+def snap_up(rot: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, float]:
+    """Tilt ``rot`` (3, 3) so up is normal to the largest convex-hull support plane near it; (rot, degrees moved).
+
+    pts (n, 3) surface samples in the input frame. No plane of at least CANON_SNAP_MIN_AREA of the hull area
+    within CANON_SNAP_MAX_DEG of the current up: ``rot`` is returned unchanged.
+    """
+    try:
+        hull = ConvexHull(pts)
+    except Exception:  # flat or degenerate point set: nothing to rest on
+        return rot, 0.0
+    normals = hull.equations[:, :3]
+    tri = pts[hull.simplices]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    down = -rot[1]
+    cand = normals @ down > np.cos(np.radians(K.CANON_SNAP_MAX_DEG))
+    if not cand.any():
+        return rot, 0.0
+    nc, ac = normals[cand], area[cand]
+    same = nc @ nc.T > np.cos(np.radians(K.CANON_SNAP_PLANE_DEG))
+    grouped = same @ ac
+    best = int(np.argmax(grouped))
+    if grouped[best] < K.CANON_SNAP_MIN_AREA * area.sum():
+        return rot, 0.0
+    n = (ac[same[best]][:, None] * nc[same[best]]).sum(0)
+    a = rot @ (-n / np.linalg.norm(n))             # the new up, in canonical coordinates (near +Y)
+    corr = _rotation_between(a, np.array([0.0, 1.0, 0.0]))
+    return corr @ rot, float(np.degrees(np.arccos(np.clip(a[1], -1.0, 1.0))))
+
+
+def _rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The smallest rotation (3, 3) taking unit vector a to unit vector b (a, b not opposite)."""
+    v, c = np.cross(a, b), float(a @ b)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1.0 + c)

@@ -1,0 +1,1 @@
+"""Training and export of the learned pose canonicalizer (see README.md in this folder)."""

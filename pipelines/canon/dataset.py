@@ -1,0 +1,104 @@
+"""Training examples for the canonicalizers: canonical shapes under random rotations, seen in their frame.
+
+Each example is exactly what ``curation.mesh.canonicalize`` sees at inference: a canonical mesh is
+rotated by a uniformly random rotation ``Rr``, sampled (``sample_surface``), its candidate frames ``F_m``
+are found (``candidate_frames``) and the points are expressed in each (``to_frame``). The label is the
+option (frame m, axis-aligned pose k) whose rotation ``G_k F_m`` is nearest to the truth ``Rr^T``;
+examples with no option within ``max_error_deg`` are dropped.
+
+Sources: ``procedural`` (``pipelines.canon.procedural``) or a folder of canonical meshes (+Y up, +Z front)
+loaded with trimesh (the funnel's accepted meshes, for instance).
+"""
+
+from pathlib import Path
+
+import numpy as np
+import trimesh
+from scipy.spatial.transform import Rotation
+
+from curation import constants as K
+from curation.mesh import canon_features as cf
+from pipelines.canon import procedural
+
+G24 = cf.rotations_24()
+M_MAX = 2 + K.CANON_HULL_PLANES    # candidate frames per example, at most
+
+
+def nearest_rotation(g: np.ndarray) -> tuple[int, float]:
+    """Index of the axis-aligned rotation nearest to g (3, 3), and the angle between them in degrees."""
+    tr = np.einsum("kij,ij->k", G24, g)
+    k = int(np.argmax(tr))
+    return k, float(np.degrees(np.arccos(np.clip((tr[k] - 1) / 2, -1, 1))))
+
+
+def example(vertices, faces, rng, keep_points: int, with_normals: bool = False, max_error_deg: float = 20.0):
+    """One rotated example, as ``canonicalize`` sees it, or None when no candidate pose is within max_error_deg.
+
+    Returns a dict: framed (M, keep_points, 3) float32 points in each candidate frame, normals (same, only
+    with_normals), target (int: m * 24 + k of the option nearest the truth), up_err (M, 6) and front_err
+    (M, 24) degrees of each option's up / front from the true ones.
+    """
+    rr = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
+    pts, nrm = cf.sample_surface(vertices @ rr.T, faces, K.CANON_SAMPLE_POINTS, int(rng.integers(2**31)))
+    frames, _ = cf.candidate_frames(pts, nrm)
+    opts = np.einsum("kij,mjl->mkil", G24, frames)                     # (M, 24, 3, 3)
+    r_true = rr.T
+    tr = np.einsum("mkij,ij->mk", opts, r_true)
+    err = np.degrees(np.arccos(np.clip((tr - 1) / 2, -1, 1)))
+    if err.min() > max_error_deg:
+        return None
+    up_err = np.degrees(np.arccos(np.clip(opts[:, ::4, 1] @ r_true[1], -1, 1)))   # (M, 6)
+    front_err = np.degrees(np.arccos(np.clip(opts[:, :, 2] @ r_true[2], -1, 1)))  # (M, 24)
+    out = {"framed": np.stack([cf.to_frame(pts, f)[:keep_points] for f in frames]).astype(np.float32),
+           "target": int(np.argmin(err)), "up_err": up_err, "front_err": front_err}
+    if with_normals:
+        out["normals"] = np.stack([(nrm @ f.T)[:keep_points] for f in frames]).astype(np.float32)
+    return out
+
+
+def procedural_meshes(n_per_category: int, seed: int):
+    """Yield (category, vertices, faces) for n_per_category random objects of every procedural category."""
+    rng = np.random.default_rng(seed)
+    for i in range(n_per_category):
+        for cat in procedural.CATEGORIES:
+            v, f = procedural.make_object(cat, rng)
+            yield cat, v, f
+
+
+def folder_meshes(folder: str):
+    """Yield (name, vertices, faces) for every mesh file in a folder of canonical meshes (normalized here)."""
+    for path in sorted(Path(folder).rglob("*")):
+        if path.suffix.lower() not in K.MESH_EXTENSIONS:
+            continue
+        m = trimesh.load(str(path), force="mesh", process=False)
+        if not len(getattr(m, "faces", [])):
+            continue
+        v = np.asarray(m.vertices, float)
+        lo, hi = v.min(0), v.max(0)
+        yield path.stem, (v - (lo + hi) / 2) / max((hi - lo).max() / 2, K.CANON_EPS), np.asarray(m.faces, np.int64)
+
+
+def build(meshes, rotations_per_mesh: int, seed: int, keep_points: int = K.CANON_NET_POINTS,
+          with_normals: bool = False) -> dict:
+    """Padded arrays of examples (M_MAX candidate frames each; ``mask`` marks the real ones)."""
+    rng = np.random.default_rng(seed)
+    rows, groups = [], []
+    for name, v, f in meshes:
+        for _ in range(rotations_per_mesh):
+            ex = example(v, f, rng, keep_points, with_normals)
+            if ex is not None:
+                rows.append(ex)
+                groups.append(name)
+    e = len(rows)
+    out = {"framed": np.zeros((e, M_MAX, keep_points, 3), np.float32), "mask": np.zeros((e, M_MAX), bool),
+           "target": np.array([r["target"] for r in rows], np.int64), "group": np.asarray(groups),
+           "up_err": np.full((e, M_MAX, 6), 180.0), "front_err": np.full((e, M_MAX, 24), 180.0)}
+    if with_normals:
+        out["normals"] = np.zeros_like(out["framed"])
+    for i, r in enumerate(rows):
+        m = len(r["framed"])
+        out["mask"][i, :m] = True
+        for key in ("framed", "normals", "up_err", "front_err"):
+            if key in r:
+                out[key][i, :m] = r[key]
+    return out

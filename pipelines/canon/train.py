@@ -1,0 +1,149 @@
+"""Train the learned canonicalizer (self-supervised: canonical shapes under random rotations), export ONNX.
+
+    OMP_NUM_THREADS=2 nice -n 10 python -m pipelines.canon.train --data procedural \
+        --per-category 150 --rotations 3 --minutes 12 --seed 0 --out curation/models/canon.onnx
+
+``--data`` is ``procedural`` (``pipelines.canon.procedural``) or a folder of canonical meshes (+Y up,
++Z front). Each example is a canonical mesh under a uniformly random rotation, seen in its frame
+(``pipelines.canon.dataset``); it is seen in each of its candidate frames, encoded to fields once, and the equivariant scorer is trained with
+cross-entropy over all (frame, pose) options, the target being the option nearest the true pose. Writes ``OUT`` (ONNX, input ``points``
+(B, N, 3) float32, output ``logits`` (B, 24)) and ``OUT`` with ``.json`` (provenance, accuracy,
+the rotation table, sha256).
+"""
+
+import argparse
+import hashlib
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from curation import constants as K
+from pipelines.canon import dataset
+from pipelines.canon.model import PRESETS, CanonNet
+
+def load_data(args, seed: int, per_category: int, rotations: int) -> dict:
+    """Built examples, read from / written to ``--cache`` (a folder) when given."""
+    cache = Path(args.cache) / f"{Path(args.data).name}-{per_category}x{rotations}-s{seed}-n{args.points}.npz" \
+        if args.cache else None
+    if cache is not None and cache.is_file():
+        with np.load(cache) as z:
+            return {k: z[k] for k in z.files}
+    meshes = (dataset.procedural_meshes(per_category, seed) if args.data == "procedural"
+              else dataset.folder_meshes(args.data))
+    d = dataset.build(meshes, rotations, seed, keep_points=args.points)
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, **d)
+    return d
+
+
+@torch.no_grad()
+def encode_all(model: CanonNet, d: dict) -> torch.Tensor:
+    """Fields (E, M, C) of every candidate frame of every example (the encoder is fixed, so once)."""
+    e, m, n, _ = d["framed"].shape
+    flat = torch.from_numpy(d["framed"].reshape(e * m, n, 3))
+    return torch.cat([model.encode(flat[i:i + 256]) for i in range(0, e * m, 256)]).reshape(e, m, -1)
+
+
+def option_logits(model: CanonNet, fields: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Logits (B, M * 24) over all (frame, pose) options; padded frames get -1e4."""
+    b, m, c = fields.shape
+    logits = model.score(fields.reshape(b * m, c)).reshape(b, m, 24)
+    return logits.masked_fill(~mask[:, :, None], -1e4).reshape(b, m * 24)
+
+
+@torch.no_grad()
+def evaluate(model, fields, d: dict) -> dict:
+    """Up accuracy (chosen up within 10 deg) and pose accuracy (and front within 15 deg) of the argmax option."""
+    model.eval()
+    mask = torch.from_numpy(d["mask"])
+    o = torch.cat([option_logits(model, fields[i:i + 512], mask[i:i + 512]).argmax(1)
+                   for i in range(0, len(mask), 512)]).numpy()
+    model.train()
+    e = np.arange(len(o))
+    up = d["up_err"][e, o // 24, (o % 24) // 4] <= 10.0
+    front = d["front_err"][e, o // 24, o % 24] <= 15.0
+    return {"up_acc": round(float(up.mean()), 4), "pose_acc": round(float((up & front).mean()), 4)}
+
+
+def train(args) -> tuple[CanonNet, dict]:
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    t0 = time.time()
+    tr = load_data(args, args.seed, args.per_category, args.rotations)
+    va = load_data(args, args.seed + 10_000, args.val_per_category, 1)
+    model = CanonNet(PRESETS[args.preset])
+    xtr, xva = encode_all(model, tr), encode_all(model, va)
+    mtr, ytr = torch.from_numpy(tr["mask"]), torch.from_numpy(tr["target"])
+    log(f"data: train {len(ytr)} examples, val {len(va['target'])}, in {time.time() - t0:.0f}s")
+    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    deadline, step, t1 = time.time() + 60 * args.minutes, 0, time.time()
+    while step < args.steps and time.time() < deadline:
+        frac = min(1.0, max(step / args.steps, (time.time() - t1) / (60 * args.minutes)))
+        for g in opt.param_groups:
+            g["lr"] = args.lr * 0.5 * (1 + np.cos(np.pi * frac))
+        idx = torch.from_numpy(rng.integers(0, len(ytr), args.batch))
+        x = xtr[idx] * torch.exp(0.05 * torch.randn(len(idx), 1, 1))          # contrast jitter of the field
+        loss = F.cross_entropy(option_logits(model, x, mtr[idx]), ytr[idx], label_smoothing=0.02)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        step += 1
+        if step % 500 == 0:
+            log(f"step {step} loss {loss.item():.3f} val {evaluate(model, xva, va)}")
+    stats = {"steps": step, "train_examples": int(len(ytr)), "val_examples": int(len(va["target"])),
+             "train_seconds": round(time.time() - t0), **{f"val_{k}": v for k, v in evaluate(model, xva, va).items()}}
+    log(f"done: {stats}")
+    return model.eval(), stats
+
+
+def export(model: CanonNet, out: Path, stats: dict, args) -> None:
+    out.parent.mkdir(parents=True, exist_ok=True)
+    dummy = torch.zeros(2, args.points, 3)
+    torch.onnx.export(model, (dummy,), str(out), input_names=["points"], output_names=["logits"],
+                      dynamic_axes={"points": {0: "batch", 1: "n"}, "logits": {0: "batch"}}, dynamo=False,
+                      opset_version=17)
+    meta = {"format": "canon-kpfield-equivariant-v1", "input": "points (B, N, 3) float32, frame points (to_frame)",
+            "output": "logits (B, 24) over curation.mesh.canon_features.rotations_24()",
+            "rotations": dataset.G24.astype(int).tolist(), "points": args.points, "preset": args.preset,
+            "data": args.data, "per_category": args.per_category, "rotations_per_mesh": args.rotations,
+            "seed": args.seed, "command": "python -m pipelines.canon.train " + " ".join(sys.argv[1:]),
+            "sha256": hashlib.sha256(out.read_bytes()).hexdigest(), **stats}
+    out.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description="train the learned canonicalizer and export it to ONNX")
+    ap.add_argument("--data", default="procedural", help="'procedural' or a folder of canonical meshes")
+    ap.add_argument("--per-category", type=int, default=150)
+    ap.add_argument("--val-per-category", type=int, default=10)
+    ap.add_argument("--rotations", type=int, default=3, help="random rotations per mesh")
+    ap.add_argument("--points", type=int, default=K.CANON_NET_POINTS)
+    ap.add_argument("--preset", default="small", choices=sorted(PRESETS))
+    ap.add_argument("--batch", type=int, default=128)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--weight-decay", type=float, default=1e-3)
+    ap.add_argument("--steps", type=int, default=20_000)
+    ap.add_argument("--minutes", type=float, default=12.0, help="wall-clock budget of the optimisation")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", default="curation/models/canon.onnx")
+    ap.add_argument("--cache", default="", help="folder to keep built examples in (reused when present)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    model, stats = train(args)
+    export(model, Path(args.out), stats, args)
+    log(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,151 @@
+"""Pose canonicalization: proper rotations, recovery of up under the 24 axis-aligned turns, the ONNX model."""
+
+import json
+
+import numpy as np
+import pytest
+
+from curation.errors import ConfigError, Reject
+from curation.mesh import canon_features as cf
+from curation.mesh.canonicalize import DEFAULT_MODEL, CanonicalizeConfig, make_canonicalizer
+from pipelines.canon import procedural
+from tests import meshes
+
+G24 = cf.rotations_24()
+
+
+def _canon(method="geometric", **kw):
+    c = make_canonicalizer(CanonicalizeConfig(enabled=True, method=method, **kw))
+    c.setup()
+    return c
+
+
+def _angle(a, b) -> float:
+    return float(np.degrees(np.arccos(np.clip(a @ b, -1.0, 1.0))))
+
+
+def _assert_proper(r):
+    assert r.shape == (3, 3) and r.dtype == np.float64
+    assert np.allclose(r @ r.T, np.eye(3), atol=1e-9)
+    assert np.linalg.det(r) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_rotations_24_are_the_proper_signed_permutations():
+    assert G24.shape == (24, 3, 3)
+    assert len({g.tobytes() for g in G24}) == 24
+    for g in G24:
+        _assert_proper(g)
+        assert set(np.abs(g).sum(0)) == {1.0}
+    # index = 4 * up + front: the up (row 1) is shared by blocks of 4
+    assert all(np.array_equal(G24[4 * (k // 4)][1], G24[k][1]) for k in range(24))
+
+
+@pytest.mark.parametrize("method", ["geometric", "learned", "ensemble"])
+def test_always_a_proper_rotation(method):
+    c = _canon(method)
+    rng = np.random.default_rng(0)
+    cases = [meshes.box((1.0, 0.4, 0.7)), meshes.icosphere(2), procedural.make_object("chair", rng),
+             (rng.normal(size=(30, 3)), rng.integers(0, 30, (20, 3)).astype(np.int64))]   # a random soup
+    for i, (v, f) in enumerate(cases):
+        r, conf, metrics = c(v, f, seed=i)
+        _assert_proper(r)
+        assert 0.0 <= conf <= 1.0
+        assert metrics["method"] == method
+        assert all(isinstance(x, (int, float, str)) for x in metrics.values())
+
+
+def test_geometric_recovers_up_of_a_chair_under_all_24_turns():
+    v, f = procedural.make_object("chair", np.random.default_rng(3))
+    c = _canon("geometric")
+    ok = 0
+    for k, g in enumerate(G24):
+        r, _, _ = c(v @ g.T, f, seed=k)
+        ok += _angle(r[1], g @ [0.0, 1.0, 0.0]) < 10.0     # true up of the turned chair
+    assert ok >= 22
+
+
+def test_learned_recovers_pose_of_a_car_under_random_turns():
+    from scipy.spatial.transform import Rotation
+
+    v, f = procedural.make_object("car", np.random.default_rng(5))
+    c = _canon("learned")
+    ok = 0
+    for k, rt in enumerate(Rotation.random(8, random_state=1).as_matrix()):
+        r, _, _ = c(v @ rt.T, f, seed=k)
+        r_true = rt.T
+        ok += _angle(r[1], r_true[1]) < 10.0 and _angle(r[2], r_true[2]) < 15.0
+    assert ok >= 6
+
+
+def test_v_canonical_convention():
+    """v_canonical = v @ R.T maps the predicted up to +Y: R[1] is that direction in the input frame."""
+    v, f = procedural.make_object("table", np.random.default_rng(1))
+    g = G24[13]
+    r, _, _ = _canon("geometric")(v @ g.T, f, seed=0)
+    up_in = g @ np.array([0.0, 1.0, 0.0])
+    assert np.allclose(r @ up_in, [0.0, 1.0, 0.0], atol=0.05)
+
+
+def test_shipped_model_is_small_documented_and_runs_in_onnxruntime():
+    import onnxruntime as ort
+
+    assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 3 * 2**20
+    meta = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
+    assert np.array_equal(np.array(meta["rotations"]), G24)
+    sess = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"])
+    assert [i.name for i in sess.get_inputs()] == ["points"]
+    p = np.random.default_rng(0).uniform(-1, 1, (2, 300, 3)).astype(np.float32)
+    logits = sess.run(None, {"points": p})[0]
+    assert logits.shape == (2, 24) and np.isfinite(logits).all()
+
+
+def test_model_logits_are_equivariant_under_the_24_turns():
+    """Turning the frame points by G_h permutes the logits: pose k of the turned input is pose G_k G_h^-1."""
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"])
+    p = np.random.default_rng(1).uniform(-1, 1, (1, 256, 3))
+    base = sess.run(None, {"points": p.astype(np.float32)})[0][0]
+    h = G24[7]
+    turned = sess.run(None, {"points": (p @ h.T).astype(np.float32)})[0][0]
+    for k in range(24):
+        j = int(np.argmax(np.einsum("kij,ij->k", G24, G24[k] @ h)))   # G_k (turned) == G_j (original)
+        assert turned[k] == pytest.approx(base[j], abs=1e-4)
+
+
+def test_missing_model_is_a_reject(tmp_path):
+    c = _canon("learned", model_path=str(tmp_path / "none.onnx"))
+    v, f = meshes.box()
+    with pytest.raises(Reject) as e:
+        c(v, f, seed=0)
+    assert e.value.code == "canonicalize.model_missing"
+
+
+def test_bad_config_is_a_config_error():
+    with pytest.raises(ConfigError):
+        make_canonicalizer(CanonicalizeConfig(method="magic"))
+    with pytest.raises(ConfigError):
+        make_canonicalizer(CanonicalizeConfig(on_low_confidence="drop"))
+
+
+def test_procedural_objects_are_normalized_meshes():
+    rng = np.random.default_rng(0)
+    for cat in procedural.CATEGORIES:
+        v, f = procedural.make_object(cat, rng)
+        assert v.dtype == np.float64 and f.dtype == np.int64 and f.max() < len(v)
+        assert np.abs(v).max() == pytest.approx(1.0)
+        assert np.allclose((v.min(0) + v.max(0)) / 2, 0.0, atol=1e-9)
+
+
+def test_eval_command_on_a_tiny_subset(corpus_dir, tmp_path, capsys):
+    from curation.mesh import canon_eval
+
+    out = tmp_path / "eval.json"
+    rc = canon_eval.main(["--corpus", str(corpus_dir), "--files", "duck.glb,kenney_alien.glb", "--n-rot", "1",
+                          "--methods", "geometric,learned", "--json", str(out)])
+    assert rc == 0
+    res = json.loads(out.read_text())
+    assert {s["method"] for s in res["summary"]} == {"geometric", "learned"}
+    assert len(res["rows"]) == 2 * 2 * 2          # assets x (1 axis + 1 random) x methods
+    assert all(abs(r["det"] - 1.0) < 1e-9 for r in res["rows"])
+    assert "| method |" in capsys.readouterr().out
