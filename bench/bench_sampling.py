@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from curation.mesh.normalize import NormalizeConfig, normalize  # noqa: E402
 from curation.mesh.sample import SampleConfig, sample_object  # noqa: E402
-from curation.mesh.sdf import signed_distance_naive  # noqa: E402
+from curation.mesh.sdf import morton_order, signed_distance_naive  # noqa: E402
 from schemas.samples import SDF_SETS, sdf_columns  # noqa: E402
 from tests import meshes  # noqa: E402
 
@@ -72,7 +72,7 @@ def _errors(v, f, pts, ours, n_check: int, band: float, rng) -> str:
             f"min={over.min():.1e}")
 
 
-def bench_mesh(name: str, cfg: SampleConfig, repeats: int, n_check: int) -> None:
+def bench_mesh(name: str, cfg: SampleConfig, repeats: int, n_check: int, naive_sorted: bool) -> None:
     mesh = _load(name)
     if mesh is None:
         print(f"{name}: corpus not found at {CORPUS}, skipped")
@@ -88,8 +88,14 @@ def bench_mesh(name: str, cfg: SampleConfig, repeats: int, n_check: int) -> None
         signed_distance_naive(v, f, pts, n_threads=cfg.n_threads)
         naive_sdf_s.append(time.perf_counter() - t0)
         naive_s.append(naive_sdf_s[-1] + metrics["draw_s"])
+        extra = ""
+        if naive_sorted:                      # how much of the gain is only the Z-order of the queries
+            order = morton_order(pts)
+            t0 = time.perf_counter()
+            signed_distance_naive(v, f, pts[order], n_threads=cfg.n_threads)
+            extra = f", naive SDF on Z-ordered points {time.perf_counter() - t0:.2f} s"
         print(f"  rep {rep}: ours {ours_s[-1]:.2f} s, naive {naive_s[-1]:.2f} s "
-              f"(its SDF {naive_sdf_s[-1]:.2f} s)", flush=True)
+              f"(its SDF {naive_sdf_s[-1]:.2f} s{extra})", flush=True)
     o, n = statistics.median(ours_s), statistics.median(naive_s)
     print(f"{name}: {len(f)} faces, {len(pts)} SDF points + {len(samples['surface_points'])} surface points")
     print(f"  median ours {o:.2f} s | naive {n:.2f} s (SDF alone {statistics.median(naive_sdf_s):.2f} s) "
@@ -107,11 +113,12 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--check", type=int, default=20000, help="SDF points checked against the exact distance")
     ap.add_argument("--threads", type=int, default=0, help="Open3D / k threads, 0 = all cores")
+    ap.add_argument("--naive-sorted", action="store_true", help="also time the naive SDF on Z-ordered points")
     ap.add_argument("--resolution", type=int, default=SampleConfig().sdf_grid_resolution)
     args = ap.parse_args()
     cfg = SampleConfig(n_threads=args.threads, sdf_grid_resolution=args.resolution)
     for name in args.meshes.split(","):
-        bench_mesh(name.strip(), cfg, args.repeats, args.check)
+        bench_mesh(name.strip(), cfg, args.repeats, args.check, args.naive_sorted)
 
 
 if __name__ == "__main__":

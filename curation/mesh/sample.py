@@ -107,11 +107,12 @@ def _split(n: int, k: int) -> np.ndarray:
 
 
 def _near(surface: _Surface, rng: np.random.Generator, n: int, sigmas, clip: float, curvature: bool):
-    """Near-surface points (n, 3) float64 and their offset lengths (n,) (upper bounds on |sdf|)."""
+    """Near-surface points (n, 3) float32 and upper bounds (n,) on their |sdf| (the offset lengths)."""
     base, _ = surface.draw(rng, n, curvature)
     sigma = np.repeat(np.asarray(sigmas, np.float64), _split(n, len(sigmas)))
     offset = np.clip(rng.standard_normal((n, 3)) * sigma[:, None], -clip, clip)
-    return base + offset, np.linalg.norm(offset, axis=1)
+    # distances are computed at the stored float32 points; the slack covers their rounding
+    return (base + offset).astype(np.float32), np.linalg.norm(offset, axis=1) + 1e-6 * (1.0 + np.abs(base).max())
 
 
 def _check_sign(values: np.ndarray, volume: float, bound: float) -> dict:
@@ -150,7 +151,7 @@ def sample_object(vertices: np.ndarray, faces: np.ndarray, cfg: SampleConfig, se
     pc, nc = surface.draw(rng[1], cfg.n_surface_curvature, curvature=True)
     near_u, bound_u = _near(surface, rng[2], cfg.n_near_uniform, cfg.near_uniform_sigmas, cfg.near_clip, False)
     near_c, bound_c = _near(surface, rng[3], cfg.n_near_curvature, cfg.near_curvature_sigmas, cfg.near_clip, True)
-    space = rng[4].uniform(-cfg.space_bound, cfg.space_bound, (cfg.n_space, 3))
+    space = rng[4].uniform(-cfg.space_bound, cfg.space_bound, (cfg.n_space, 3)).astype(np.float32)
     t_draw = time.perf_counter() - t0
     values, sdf_info = _distances(v, f, cfg, [near_u, near_c, space], [bound_u, bound_c, None])
     samples = {
@@ -159,7 +160,7 @@ def sample_object(vertices: np.ndarray, faces: np.ndarray, cfg: SampleConfig, se
         "n_surface_uniform": int(cfg.n_surface_uniform),
     }
     for name, pts, val in zip(("near_uniform", "near_curvature", "space"), (near_u, near_c, space), values):
-        samples[f"sdf_{name}_points"] = pts.astype(np.float32)
+        samples[f"sdf_{name}_points"] = pts
         samples[f"sdf_{name}_values"] = val
     samples["n_occupied_voxels_128"] = occupied_voxels(samples["surface_points"])
     metrics = {"inverted_winding": bool(surface.inverted), "volume": abs(surface.volume),

@@ -83,7 +83,7 @@ def cover_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np
     a, b, c = (vertices[faces[:, i]] for i in range(3))
     longest = np.sqrt(np.max([((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)], axis=0))
     steps = np.ceil(longest / spacing).astype(np.int64)
-    parts = [vertices[np.unique(faces)]]
+    parts = [vertices[np.bincount(faces.ravel(), minlength=len(vertices)) > 0]]
     for k in np.unique(steps[steps > 1]):
         sel = np.flatnonzero(steps == k)
         i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
@@ -118,9 +118,9 @@ class _PseudoNormals:
         for k, (p, q, r) in enumerate(((a, b, c), (b, c, a), (c, a, b))):
             e1, e2 = q - p, r - p
             corner[:, k] = np.arctan2(np.linalg.norm(np.cross(e1, e2), axis=1), np.einsum("ij,ij->i", e1, e2))
-        self.vertex = np.zeros((len(vertices), 3))
-        for k in range(3):
-            np.add.at(self.vertex, faces[:, k], corner[:, k, None] * n)
+        weighted = corner[:, :, None] * n[:, None, :]                     # (m, 3 corners, 3)
+        self.vertex = np.stack([np.bincount(faces.ravel(), weighted[:, :, i].ravel(), minlength=len(vertices))
+                                for i in range(3)], axis=1)
         directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
         self.n_vertices = np.int64(len(vertices))
         key = directed.min(1) * self.n_vertices + directed.max(1)
@@ -191,11 +191,9 @@ class MeshDistance:
         samples = cover_samples(vertices, faces, spacing)
         cell = np.clip(np.floor((samples - lo) / self.h).astype(np.int64), 0, np.array(self.shape) - 1)
         flat = np.ravel_multi_index(cell.T, self.shape)
-        flat, first = np.unique(flat, return_index=True)
         sample_of = np.full(int(np.prod(self.shape)), -1, np.int64)
-        sample_of[flat] = np.arange(len(flat))
-        empty = np.ones(self.shape, bool)
-        empty.flat[flat] = False
+        sample_of[flat] = np.arange(len(flat))                   # one sample kept per marked voxel
+        empty = (sample_of < 0).reshape(self.shape)
         # outside the samples' voxels the shift to the centre is at most half the diagonal
         self.eps = spacing / math.sqrt(3.0) + self.h * math.sqrt(3.0) / 2.0
         index = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
@@ -205,7 +203,7 @@ class MeshDistance:
             axis = np.arange(self.shape[k], dtype=np.int32).reshape([-1 if i == k else 1 for i in range(3)])
             sq += np.square((index[k] - axis).astype(np.float32))
         self.node_e = (np.sqrt(sq) * np.float32(self.h)).ravel()                 # E(n), exact
-        self.node_s = samples[first][sample_of[nearest]].astype(np.float32)       # its kept sample
+        self.node_s = samples[sample_of[nearest]].astype(np.float32)             # its kept sample
         self.n_cover_samples = len(samples)
         self.cover_spacing = spacing
 
