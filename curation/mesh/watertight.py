@@ -21,7 +21,7 @@ import numpy as np
 from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS
 from curation.errors import Reject
 from curation.mesh.metrics import normal_consistency
-from curation.mesh.watertight_check import check_topology, count_parts, drop_cavities
+from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities
 from curation.mesh.voxel_crossings import find_crossings, lattice_coords, normalized_coords
 from curation.mesh.watertight_field import build_field
 from curation.mesh.watertight_surface import extract_surface
@@ -110,7 +110,7 @@ def _repair(vertices, faces, cfg, metrics, timer):
 
 def _volume(v: np.ndarray, f: np.ndarray) -> float:
     a, b, c = (v[f[:, k]] for k in range(3))
-    return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+    return float(np.einsum("ij,ij->i", a, cross_rows(b, c)).sum() / 6.0)
 
 
 def _decimate(v, f, topo, cfg, metrics, timer):
@@ -155,7 +155,7 @@ def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
 def sample_surface(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generator):
     """Area-weighted surface samples: (points (n, 3) float64, unit face normals (n, 3)), same frame as v."""
     a, b, c = (v[f[:, k]] for k in range(3))
-    cr = np.cross(b - a, c - a)
+    cr = cross_rows(b - a, c - a)
     area = np.linalg.norm(cr, axis=1)
     if area.sum() <= 0:
         raise Reject("repair.failed", "zero surface area")

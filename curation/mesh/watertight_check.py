@@ -10,6 +10,15 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 
+def cross_rows(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (n, 3) arrays (np.cross is several times slower on large inputs)."""
+    out = np.empty_like(u)
+    out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+    out[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+    out[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    return out
+
+
 def check_topology(vertices: np.ndarray, faces: np.ndarray) -> dict:
     """Topology of a triangle mesh.
 
@@ -21,7 +30,7 @@ def check_topology(vertices: np.ndarray, faces: np.ndarray) -> dict:
     faces = np.asarray(faces, np.int64).reshape(-1, 3)
     nv, nf = len(vertices), len(faces)
     a, b, c = (np.asarray(vertices, np.float64)[faces[:, k]] for k in range(3))
-    cr = np.cross(b - a, c - a)
+    cr = cross_rows(b - a, c - a)
     out = {"volume": float(np.einsum("ij,ij->i", a, cr).sum() / 6.0),
            "area": float(0.5 * np.linalg.norm(cr, axis=1).sum()), "n_faces": int(nf)}
     twin = _twins(faces, nv) if nf else None
@@ -65,11 +74,11 @@ def drop_cavities(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, 
         return faces, 0, check_topology(vertices, faces)
     n, lab = _face_parts(twin, len(faces))
     a, b, c = (vertices[faces[:, k]] for k in range(3))
-    vol = np.bincount(lab, np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0, minlength=n)
+    vol = np.bincount(lab, np.einsum("ij,ij->i", a, cross_rows(b, c)) / 6.0, minlength=n)
     keep = vol > 0
     if keep.all():
         valence = np.bincount(faces.reshape(-1), minlength=len(vertices))
-        cr = np.cross(b - a, c - a)
+        cr = cross_rows(b - a, c - a)
         return faces, 0, {"volume": float(vol.sum()), "area": float(0.5 * np.linalg.norm(cr, axis=1).sum()),
                           "n_faces": int(len(faces)), "is_watertight": True, "is_winding_consistent": True,
                           "is_manifold": _count_fans(twin, int(valence.max())) == int((valence > 0).sum()),
@@ -93,15 +102,15 @@ def _twins(faces: np.ndarray, nv: int) -> np.ndarray | None:
     ka, kb = lo[a] * nv + hi[a], lo[b] * nv + hi[b]
     if not np.array_equal(ka, kb) or np.any(kb[:-1] == ka[1:]) or np.any(src[a] == src[b]):
         return None                                          # boundary, non-manifold or same-direction edge
-    twin = np.empty(len(order), np.int64)
+    twin = np.empty(len(order), np.int64 if len(order) >= 2**31 else np.int32)
     twin[a], twin[b] = b, a
     return twin
 
 
 def _count_fans(twin: np.ndarray, max_valence: int) -> int:
     """Number of corner cycles around vertices (one per fan) by pointer jumping on the next-corner map."""
-    e = np.arange(len(twin))
-    step = 3 * (twin // 3) + (twin % 3 + 1) % 3              # corner of f[k] in the face across edge 3f+k
+    e = np.arange(len(twin), dtype=twin.dtype)
+    step = (3 * (twin // 3) + (twin % 3 + 1) % 3).astype(twin.dtype)   # corner of f[k] across edge 3f+k
     label = e.copy()
     for _ in range(int(np.ceil(np.log2(max(max_valence, 2)))) + 1):
         label = np.minimum(label, label[step])               # min over 2^t corners along the cycle
