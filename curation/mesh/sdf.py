@@ -7,8 +7,10 @@ has the same problem (measured: 1-30 K points/s inside a sphere).
 
 Algorithm (:class:`MeshDistance`), with ``h`` the grid step and ``eps_c = cover_spacing / sqrt(3)``:
 
-1. Sign: ray parity, Open3D ``compute_occupancy`` with ``n_rays`` rays per point (majority vote;
-   Embree ray casts run at millions of points per second). Negative inside.
+1. Sign: for exact (near) points, from the closest point's angle-weighted pseudo-normal (face, edge
+   or vertex; exact for a closed, consistently wound mesh), cross-checked against ray parity on
+   1000 points (fallback to rays everywhere on disagreement or inconsistent winding); for far
+   points, ray parity (Open3D ``compute_occupancy``, ``n_rays`` rays, majority vote). Negative inside.
 2. Covering samples S: every vertex, plus a barycentric lattice on each face longer than the cover
    spacing. Every point of a triangle lies within (longest edge) / sqrt(3) of a corner (the
    circumradius of an acute triangle, at most half an edge otherwise), so every surface point is
@@ -21,11 +23,14 @@ Algorithm (:class:`MeshDistance`), with ``h`` the grid step and ``eps_c = cover_
    lower bound L = max_i (E(n_i) - |x - n_i|) - eps_c - h*sqrt(3)/2 (1-Lipschitz; every surface point
    is within eps_c + h*sqrt(3)/2 of a marked centre), minus x's distance to the grid if outside it.
 5. Points with L <= band (which includes every point with |d| <= band) get the exact Embree
-   distance, which is fast there. The others get U (or a caller's tighter known upper bound).
+   closest point, which is fast there. The others get U (or a caller's tighter known upper bound).
+6. Queries run in Z-order (Morton) of the points: Embree is ~1.8x faster on coherent batches.
 
 Guarantee: exact (float32) wherever ``|d| <= band``; elsewhere ``0 <= |d_est| - |d| <= U - L``,
-reported per call (``far_bound_max``) and never above ``2*sqrt(3)*h + eps_c`` (the worst case);
-measured errors are far smaller (see bench/bench_sampling.py). The sign is the ray-parity sign.
+reported per call (``far_bound_max``) and never above ``2*sqrt(3)*h + eps_c`` (the worst case:
+0.073 at the default 128 cells over [-1.26, 1.26]^3; per call typically ~0.055). Measured on
+armadillo / an icosphere: mean overestimate 1.8e-3 / 0.8e-3, p99 8e-3 / 4e-3, max 0.016 / 0.011
+(bench/bench_sampling.py).
 """
 
 import math
