@@ -257,7 +257,7 @@ def run_one(method: str, path: Path, limit: float, n_points: int) -> dict:
 
 
 def table(records: list[dict]) -> str:
-    rows = ["| method | n | ok | watertight+manifold | Chamfer-L1 median | p90 | F@0.005 median | F@0.005 median, failed=0 "
+    rows = ["| method | n | ok | watertight+manifold | Chamfer-L1 median | p90 | F@0.005 median | F@0.005 median, strict "
             "| F@0.01 median "
             "| ext. parts lost | inner shells left | CPU s/mesh median | max | wall s median | peak RSS MB median | max |",
             "|" + "---|" * 17]
@@ -277,9 +277,10 @@ def table(records: list[dict]) -> str:
 
 
 def _strict_f(rs: list[dict]) -> float:
-    """Median F@0.005 where a failed, timed-out or non-watertight/non-manifold output scores 0."""
+    """Median F@0.005 where a failed or timed-out output, or one that is not watertight and manifold or
+    that keeps an inner shell, or that encloses no volume (the task's own requirements), scores 0."""
     vals = [r.get("fscore@0.005", 0.0) if r["status"] == "ok" and r.get("is_watertight") and r.get("is_manifold")
-            else 0.0 for r in rs]
+            and r.get("inner_shells", 0) == 0 and r.get("volume", 0.0) > 1e-6 else 0.0 for r in rs]
     return float(np.median(vals)) if vals else float("nan")
 
 
@@ -294,12 +295,18 @@ def main(argv=None) -> None:
     ap.add_argument("--time-limit", type=float, default=600.0, help="seconds per (mesh, method) process")
     ap.add_argument("--metric-points", type=int, default=20000)
     ap.add_argument("--out", type=Path, default=REPO / "runs" / "bench_repair.jsonl")
-    ap.add_argument("--table", type=Path, help="print the table of an existing results file and exit")
+    ap.add_argument("--table", type=Path, nargs="+", help="print the table of existing results files and exit "
+                    "(with --subset: only those meshes; with --peers: only those methods, in that order)")
     a = ap.parse_args(argv)
     if a.worker:
         return worker(*a.worker, a.metric_points)
     if a.table:
-        print(table([json.loads(line) for line in open(a.table)]))
+        recs = [json.loads(line) for fn in a.table for line in open(fn)]
+        if a.subset:
+            recs = [r for r in recs if r["mesh"] in set(a.subset.split(","))]
+        order = {m: i for i, m in enumerate(a.peers.split(","))}
+        recs = sorted((r for r in recs if r["method"] in order), key=lambda r: order[r["method"]])
+        print(table(recs))
         return
     files = corpus_files(a.corpus)
     if a.subset:
