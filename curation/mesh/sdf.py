@@ -267,9 +267,10 @@ class MeshDistance:
         flat, frac, outside = self._corners(points)
         lower = np.full(len(points), -np.inf, np.float32)
         h = np.float32(self.h)
-        for corner, stride in self._strides():
-            t = frac - np.asarray(corner, np.float32) * h
-            lower = np.maximum(lower, self.node_e[flat + stride] - np.sqrt(np.einsum("ij,ij->i", t, t)))
+        sq = [(np.square(frac[:, k]), np.square(h - frac[:, k])) for k in range(3)]   # per axis, corner 0 / 1
+        for (i, j, k), stride in self._strides():
+            to_node = np.sqrt(sq[0][i] + sq[1][j] + sq[2][k])                        # |x - n_ijk|
+            lower = np.maximum(lower, self.node_e[flat + stride] - to_node)
         lower = lower.astype(np.float64)
         return np.maximum(lower - self.eps - outside - 1e-6 * (1.0 + np.abs(lower)), 0.0)   # float32 slack
 
