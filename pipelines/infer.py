@@ -42,7 +42,7 @@ def anchors_from_mesh(mesh, n_tokens: int, seed: int = 0, n_points: int = 200_00
 
 
 @torch.no_grad()
-def decode_grid(vae, latents: torch.Tensor, tokens: torch.Tensor, res: int = 64, chunk: int = 32768) -> np.ndarray:
+def decode_grid(vae, latents: torch.Tensor, tokens: torch.Tensor, res: int = 64, chunk: int = 8192) -> np.ndarray:
     """latents (1, K, C), tokens (1, K, 3) -> (res, res, res) float32 target (positive inside), [-1, 1]^3 lattice."""
     q = torch.from_numpy(voxel.grid_points(res))[None]
     return vae.decode(latents, tokens, q, chunk=chunk)[0].reshape(res, res, res).numpy()

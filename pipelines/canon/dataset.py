@@ -56,12 +56,13 @@ def example(vertices, faces, rng, keep_points: int, with_normals: bool = False, 
     return out
 
 
-def procedural_meshes(n_per_category: int, seed: int):
-    """Yield (category, vertices, faces) for n_per_category random objects of every procedural category."""
+def procedural_meshes(n_per_category: int, seed: int, warp: float = 0.0):
+    """Yield (category, vertices, faces) for n_per_category random objects of every procedural category
+    (every other one bent by ``procedural.make_object``'s warp when warp > 0)."""
     rng = np.random.default_rng(seed)
     for i in range(n_per_category):
         for cat in procedural.CATEGORIES:
-            v, f = procedural.make_object(cat, rng)
+            v, f = procedural.make_object(cat, rng, warp=warp if i % 2 else 0.0)
             yield cat, v, f
 
 

@@ -75,10 +75,11 @@ def main(argv=None) -> None:
     ap.add_argument("--per-category", type=int, default=40)
     ap.add_argument("--rotations", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--warp", type=float, default=0.0, help="bend every other procedural shape up to this much")
     a = ap.parse_args(argv)
     kw = {"keep_points": K.CANON_SAMPLE_POINTS, "with_normals": True}
-    train = dataset.build(dataset.procedural_meshes(a.per_category, a.seed), a.rotations, a.seed, **kw)
-    val = dataset.build(dataset.procedural_meshes(max(4, a.per_category // 4), a.seed + 1000), 1, a.seed + 1000, **kw)
+    train = dataset.build(dataset.procedural_meshes(a.per_category, a.seed, a.warp), a.rotations, a.seed, **kw)
+    val = dataset.build(dataset.procedural_meshes(max(4, a.per_category // 4), a.seed + 1000, a.warp), 1, a.seed + 1000, **kw)
     ux, um, uy, fx, fy = _features(train)
     vux, vum, vuy, vfx, vfy = _features(val)
     w_up, w_fr = fit_logit(ux, uy, um), fit_logit(fx, fy)

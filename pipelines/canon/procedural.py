@@ -238,6 +238,17 @@ def bust(rng):
     return parts
 
 
+def rabbit(rng):
+    br, hr = rng.uniform(0.3, 0.45), rng.uniform(0.15, 0.25)
+    parts = [_ell((br * 0.8, br, br * 1.1), (0, br, 0))]                               # sitting body
+    hy, hz = br * 1.7, br * 0.6
+    parts.append(_ell((hr * 0.8, hr, hr * 1.1), (0, hy, hz)))                           # head at the front
+    parts += [_ell((hr * 0.2, hr * rng.uniform(1.0, 2.0), hr * 0.3), (sx * hr * 0.4, hy + hr * 1.5, hz - hr * 0.5))
+              for sx in (-1, 1)]                                                        # ears up
+    parts += [_ell((0.06, 0.05, 0.15), (sx * br * 0.4, 0.05, br * 0.8)) for sx in (-1, 1)]  # front paws
+    return parts
+
+
 def tree(rng):
     th, tr, fr = rng.uniform(0.5, 1.2), rng.uniform(0.04, 0.1), rng.uniform(0.3, 0.6)
     return [_cyl(tr, th, (0, th / 2, 0)), _ell((fr, fr * rng.uniform(0.8, 1.4), fr), (0, th + fr * 0.6, 0))]
@@ -248,17 +259,27 @@ CATEGORIES = {
     "bed": bed, "lamp": lamp, "bottle": bottle, "mug": mug, "car": car,
     "truck": lambda rng: car(rng, truck=True), "airplane": airplane, "quadruped": quadruped,
     "bird": bird, "humanoid": humanoid, "glasses": glasses, "house": house, "monitor": monitor,
-    "bust": bust, "tree": tree,
+    "bust": bust, "tree": tree, "rabbit": rabbit,
 }
 
 
-def make_object(category: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def make_object(category: str, rng: np.random.Generator, warp: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """One random object of ``category`` in the canonical frame, normalized to fit [-1, 1].
 
+    ``warp`` > 0 bends it by a random smooth displacement of up to about that amplitude (normalized units),
+    subdividing first so that boxes bend too: less primitive-looking shapes with the same up and front.
     Returns vertices (n, 3) float64 and faces (m, 3) int64 (a concatenation of closed primitives).
     """
     mesh = trimesh.util.concatenate(CATEGORIES[category](rng))
+    if warp > 0:
+        mesh = mesh.subdivide_to_size(mesh.extents.max() / 10, max_iter=8)
     v = np.asarray(mesh.vertices, float)
+    if warp > 0:
+        lo, hi = v.min(0), v.max(0)
+        u = (v - (lo + hi) / 2) / ((hi - lo).max() / 2)
+        w, ph = rng.uniform(1.0, 3.0, (3, 3)), rng.uniform(0, 2 * np.pi, (3, 3))
+        amp = rng.uniform(0, warp, 3) * (hi - lo).max() / 2
+        v = v + amp * np.sin(np.einsum("ij,nj->ni", w, u) + ph[:, 0]).reshape(-1, 3)
     lo, hi = v.min(0), v.max(0)
     v = (v - (lo + hi) / 2) / ((hi - lo).max() / 2)
     return v, np.asarray(mesh.faces, np.int64)

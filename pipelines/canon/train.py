@@ -28,12 +28,12 @@ from pipelines.canon.model import PRESETS, CanonNet
 
 def load_data(args, seed: int, per_category: int, rotations: int) -> dict:
     """Built examples, read from / written to ``--cache`` (a folder) when given."""
-    cache = Path(args.cache) / f"{Path(args.data).name}-{per_category}x{rotations}-s{seed}-n{args.points}.npz" \
+    cache = Path(args.cache) / f"{Path(args.data).name}-{per_category}x{rotations}-s{seed}-n{args.points}-w{args.warp}.npz" \
         if args.cache else None
     if cache is not None and cache.is_file():
         with np.load(cache) as z:
             return {k: z[k] for k in z.files}
-    meshes = (dataset.procedural_meshes(per_category, seed) if args.data == "procedural"
+    meshes = (dataset.procedural_meshes(per_category, seed, args.warp) if args.data == "procedural"
               else dataset.folder_meshes(args.data))
     d = dataset.build(meshes, rotations, seed, keep_points=args.points)
     if cache is not None:
@@ -111,7 +111,7 @@ def export(model: CanonNet, out: Path, stats: dict, args) -> None:
     meta = {"format": "canon-kpfield-equivariant-v1", "input": "points (B, N, 3) float32, frame points (to_frame)",
             "output": "logits (B, 24) over curation.mesh.canon_features.rotations_24()",
             "rotations": dataset.G24.astype(int).tolist(), "points": args.points, "preset": args.preset,
-            "data": args.data, "per_category": args.per_category, "rotations_per_mesh": args.rotations,
+            "data": args.data, "warp": args.warp, "per_category": args.per_category, "rotations_per_mesh": args.rotations,
             "seed": args.seed, "command": "python -m pipelines.canon.train " + " ".join(sys.argv[1:]),
             "sha256": hashlib.sha256(out.read_bytes()).hexdigest(), **stats}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
@@ -124,7 +124,8 @@ def log(msg: str) -> None:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description="train the learned canonicalizer and export it to ONNX")
     ap.add_argument("--data", default="procedural", help="'procedural' or a folder of canonical meshes")
-    ap.add_argument("--per-category", type=int, default=150)
+    ap.add_argument("--per-category", type=int, default=60)
+    ap.add_argument("--warp", type=float, default=0.0, help="bend every other procedural shape up to this much")
     ap.add_argument("--val-per-category", type=int, default=10)
     ap.add_argument("--rotations", type=int, default=3, help="random rotations per mesh")
     ap.add_argument("--points", type=int, default=K.CANON_NET_POINTS)
