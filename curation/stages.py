@@ -401,17 +401,17 @@ def resolve_stage(name: str):
 
 
 def build_stages(cfg: RunConfig, names: tuple[str, ...] | list[str] | None = None) -> tuple[list[Stage], list[str]]:
-    """The enabled stages (of ``names``, default the whole config) in order, and the disabled names.
+    """The enabled stages (of ``names``, default the whole config) in order, and the config's disabled names.
 
     Validates the stage list, so a bad config fails before Ray starts.
     """
     stages = [resolve_stage(n)(cfg) for n in cfg.engine.stages]
     if not stages or stages[0].name != "load":
         raise ConfigError("engine.stages must start with 'load'")
+    skipped = [s.name for s in stages if not s.is_enabled()]  # reported on every record, whatever the segment
     if names is not None:
         stages = [s for s, n in zip(stages, cfg.engine.stages) if n in names]
-    enabled = [s for s in stages if s.is_enabled()]
-    return enabled, [s.name for s in stages if s not in enabled]
+    return [s for s in stages if s.is_enabled()], skipped
 
 
 def segments(cfg: RunConfig) -> list[tuple[str, list[str]]]:

@@ -178,3 +178,17 @@ def test_driver_killed_with_sigkill_then_rerun_accounts_for_every_object_once(tm
     assert check["shard_rows"] == 10 and check["shard_duplicates"] == 0
     statuses = [r["status"] for r in read_ledger(out).to_pylist()]
     assert statuses == ["accepted"] * 10
+
+
+def test_default_stages_run_and_the_ledger_names_the_skipped_ones(tmp_path):
+    import json
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "ball.obj", meshes.icosphere(3))
+    engine.run(_cfg("engine.in_process=true", "render.resolution=64", "render.n_views=2"), str(src),
+               str(tmp_path / "out"), log=lambda *_: None)
+    row = read_ledger(tmp_path / "out").to_pylist()[0]
+    assert row["status"] == "accepted", (row["reason"], row["message"])
+    info = json.loads(row["info"])
+    assert "vlm" in info["skipped_stages"]  # no endpoint configured: skipped, and the ledger says so
