@@ -21,7 +21,7 @@ from curation.mesh import canon_features as cf
 from pipelines.canon import procedural
 
 G24 = cf.rotations_24()
-M_MAX = 2 + K.CANON_HULL_PLANES    # candidate frames per example, at most
+M_MAX = 2 + K.CANON_HULL_PLANES + K.CANON_REST_FRAMES    # candidate frames per example, at most
 
 
 def nearest_rotation(g: np.ndarray) -> tuple[int, float]:

@@ -26,7 +26,7 @@ def _features(data: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
         feats, fronts = [], []
         for m in range(dataset.M_MAX):
             if not data["mask"][ex, m]:
-                feats.append(np.zeros((6, len(K.CANON_UP_WEIGHTS))))
+                feats.append(np.zeros((6, cf.UP_FEATURES)))
                 fronts.append(None)
                 continue
             p, n = data["framed"][ex, m].astype(float), data["normals"][ex, m].astype(float)
