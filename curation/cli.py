@@ -49,11 +49,14 @@ def cmd_run(args) -> int:
     check = engine.run(cfg, args.input, args.output)
     print()
     print(format_funnel(funnel(read_ledger(args.output))))
-    ok = not (check["missing"] or check["duplicated"] or check["shard_duplicates"] or check["accepted_not_in_shards"])
+    ok = not (check["missing"] or check["duplicated"] or check["shard_duplicates"] or check["accepted_not_in_shards"]
+              or check["engine_error"])
     print()
     print(f"wall seconds: {check['seconds']:.1f}   ledger complete: {'yes' if ok else 'NO'} "
           f"({check['inputs']} inputs, {len(check['missing'])} missing, {len(check['duplicated'])} duplicated, "
           f"{check['shard_duplicates']} duplicate shard rows)")
+    if check["engine_error"]:
+        print(f"the run stopped early: {check['engine_error']}; rerun the same command to retry the lost objects")
     return 0 if ok else 1
 
 

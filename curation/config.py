@@ -39,7 +39,7 @@ class EngineConfig:
     stages: tuple[str, ...] = DEFAULT_STAGES  # names, or "package.module:Class" for a custom stage
     num_workers: int = 0              # CPU worker actors; 0 = one per CPU of the cluster (at least 1)
     cpus_per_worker: float = 0.9      # fractional, so read/sink tasks always find a CPU slot
-    rows_per_shard: int = 16          # accepted objects per samples shard (one sink call)
+    rows_per_shard: int = 8           # objects per sink call: one samples shard + one ledger part
     object_timeout_s: float = 600.0   # wall limit per object across its stages
     object_memory_mb: float = 8192.0  # RSS limit of the worker process while on one object
     max_attempts: int = 3             # failed objects are retried on later runs up to this many attempts

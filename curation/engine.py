@@ -203,14 +203,20 @@ def run(cfg, input_path: str, output: str, log=print) -> dict:
     log(f"inputs: {len(inputs)}  to run: {len(todo)}  already final: {skipped['final']}  "
         f"out of attempts: {skipped['out_of_attempts']}  fingerprint: {fp}")
     t0 = time.monotonic()
-    if todo:
-        if cfg.engine.in_process:
-            _run_in_process(cfg, todo, out, fp)
-        else:
-            _run_ray(cfg, todo, out, fp, log)
-    _record_lost(cfg, todo, out, fp)
+    error = None
+    try:
+        if todo:
+            if cfg.engine.in_process:
+                _run_in_process(cfg, todo, out, fp)
+            else:
+                _run_ray(cfg, todo, out, fp, log)
+    except Exception as e:  # noqa: BLE001 - the cluster died under us: account for every object, then say so
+        error = f"{type(e).__name__}: {str(e)[:500]}"
+        log(f"engine error, unfinished objects are recorded as error.lost (rerun to retry them): {error}")
+    _record_lost(todo, out, fp, f"no result reached the sink ({error})" if error else "no result reached the sink")
     reconcile(out, fp)
     check = check_complete(out, inputs)
+    check["engine_error"] = error
     check["seconds"] = time.monotonic() - t0
     check["inputs"] = len(inputs)
     return check
@@ -310,15 +316,15 @@ def _default_workers(cpus: float, per_worker: float) -> int:
     return max(1, int((cpus - RESERVED_CPUS) // per_worker))
 
 
-def _record_lost(cfg, todo: list[dict], out: Path, fp: str) -> None:
-    """An input that was run but has no ledger row (a node or the sink died) gets an error.lost row."""
+def _record_lost(todo: list[dict], out: Path, fp: str, message: str) -> None:
+    """An input that was run but has no ledger row (a node, the sink or the cluster died) gets an error.lost row."""
     tbl = read_ledger(out)
     have = set(tbl.column("source_uri").to_pylist()) if tbl is not None else set()
     lost = []
     for item in todo:
         if item["uri"] not in have:
             rec = _record(item)
-            rec.decide("error.lost", "no result reached the sink")
+            rec.decide("error.lost", message)
             lost.append(rec)
     if lost:
         write_block(lost, out, fp, keep_meshes=False)

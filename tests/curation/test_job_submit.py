@@ -4,6 +4,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -35,8 +36,40 @@ def ray_head(tmp_path):
     try:
         yield ray, f"http://127.0.0.1:{dash}"
     finally:
-        subprocess.run([ray, "stop", "--force"], capture_output=True, timeout=120)
+        _stop_head(temp)
         shutil.rmtree(temp, ignore_errors=True)
+
+
+def _stop_head(temp: Path) -> None:
+    """Stop only this test's head (``ray stop`` would stop every Ray on the machine)."""
+    import psutil
+
+    procs = []
+    for p in psutil.process_iter(["cmdline"]):
+        try:
+            if any(str(temp) in a for a in (p.info["cmdline"] or [])):
+                procs.append(p)
+        except psutil.Error:
+            continue
+    for p in procs:
+        for c in [*p.children(recursive=True), p]:
+            try:
+                c.kill()
+            except psutil.Error:
+                pass
+    psutil.wait_procs(procs, timeout=30)
+
+
+def _submit(ray: str, address: str, cmd: list[str]) -> subprocess.CompletedProcess:
+    """Submit, retrying while the head's job agent is still starting (slow on a loaded machine)."""
+    deadline = time.monotonic() + 120
+    while True:
+        job = subprocess.run([ray, "job", "submit", "--address", address, "--", *cmd],
+                             capture_output=True, text=True, timeout=600)
+        starting = "No available agent" in job.stderr + job.stdout or "Connection refused" in job.stderr
+        if job.returncode == 0 or not starting or time.monotonic() > deadline:
+            return job
+        time.sleep(3)
 
 
 def test_job_submit_runs_the_funnel_on_the_cluster(tmp_path, ray_head):
@@ -52,8 +85,7 @@ def test_job_submit_runs_the_funnel_on_the_cluster(tmp_path, ray_head):
               "--set", "sample.n_surface_uniform=1000", "--set", "sample.n_surface_curvature=1000",
               "--set", "sample.n_near_uniform=1000", "--set", "sample.n_near_curvature=600",
               "--set", "sample.n_space=1000", "--set", "engine.cpus_per_worker=0.5"]
-    job = subprocess.run([ray, "job", "submit", "--address", address, "--", *curate],
-                         capture_output=True, text=True, timeout=600)
+    job = _submit(ray, address, curate)
     assert job.returncode == 0, job.stdout[-4000:] + job.stderr[-4000:]
     assert "ledger complete: yes" in job.stdout
     rows = {Path(r["source_uri"]).name: r for r in read_ledger(out).to_pylist()}
