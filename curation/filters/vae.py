@@ -53,8 +53,8 @@ class VaeFilterConfig:
     n_eval_points: int = 20000           # surface samples per side for the Chamfer distance
     component_min_frac: float = 0.01     # inside components below this fraction of the largest are ignored
     max_extra_components: int = 2        # decoded components beyond the input's above this -> fragmented
-    max_chamfer: float = 0.05            # Chamfer-L1 above this (normalized units) -> far
-    min_iou: float = 0.5                 # volume IoU below this -> far
+    max_chamfer: float = 0.12            # Chamfer-L1 above this (normalized units) -> far (shipped tiny VAE)
+    min_iou: float = 0.3                 # volume IoU below this -> far (shipped tiny VAE)
     threads: int = 1                     # onnxruntime intra-op threads
     seed: int = 0
 
