@@ -42,6 +42,7 @@ REPAIR_FIELD_EPS = 0.02          # voxels: smallest |field| at a node (no node e
 REPAIR_MC_CHUNK = 2048           # bricks per marching-cubes call (float32 vertex precision)
 REPAIR_PROPAGATE_STEPS = 2       # side-label propagation steps through uncrossed shell edges
 REPAIR_MAX_HOLE = 8              # voxels: largest repair.max_hole_voxels (wall radius 4 = REPAIR_BRICK / 2)
+REPAIR_RETRY_SHIFT = 0.37        # voxels: lattice offset of the one retry when the output fails the topology check
 
 # --- canonicalize -------------------------------------------------------------
 CANON_EPS = 1e-9                # normalized units: extents below this count as zero

@@ -18,7 +18,7 @@ import time
 
 import numpy as np
 
-from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS
+from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS, REPAIR_RETRY_SHIFT
 from curation.errors import Reject
 from curation.mesh.metrics import normal_consistency
 from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities
@@ -59,7 +59,11 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
         raise Reject("repair.failed", "no finite triangles")
     if np.abs(vertices).max() > 1.0 + 1e-6:
         raise ValueError("make_watertight expects the normalized frame: vertices must fit in [-1, 1]^3")
-    out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer)
+    out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, 0.0)
+    metrics["lattice_retry"] = False
+    if not (topo["is_watertight"] and topo["is_manifold"]):   # a rare marching-cubes defect: shift the lattice
+        metrics["lattice_retry"] = True
+        out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, REPAIR_RETRY_SHIFT)
     out_v, out_f, topo = _decimate(out_v, out_f, topo, cfg, metrics, timer)
     _add_metrics(vertices, faces, out_v, out_f, topo, cfg, metrics, timer)
     if cfg.require_watertight and not (topo["is_watertight"] and topo["is_manifold"] and topo["volume"] > 0):
@@ -77,12 +81,12 @@ def _check_config(cfg: RepairConfig) -> None:
         raise ValueError("repair.thicken_voxels must be in (0, 2]")
 
 
-def _repair(vertices, faces, cfg, metrics, timer):
+def _repair(vertices, faces, cfg, metrics, timer, shift: float):
     res, size = cfg.resolution, REPAIR_BRICK
     pad = REPAIR_PAD_BRICKS * size
     grid = -(-(res + 1 + 2 * pad) // size)
     n_nodes = grid * size
-    u = lattice_coords(vertices, res, pad)
+    u = lattice_coords(vertices, res, pad) + shift
     crossings = find_crossings(u, faces)
     timer("voxelize")
     radius = -(-cfg.max_hole_voxels // 2)
@@ -95,7 +99,7 @@ def _repair(vertices, faces, cfg, metrics, timer):
     timer("surface")
     if len(out_f) == 0:
         raise Reject("repair.failed", "the signed field has no zero crossing")
-    out_v = normalized_coords(lat_v, res, pad)
+    out_v = normalized_coords(lat_v - shift, res, pad)
     if _volume(out_v, out_f) < 0:
         out_f = out_f[:, ::-1].copy()
     out_f, metrics["n_cavities_removed"], topo = drop_cavities(out_v, out_f)
