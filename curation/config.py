@@ -65,7 +65,8 @@ class RunConfig:
 # Keys that change scheduling only; they are left out of the fingerprint.
 _SCHEDULING_KEYS = {"engine.num_workers", "engine.cpus_per_worker", "engine.rows_per_shard", "engine.object_timeout_s",
                     "engine.object_memory_mb", "engine.ray_address", "engine.in_process", "vlm.concurrency",
-                    "vlm.timeout_s", "vlm.api_key", "vlm.max_retries"}
+                    "vlm.timeout_s", "vlm.api_key", "vlm.max_retries", "vlm.backoff_s", "vlm.cache_dir",
+                    "render.threads", "sample.n_threads"}
 
 
 def _build(cls, data: dict, where: str):

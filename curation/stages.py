@@ -250,7 +250,8 @@ class FilterStage(Stage):
 
     def apply_scores(self, record: Record, scores: dict) -> None:
         """Record the scores; reject unless score-only (then note what the gate would have done)."""
-        record.add_metrics(self.name, scores)
+        prefix = f"{self.name}_"
+        record.add_metrics(self.name, {k[len(prefix):] if k.startswith(prefix) else k: v for k, v in scores.items()})
         verdict = self.decide(scores)
         if verdict is not None and not getattr(self.cfg, self.section).score_only:
             record.add_metrics(self.name, verdict.metrics)
@@ -265,7 +266,9 @@ class GeometryFilterStage(FilterStage):
     def score(self, record):
         from curation.filters.geometry import score_geometry
 
-        return score_geometry(record.vertices, record.faces, self.cfg.geometry)
+        asset = record.asset  # the loaded parts: repair fuses touching parts into one surface
+        parts = (asset.vertices, asset.faces) if asset is not None else None
+        return score_geometry(record.vertices, record.faces, self.cfg.geometry, parts_mesh=parts)
 
     def decide(self, scores):
         from curation.filters.geometry import decide_geometry

@@ -39,7 +39,7 @@ from curation.errors import Reject
 
 @dataclasses.dataclass(frozen=True)
 class GeometryFilterConfig:
-    enabled: bool = False
+    enabled: bool = True
     score_only: bool = False              # record the scores, never reject (calibration)
     up_axis: str = "+y"                   # the ground plane lies below the object along this axis
     min_area: float = 0.02                # units^2 of the normalized frame (a 2x2 square is 4)

@@ -41,8 +41,8 @@ DEFAULT_POINTS = 8192          # encoder rows when neither the config, the graph
 
 @dataclasses.dataclass(frozen=True)
 class VaeFilterConfig:
-    enabled: bool = False
-    score_only: bool = False             # record the scores, never reject (calibration)
+    enabled: bool = True
+    score_only: bool = True              # record the scores, never reject (calibration)
     encoder_path: str = ""               # "" = curation/models/vae_encoder.onnx (shipped)
     decoder_path: str = ""               # "" = curation/models/vae_decoder.onnx (shipped)
     n_points: int = 0                    # surface rows given to the encoder; 0 = vae.json's recommended_surface_points, else 8192

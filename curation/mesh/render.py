@@ -24,7 +24,7 @@ from curation.mesh.types import Asset
 
 @dataclasses.dataclass(frozen=True)
 class RenderConfig:
-    enabled: bool = False
+    enabled: bool = True
     n_views: int = 16                 # condition views per object (8 near-frontal + 8 random)
     resolution: int = 256             # square image side, pixels
     fov_deg: float = 40.0             # full field of view

@@ -48,7 +48,7 @@ class SampleConfig:
     sdf_band: float = SDF_BAND          # |sdf| up to this is exact; beyond, bounded (curation.mesh.sdf)
     sdf_grid_resolution: int = SDF_GRID_RESOLUTION  # far-field grid cells along the domain's side
     sdf_rays: int = SDF_RAYS            # parity rays per point for the sign (odd)
-    n_threads: int = 0                  # Open3D / distance threads, 0 = all cores
+    n_threads: int = 1                  # Open3D / distance threads (0 = all cores; a funnel worker has one CPU)
     check_sign: bool = True             # reject when the space points' inside fraction contradicts the volume
 
 

@@ -185,10 +185,14 @@ def test_default_stages_run_and_the_ledger_names_the_skipped_ones(tmp_path):
 
     src = tmp_path / "in"
     src.mkdir()
-    _write(src / "ball.obj", meshes.icosphere(3))
+    _write(src / "ring.obj", meshes.torus())  # not a primitive (a sphere would be, and rejected as one)
     engine.run(_cfg("engine.in_process=true", "render.resolution=64", "render.n_views=2"), str(src),
                str(tmp_path / "out"), log=lambda *_: None)
     row = read_ledger(tmp_path / "out").to_pylist()[0]
     assert row["status"] == "accepted", (row["reason"], row["message"])
     info = json.loads(row["info"])
     assert "vlm" in info["skipped_stages"]  # no endpoint configured: skipped, and the ledger says so
+    metrics = dict(row["metrics"])
+    assert "vae.iou" in metrics and "geometry.n_parts" in metrics, sorted(metrics)  # the gates ran and scored
+    shard = sio.read_table(next((tmp_path / "out" / "samples").glob("*.parquet")))
+    assert len(shard.column("render_png")[0]) == 2

@@ -13,7 +13,7 @@ from tests.curation.filters.onnx_fixtures import write_pair
 
 def _filter(tmp_path, kind="sphere", posterior=False, **kw):
     enc, dec = write_pair(tmp_path, kind=kind, posterior=posterior)
-    kw = {"grid_resolution": 40, "n_points": 2048, "n_eval_points": 4000, **kw}
+    kw = {"grid_resolution": 40, "n_points": 2048, "n_eval_points": 4000, "score_only": False, **kw}
     cfg = VaeFilterConfig(enabled=True, encoder_path=enc, decoder_path=dec, **kw)
     f = VaeFilter(cfg)
     f.setup()
