@@ -63,6 +63,15 @@ CANON_SAME_UP_DEG = 10.0        # options whose up is this close to the chosen o
 CANON_HULL_PLANES = 5           # candidate frames from the largest convex-hull planes (resting ups)
 CANON_HULL_POINTS = 1024        # ... of the hull of this many of the samples
 CANON_SAME_FRAME_COS = 0.996    # two frames whose axes agree up to order and sign this closely are one
+CANON_REST_DIRS = 3000          # Fibonacci down directions of the quasi-static rolling test (about 3.7 deg apart)
+CANON_REST_NEIGHBOURS = 8       # grid neighbours each direction may roll to
+CANON_REST_SNAP_DEG = 6.0       # a grid minimum snaps to the lowest hull facet normal this close
+CANON_REST_MATCH_DEG = 10.0     # a candidate up counts as a rest pose's up within this angle
+CANON_REST_FLOOR = 0.01         # prior of an up no rest pose supports (1 for a supported one)
+CANON_REST_FRAMES = 5           # candidate frames added from the most probable rest poses
+CANON_SYM_FRONT_POINTS = 1024   # samples of the bilateral mirror-plane scan (front axis)
+CANON_SYM_FRONT_STEPS = 60      # yaw steps of that scan over 180 deg (3 deg)
+CANON_FRONT_SIGN_COS = 0.7      # options whose front is this close to +-axis vote for that front sign
 # Linear scores of the geometric method (columns of canon_features.up_features / front_features), fitted by
 # `python -m pipelines.canon.fit_geometric --per-category 15 --rotations 1 --seed 1` on procedural shapes (never on the evaluation corpus).
 CANON_UP_WEIGHTS = (4.325, 3.869, 5.396, -3.615, -1.199, 0.345, -0.804, 8.428, 3.023, -0.292, -3.765, -1.350)

@@ -14,6 +14,9 @@ import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
 
 from curation import constants as K
+from curation.mesh import canon_stability
+
+UP_FEATURES = 12                # columns of up_features
 
 
 def rotations_24() -> np.ndarray:
@@ -122,15 +125,19 @@ def find_frame(points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, dic
 
 
 def candidate_frames(points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, dict]:
-    """Candidate frames (M, 3, 3), M <= 2 + CANON_HULL_PLANES: the object frame, the principal frame and one
-    frame per large convex-hull plane (axis 1 = the plane's inward normal, the resting up if the object
-    stands on it; axes 0 and 2 = principal axes of the points projected on the plane). Duplicates (the same
+    """Candidate frames (M, 3, 3), M <= 2 + CANON_HULL_PLANES + CANON_REST_FRAMES: the object frame, the
+    principal frame, one frame per large convex-hull plane (axis 1 = the plane's inward normal, the resting
+    up if the object stands on it; axes 0 and 2 = principal axes of the points projected on the plane) and
+    one per most probable gravity rest pose (``canon_stability.rest_poses``, axis 1 = its up). Duplicates (the same
     axes up to order and sign) are dropped. points, normals (n, 3) in the input frame.
     """
     frame, info = find_frame(points, normals)
     cands = [frame, principal_frame(points)]
-    for n in hull_planes(points[:: max(1, len(points) // K.CANON_HULL_POINTS)], K.CANON_HULL_PLANES):
+    sub = points[:: max(1, len(points) // K.CANON_HULL_POINTS)]
+    for n in hull_planes(sub, K.CANON_HULL_PLANES):
         cands.append(_frame_with_axis(points, -n))
+    for d in canon_stability.rest_poses(sub, points.mean(0))[0][: K.CANON_REST_FRAMES]:
+        cands.append(_frame_with_axis(points, -d))
     out = []
     for c in cands:
         if all(np.abs(c @ o.T).max(axis=1).min() < K.CANON_SAME_FRAME_COS for o in out):

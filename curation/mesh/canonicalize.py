@@ -21,6 +21,10 @@ up onto a convex-hull support plane when one is within CANON_SNAP_MAX_DEG (the r
 - ``ensemble``: the sum of the two log-distributions over all options (a product of experts: on each
   object the more confident method dominates).
 
+With ``rest_prior`` (default) every method adds a physical prior: an up that is not one of the object's
+gravity rest poses (``canon_stability.rest_poses``, a quasi-static rolling test on the convex hull) gets
+log CANON_REST_FLOOR. Candidate frames include the most probable rest poses.
+
 Confidence is the probability of the chosen *up* axis (front is less certain by nature: a table's
 front is ambiguous); the front's conditional probability is in ``metrics["front_confidence"]``.
 """
@@ -35,6 +39,7 @@ from scipy.spatial import ConvexHull, cKDTree
 from curation import constants as K
 from curation.errors import ConfigError, Reject
 from curation.mesh import canon_features as cf
+from curation.mesh import canon_stability as cs
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "canon.onnx"
 METHODS = ("geometric", "learned", "ensemble")
@@ -48,6 +53,8 @@ class CanonicalizeConfig:
     min_confidence: float = 0.5     # up-axis probability below this is low confidence
     on_low_confidence: str = "flag"  # flag (keep, mark) | reject (canonicalize.low_confidence)
     snap_up: bool = True            # refine up onto a convex-hull support plane near the chosen up
+    rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
+    symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
 
 
 def make_canonicalizer(cfg: CanonicalizeConfig):
@@ -99,7 +106,11 @@ class Canonicalizer:
             logp += _log_softmax(np.stack([geometric_scores(p, nrm @ f.T) for p, f in zip(framed, frames)]))
         if self.cfg.method in ("learned", "ensemble"):
             logp += _log_softmax(learned_scores(self._session, framed[:, : K.CANON_NET_POINTS]))
-        return _decide(logp, frames, pts, self.cfg.snap_up, metrics)
+        if self.cfg.rest_prior:
+            down, _, _ = cs.rest_poses(pts[:: max(1, len(pts) // K.CANON_HULL_POINTS)], pts.mean(0))
+            logp = logp + cs.stable_prior(option_rotations(frames)[:, :, 1], down)
+            metrics["rest_poses"] = len(down)
+        return _decide(logp, frames, pts, self.cfg, metrics)
 
 
 def option_rotations(frames: np.ndarray) -> np.ndarray:
@@ -107,8 +118,11 @@ def option_rotations(frames: np.ndarray) -> np.ndarray:
     return np.einsum("kij,mjl->mkil", cf.rotations_24(), frames)
 
 
-def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, snap: bool, metrics: dict):
-    """Pick the most probable option of logp (M, 24); confidence = probability mass of options with that up."""
+def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: CanonicalizeConfig, metrics: dict):
+    """Pick the most probable option of logp (M, 24); confidence = probability mass of options with that up.
+
+    Then (cfg.snap_up) snap up onto a support plane and (cfg.symmetry_front) turn the front onto the
+    bilateral-symmetry axis, keeping the sign the options' probabilities favour."""
     prob = np.exp(logp - logp.max()).ravel()
     prob /= prob.sum()
     rots = option_rotations(frames).reshape(-1, 3, 3)
@@ -116,12 +130,32 @@ def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, snap: bool, m
     rot = rots[k]
     same_up = rots[:, 1] @ rot[1] > np.cos(np.radians(K.CANON_SAME_UP_DEG))
     p_up = float(prob[same_up].sum())
-    snap_deg = 0.0
-    if snap:
+    snap_deg, sym_res = 0.0, -1.0
+    if cfg.snap_up:
         rot, snap_deg = snap_up(rot, pts)
+    if cfg.symmetry_front:
+        rot, sym_res = symmetric_front(rot, pts, rots[same_up], prob[same_up])
     metrics.update({"up_confidence": p_up, "front_confidence": float(prob[k]) / max(p_up, 1e-12),
-                    "snap_deg": snap_deg, "option": k})
+                    "snap_deg": snap_deg, "option": k, "symmetry_residual": sym_res})
     return rot, float(np.clip(p_up, 0.0, 1.0)), metrics
+
+
+def symmetric_front(rot: np.ndarray, pts: np.ndarray, rots: np.ndarray, prob: np.ndarray) -> tuple[np.ndarray, float]:
+    """``rot`` (3, 3) with its front turned onto the normal-to-up axis of the best mirror plane about its up.
+
+    pts (n, 3) input-frame samples; rots (q, 3, 3) / prob (q,) the scored options sharing rot's up: the front
+    sign is the one whose half-space (cosine > CANON_FRONT_SIGN_COS) holds more of their probability (ties:
+    the side of rot's own front). Returns (rotation, mirror residual in the points' units).
+    """
+    up = rot[1]
+    side, res = cs.bilateral_side(pts[:: max(1, len(pts) // K.CANON_SYM_FRONT_POINTS)], up, K.CANON_SYM_FRONT_STEPS)
+    f = np.cross(side, up)
+    f /= np.linalg.norm(f)
+    cos = rots[:, 2] @ f
+    plus, minus = prob[cos > K.CANON_FRONT_SIGN_COS].sum(), prob[cos < -K.CANON_FRONT_SIGN_COS].sum()
+    if plus < minus or (plus == minus and rot[2] @ f < 0):
+        f = -f
+    return np.stack([np.cross(up, f), up, f]), float(res)
 
 
 def _log_softmax(s: np.ndarray) -> np.ndarray:

@@ -149,3 +149,36 @@ def test_eval_command_on_a_tiny_subset(corpus_dir, tmp_path, capsys):
     assert len(res["rows"]) == 2 * 2 * 2          # assets x (1 axis + 1 random) x methods
     assert all(abs(r["det"] - 1.0) < 1e-9 for r in res["rows"])
     assert "| method |" in capsys.readouterr().out
+
+
+def test_rest_poses_of_a_flat_box_favour_its_large_faces():
+    from curation.mesh import canon_stability as cs
+
+    v, f = meshes.box((2.0, 0.3, 1.0))
+    pts, _ = cf.sample_surface(v, f, 2048, 0)
+    down, prob, height = cs.rest_poses(pts, pts.mean(0))
+    assert prob.sum() == pytest.approx(1.0) and (np.diff(prob) <= 1e-12).all()
+    assert len(down) >= 6              # the 6 faces, and small spurious minima of the grid descent on hull edges
+    assert abs(down[0][1]) > 0.99 and abs(down[1][1]) > 0.99          # the two 2 x 1 faces first
+    assert prob[:2].sum() > 0.5 and height[0] == pytest.approx(0.15, abs=0.01)
+    prior = cs.stable_prior(np.array([[0.0, 1.0, 0.0], [0.6, 0.8, 0.0]]), down)
+    assert prior[0] == 0.0 and prior[1] < 0
+
+
+def test_bilateral_side_finds_the_mirror_plane_about_up():
+    from curation.mesh import canon_stability as cs
+
+    v, f = procedural.make_object("car", np.random.default_rng(2))      # +Y up, +Z front, mirror x -> -x
+    yaw = np.array([[np.cos(0.5), 0, np.sin(0.5)], [0, 1, 0], [-np.sin(0.5), 0, np.cos(0.5)]])
+    pts, _ = cf.sample_surface(v @ yaw.T, f, 2048, 0)
+    side, res = cs.bilateral_side(pts, np.array([0.0, 1.0, 0.0]))
+    assert abs(side @ (yaw @ [1.0, 0.0, 0.0])) > np.cos(np.radians(4)) and res >= 0
+
+
+@pytest.mark.parametrize("flag", [True, False])
+def test_rest_prior_and_symmetry_front_switches_keep_a_proper_rotation(flag):
+    c = _canon("geometric", rest_prior=flag, symmetry_front=flag)
+    v, f = procedural.make_object("quadruped", np.random.default_rng(4))
+    r, conf, metrics = c(v @ G24[5].T, f, seed=0)
+    _assert_proper(r)
+    assert ("rest_poses" in metrics) == flag and 0.0 <= conf <= 1.0

@@ -1,0 +1,118 @@
+"""Gravity rest poses of an object from a quasi-static rolling test on its convex hull.
+
+An object dropped in a random orientation onto a floor and left to roll quasi-statically ends on a
+*stable* hull facet: one whose plane contains the centre of mass's vertical projection. Let
+``h(u) = max_v (v - c) . u`` be the height of the centre of mass ``c`` above a floor touched along the
+down direction ``u`` (the support function of the hull about ``c``). Quasi-static rolling is a descent
+of ``h`` on the sphere of down directions; the stable facets are its local minima, and the probability
+of resting on one is the solid angle of its basin of attraction (Fu et al. 2008, "Upright orientation
+of man-made objects", use the same static-stability cue). Here the sphere is a fixed Fibonacci grid,
+the descent follows the lowest of each grid point's neighbours, and each minimum is snapped to the
+hull facet normal nearest to it.
+
+Frame: whatever frame the points are in; directions are unit vectors in that frame, ``down`` points
+from the object to the floor (the object's up is ``-down``).
+"""
+
+import functools
+
+import numpy as np
+from scipy.spatial import ConvexHull, cKDTree
+
+from curation import constants as K
+
+
+@functools.lru_cache(maxsize=4)
+def sphere_grid(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Fibonacci directions (n, 3) float64 unit and the indices (n, k + 1) of each one's k nearest (self first)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (1.0 + 5 ** 0.5) * i
+    d = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    _, nb = cKDTree(d).query(d, k=k + 1)
+    return d, nb
+
+
+def rest_poses(points: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Stable rest poses of the hull of points (n, 3) with centre of mass com (3,).
+
+    Returns (down (p, 3) unit directions, probability (p,) summing to 1, com height (p,) in the points'
+    units), most probable first. A degenerate hull (flat or too few points) gives empty arrays.
+    """
+    try:
+        hull = ConvexHull(points)
+    except Exception:  # flat or degenerate point set
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+    verts = points[hull.vertices] - com
+    dirs, nb = sphere_grid(K.CANON_REST_DIRS, K.CANON_REST_NEIGHBOURS)
+    h = (dirs @ verts.T).max(axis=1)
+    nxt = nb[np.arange(len(dirs)), np.argmin(h[nb], axis=1)]
+    for _ in range(64):
+        step = nxt[nxt]
+        if np.array_equal(step, nxt):
+            break
+        nxt = step
+    roots, count = np.unique(nxt, return_counts=True)
+    down = _snap_to_facets(dirs[roots], hull.equations[:, :3], verts)
+    down, prob = _merge(down, count / count.sum())
+    height = (down @ verts.T).max(axis=1) if len(down) else np.zeros(0)
+    order = np.argsort(-prob)
+    return down[order], prob[order], height[order]
+
+
+def _snap_to_facets(d: np.ndarray, normals: np.ndarray, verts: np.ndarray) -> np.ndarray:
+    """Each grid minimum d (r, 3) moved to the lowest-h hull facet normal within CANON_REST_SNAP_DEG of it."""
+    hn = (normals @ verts.T).max(axis=1)
+    close = d @ normals.T > np.cos(np.radians(K.CANON_REST_SNAP_DEG))          # (r, facets)
+    out = d.copy()
+    for i in range(len(d)):
+        if close[i].any():
+            j = np.flatnonzero(close[i])
+            out[i] = normals[j[np.argmin(hn[j])]]
+    return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
+def _merge(down: np.ndarray, prob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Poses whose down directions agree within CANON_SNAP_PLANE_DEG are one (probabilities summed)."""
+    keep_d, keep_p = [], []
+    for i in np.argsort(-prob):
+        for j, e in enumerate(keep_d):
+            if down[i] @ e > np.cos(np.radians(K.CANON_SNAP_PLANE_DEG)):
+                keep_p[j] += prob[i]
+                break
+        else:
+            keep_d.append(down[i])
+            keep_p.append(float(prob[i]))
+    return np.asarray(keep_d).reshape(-1, 3), np.asarray(keep_p)
+
+
+def bilateral_side(points: np.ndarray, up: np.ndarray, steps: int = 60) -> tuple[np.ndarray, float]:
+    """The left-right axis (3,) unit, orthogonal to up (3,) unit, whose mirror plane (through the centroid)
+    best maps points (n, 3) onto themselves, and its mean nearest-neighbour residual (points' units).
+
+    A yaw scan in ``steps`` steps over [0, 180) degrees; the front of a bilaterally symmetric object is
+    perpendicular to the returned axis (its sign is not decided here).
+    """
+    a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(up, a)
+    q = points - points.mean(0)
+    tree = cKDTree(q)
+    best, best_r = a, np.inf
+    for t in np.linspace(0.0, np.pi, steps, endpoint=False):
+        n = np.cos(t) * a + np.sin(t) * b
+        r = tree.query(q - 2.0 * np.outer(q @ n, n), k=1)[0].mean()
+        if r < best_r:
+            best, best_r = n, float(r)
+    return best, best_r
+
+
+def stable_prior(ups: np.ndarray, down: np.ndarray) -> np.ndarray:
+    """log-prior (...,) of candidate ups (..., 3) unit: 0 where some rest pose's up (``-down``, (p, 3)) is within
+    CANON_REST_MATCH_DEG, log CANON_REST_FLOOR elsewhere (an object should be able to stand in its upright
+    pose; the floor keeps objects on a stand, hanging ones and scenes possible). No rest poses: all 0."""
+    if len(down) == 0:
+        return np.zeros(ups.shape[:-1])
+    match = (ups @ (-down).T > np.cos(np.radians(K.CANON_REST_MATCH_DEG))).any(axis=-1)
+    return np.where(match, 0.0, np.log(K.CANON_REST_FLOOR))
