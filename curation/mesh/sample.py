@@ -15,8 +15,9 @@ Sets (counts from :class:`SampleConfig`, defaults UltraShape's, 1.9 M points in 
 between the normals of the edge's two faces, so a sharp crease of length l and angle theta
 carries l * theta / 2, split between its faces), ``A_f`` the face area and ``mix =
 curvature_uniform_mix`` a uniform floor, so flat-faced shapes still cover their faces. Points are
-uniform inside the drawn face. On a smooth fine mesh ``w_f ~ A_f * |H|``; on a CAD shape the faces
-along creases dominate.
+uniform inside the drawn face. Faces are drawn as multinomial counts, then the points are
+shuffled (the same law as independent draws). On a smooth fine mesh ``w_f ~ A_f * |H|``; on a
+CAD shape the faces along creases dominate.
 
 Signed distances come from :mod:`curation.mesh.sdf` (negative inside), exact within ``sdf_band``.
 """
@@ -72,15 +73,20 @@ class _Surface:
             self.p_curvature = (1.0 - mix) * self.curvature / total + mix * self.p_uniform
         else:
             self.p_curvature = self.p_uniform
-        self._cdf = {False: np.cumsum(self.p_uniform), True: np.cumsum(self.p_curvature)}
+        # float32 copies for drawing (the stored points are float32; the near bounds carry 1e-6 slack)
+        self._a, self._e1, self._e2 = (x.astype(np.float32) for x in (self.a, self.b - self.a, self.c - self.a))
+        self._normal = self.normal.astype(np.float32)
+        self._p = {False: self.p_uniform / self.p_uniform.sum(), True: self.p_curvature / self.p_curvature.sum()}
 
     def draw(self, rng: np.random.Generator, n: int, curvature: bool) -> tuple[np.ndarray, np.ndarray]:
-        """n points (n, 3) float64 on the surface and their (n, 3) float64 unit outward face normals."""
-        cdf = self._cdf[curvature]
-        face = np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(cdf) - 1)
-        r1, r2 = np.sqrt(rng.random(n))[:, None], rng.random(n)[:, None]
-        pts = (1 - r1) * self.a[face] + r1 * (1 - r2) * self.b[face] + r1 * r2 * self.c[face]
-        return pts, self.normal[face]
+        """n points (n, 3) float32 on the surface and their (n, 3) float32 unit outward face normals."""
+        # multinomial face counts, then a uniform shuffle: the same law as n i.i.d. face draws, without
+        # a binary search per point, and the per-face gathers below run in face order
+        face = np.repeat(np.arange(len(self.area)), rng.multinomial(n, self._p[curvature]))
+        r1, r2 = np.sqrt(rng.random(n, np.float32))[:, None], rng.random(n, np.float32)[:, None]
+        pts = self._a[face] + r1 * ((1 - r2) * self._e1[face] + r2 * self._e2[face])
+        perm = rng.permutation(n)
+        return pts[perm], self._normal[face[perm]]
 
 
 def _face_curvature(vertices: np.ndarray, faces: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -109,10 +115,11 @@ def _split(n: int, k: int) -> np.ndarray:
 def _near(surface: _Surface, rng: np.random.Generator, n: int, sigmas, clip: float, curvature: bool):
     """Near-surface points (n, 3) float32 and upper bounds (n,) on their |sdf| (the offset lengths)."""
     base, _ = surface.draw(rng, n, curvature)
-    sigma = np.repeat(np.asarray(sigmas, np.float64), _split(n, len(sigmas)))
-    offset = np.clip(rng.standard_normal((n, 3)) * sigma[:, None], -clip, clip)
-    # distances are computed at the stored float32 points; the slack covers their rounding
-    return (base + offset).astype(np.float32), np.linalg.norm(offset, axis=1) + 1e-6 * (1.0 + np.abs(base).max())
+    sigma = np.repeat(np.asarray(sigmas, np.float32), _split(n, len(sigmas)))
+    offset = np.clip(rng.standard_normal((n, 3), np.float32) * sigma[:, None], -clip, clip)
+    # distances are computed at the stored float32 points; the slack covers their rounding (and the base's)
+    bound = np.sqrt(np.einsum("ij,ij->i", offset, offset, dtype=np.float64)) + 1e-6 * (1.0 + np.abs(base).max())
+    return base + offset, bound
 
 
 def _check_sign(values: np.ndarray, volume: float, bound: float) -> dict:
@@ -129,7 +136,8 @@ def _check_sign(values: np.ndarray, volume: float, bound: float) -> dict:
 def occupied_voxels(points: np.ndarray, resolution: int = VOXEL_GRID_TOKENS, bound: float = GRID_BOUND) -> int:
     """Unique occupied voxels of a resolution^3 grid over [-bound, bound]^3 (points outside clipped in)."""
     idx = np.clip(np.floor((points + bound) / (2 * bound) * resolution).astype(np.int64), 0, resolution - 1)
-    return int(len(np.unique((idx[:, 0] * resolution + idx[:, 1]) * resolution + idx[:, 2])))
+    flat = (idx[:, 0] * resolution + idx[:, 1]) * resolution + idx[:, 2]
+    return int(np.count_nonzero(np.bincount(flat, minlength=resolution ** 3)))
 
 
 def sample_object(vertices: np.ndarray, faces: np.ndarray, cfg: SampleConfig, seed: int) -> tuple[dict, dict]:
@@ -155,8 +163,8 @@ def sample_object(vertices: np.ndarray, faces: np.ndarray, cfg: SampleConfig, se
     t_draw = time.perf_counter() - t0
     values, sdf_info = _distances(v, f, cfg, [near_u, near_c, space], [bound_u, bound_c, None])
     samples = {
-        "surface_points": np.concatenate([pu, pc]).astype(np.float32),
-        "surface_normals": np.concatenate([nu, nc]).astype(np.float32),
+        "surface_points": np.concatenate([pu, pc]),
+        "surface_normals": np.concatenate([nu, nc]),
         "n_surface_uniform": int(cfg.n_surface_uniform),
     }
     for name, pts, val in zip(("near_uniform", "near_curvature", "space"), (near_u, near_c, space), values):

@@ -10,7 +10,12 @@ Algorithm (:class:`MeshDistance`), with ``h`` the grid step and ``eps_c = cover_
 1. Sign: for exact (near) points, from the closest point's angle-weighted pseudo-normal (face, edge
    or vertex; exact for a closed, consistently wound mesh), cross-checked against ray parity on
    1000 points (fallback to rays everywhere on disagreement or inconsistent winding); for far
-   points, ray parity (Open3D ``compute_occupancy``, ``n_rays`` rays, majority vote). Negative inside.
+   points, the sign of their grid region: voxels certified free of surface (step 4's lower bound at
+   the centre exceeds the half diagonal) are grouped into 6-connected regions, which the surface
+   cannot cross, so each region has one sign, found once by ray parity (Open3D
+   ``compute_occupancy``, 9 rays, majority) from one of its voxel centres. A point whose voxel is
+   not certified free (or that lies outside the grid) gets its own ``n_rays`` parity rays.
+   Negative inside.
 2. Covering samples S: every vertex, plus a barycentric lattice on each face longer than the cover
    spacing. Every point of a triangle lies within (longest edge) / sqrt(3) of a corner (the
    circumradius of an acute triangle, at most half an edge otherwise), so every surface point is
@@ -24,7 +29,8 @@ Algorithm (:class:`MeshDistance`), with ``h`` the grid step and ``eps_c = cover_
    is within eps_c + h*sqrt(3)/2 of a marked centre), minus x's distance to the grid if outside it.
 5. Points with L <= band (which includes every point with |d| <= band) get the exact Embree
    closest point, which is fast there. The others get U (or a caller's tighter known upper bound).
-6. Queries run in Z-order (Morton) of the points: Embree is ~1.8x faster on coherent batches.
+6. The exact queries run in Z-order (Morton) of their points: Embree is ~1.8x faster on coherent
+   batches; the grid look-ups of the other points run in voxel order.
 
 Guarantee: exact (float32) wherever ``|d| <= band``; elsewhere ``0 <= |d_est| - |d| <= U - L``,
 reported per call (``far_bound_max``) and never above ``2*sqrt(3)*h + eps_c`` (the worst case:
@@ -39,9 +45,12 @@ import time
 import numpy as np
 from scipy import ndimage
 
-from curation.constants import (PSEUDO_NORMAL_TOL, SDF_BAND, SDF_COVER_FRACTION, SDF_GRID_RESOLUTION,
-                                SDF_MAX_COVER_SAMPLES, SDF_RAYS, SIGN_CHECK_CLEARANCE, SIGN_CHECK_MAX_DISAGREE,
-                                SIGN_CHECK_POINTS)
+from curation.constants import (SDF_BAND, SDF_COVER_FRACTION, SDF_GRID_RESOLUTION, SDF_MAX_COVER_SAMPLES,
+                                SDF_RAYS, SIGN_CHECK_CLEARANCE, SIGN_CHECK_MAX_DISAGREE, SIGN_CHECK_POINTS)
+from curation.mesh.pseudo_normals import PseudoNormals
+
+
+_REGION_RAYS = 9   # parity rays cast from one voxel centre per surface-free grid region (its sign)
 
 
 def _o3d():
@@ -105,58 +114,6 @@ def _n_cover(faces_longest: np.ndarray, n_vertices: int, spacing: float) -> int:
     return int(n_vertices + ((k + 1) * (k + 2) / 2 - 3).sum())
 
 
-class _PseudoNormals:
-    """Angle-weighted pseudo-normals (Baerentzen & Aanaes 2005) of a closed, consistently wound mesh.
-
-    The sign of ``(x - c) . N`` with c the closest surface point of x and N the pseudo-normal of the
-    face, edge or vertex that c lies on is the inside/outside sign, exactly, for a watertight
-    edge-manifold mesh. ``ok`` is False when the winding is inconsistent (then rays are used).
-    """
-
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray):
-        a, b, c = (vertices[faces[:, k]] for k in range(3))
-        cross = np.cross(b - a, c - a)
-        volume = float(np.einsum("ij,ij->i", a, cross).sum())
-        n = cross / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)[:, None] * (1.0 if volume >= 0 else -1.0)
-        self.face = n
-        corner = np.zeros((len(faces), 3))
-        for k, (p, q, r) in enumerate(((a, b, c), (b, c, a), (c, a, b))):
-            e1, e2 = q - p, r - p
-            corner[:, k] = np.arctan2(np.linalg.norm(np.cross(e1, e2), axis=1), np.einsum("ij,ij->i", e1, e2))
-        weighted = corner[:, :, None] * n[:, None, :]                     # (m, 3 corners, 3)
-        self.vertex = np.stack([np.bincount(faces.ravel(), weighted[:, :, i].ravel(), minlength=len(vertices))
-                                for i in range(3)], axis=1)
-        directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-        self.n_vertices = np.int64(len(vertices))
-        key = directed.min(1) * self.n_vertices + directed.max(1)
-        order = np.argsort(key, kind="stable")
-        self.edge_key = key[order]
-        forward = (directed[:, 0] < directed[:, 1])[order]
-        self.ok = bool(len(key) % 2 == 0 and np.all(self.edge_key[0::2] == self.edge_key[1::2])
-                       and np.all(forward[0::2] != forward[1::2]))
-        if self.ok:
-            self.edge_key = self.edge_key[0::2]
-            self.edge = n[order[0::2] // 3] + n[order[1::2] // 3]     # (e, 3) per unique edge
-        self.faces = faces
-
-    def normal(self, face: np.ndarray, uv: np.ndarray) -> np.ndarray:
-        """(k, 3) pseudo-normal at closest points given by face id (k,) and Embree barycentrics uv (k, 2)."""
-        w = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)    # weights of corners 0, 1, 2
-        small = w < PSEUDO_NORMAL_TOL
-        n_small = small.sum(1)
-        out = self.face[face].copy()
-        at_vertex = n_small >= 2
-        out[at_vertex] = self.vertex[self.faces[face[at_vertex], np.argmax(w[at_vertex], axis=1)]]
-        at_edge = np.flatnonzero(n_small == 1)
-        if len(at_edge):
-            zero = np.argmax(small[at_edge], axis=1)                       # the corner opposite the edge
-            f = self.faces[face[at_edge]]
-            p, q = f[np.arange(len(at_edge)), (zero + 1) % 3], f[np.arange(len(at_edge)), (zero + 2) % 3]
-            key = np.minimum(p, q) * self.n_vertices + np.maximum(p, q)
-            out[at_edge] = self.edge[np.searchsorted(self.edge_key, key)]
-        return out
-
-
 class MeshDistance:
     """Prepared signed-distance queries against one watertight mesh (build once, query many times).
 
@@ -175,7 +132,7 @@ class MeshDistance:
         faces = np.asarray(faces, np.int64)
         self.band, self.n_rays, self.n_threads = float(band), int(n_rays), int(n_threads)
         self.scene = _scene(vertices, faces, self.n_threads)
-        self.pseudo = _PseudoNormals(vertices, faces)
+        self.pseudo = PseudoNormals(vertices, faces)
         if domain is None:
             lo, hi = vertices.min(0), vertices.max(0)
             pad = 0.25 * float((hi - lo).max())
@@ -194,7 +151,9 @@ class MeshDistance:
         while _n_cover(longest, len(vertices), spacing) > SDF_MAX_COVER_SAMPLES:
             spacing *= 1.5
         samples = cover_samples(vertices, faces, spacing)
-        cell = np.clip(np.floor((samples - lo) / self.h).astype(np.int64), 0, np.array(self.shape) - 1)
+        cell = np.floor((samples - lo) / self.h).astype(np.int64)
+        contained = bool(np.all((cell >= 0) & (cell < np.array(self.shape))))   # else no region signs
+        cell = np.clip(cell, 0, np.array(self.shape) - 1)
         flat = np.ravel_multi_index(cell.T, self.shape)
         sample_of = np.full(int(np.prod(self.shape)), -1, np.int64)
         sample_of[flat] = np.arange(len(flat))                   # one sample kept per marked voxel
@@ -208,7 +167,12 @@ class MeshDistance:
             axis = np.arange(self.shape[k], dtype=np.int32).reshape([-1 if i == k else 1 for i in range(3)])
             sq += np.square((index[k] - axis).astype(np.float32))
         self.node_e = (np.sqrt(sq) * np.float32(self.h)).ravel()                 # E(n), exact
-        self.node_s = samples[sample_of[nearest]].astype(np.float32)             # its kept sample
+        self.node_s = samples.astype(np.float32)[sample_of[nearest]]             # its kept sample
+        # voxels certified free of surface (d(centre) >= E - eps > half diagonal), 6-connected regions
+        free = contained & (self.node_e > np.float32(self.eps + self.h * math.sqrt(3.0) / 2.0) * np.float32(1.0 + 1e-5))
+        labels, self.n_regions = ndimage.label(free.reshape(self.shape))
+        self.region = labels.ravel()
+        self._region_inside = None
         self.n_cover_samples = len(samples)
         self.cover_spacing = spacing
 
@@ -230,10 +194,11 @@ class MeshDistance:
         """(k,) float64 exact signed distance: Embree closest point, sign from its pseudo-normal."""
         if len(points) == 0:
             return np.zeros(0)
-        r = self.scene.compute_closest_points(self._tensor(points), nthreads=self.n_threads)
-        diff = points - r["points"].numpy().astype(np.float64)
+        p32 = np.ascontiguousarray(points, np.float32)
+        r = self.scene.compute_closest_points(_o3d().core.Tensor(p32), nthreads=self.n_threads)
+        diff = p32.astype(np.float64) - r["points"].numpy()
         normal = self.pseudo.normal(r["primitive_ids"].numpy().astype(np.int64), r["primitive_uvs"].numpy())
-        dist = np.linalg.norm(diff, axis=1)
+        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         return np.where(np.einsum("ij,ij->i", diff, normal) < 0, -dist, dist)
 
     def _signs_agree(self, points: np.ndarray, signed: np.ndarray) -> bool:
@@ -259,13 +224,39 @@ class MeshDistance:
         frac = ((inside - base) * self.h).astype(np.float32)
         return np.ravel_multi_index(base.T, self.shape), frac, outside
 
+    def _region_signs(self) -> np.ndarray:
+        """(n_regions + 1,) bool: inside flag per free region (index 0 unused), by parity rays cast from
+        one voxel centre of each region (``_REGION_RAYS`` rays, majority), computed once."""
+        if self._region_inside is None:
+            rep = np.zeros(self.n_regions + 1, np.int64)
+            rep[self.region] = np.arange(len(self.region))           # any voxel of each region
+            centre = self.lo + (np.stack(np.unravel_index(rep[1:], self.shape), axis=1) + 0.5) * self.h
+            occ = self.scene.compute_occupancy(self._tensor(centre), nthreads=self.n_threads,
+                                               nsamples=max(self.n_rays, _REGION_RAYS))
+            self._region_inside = np.concatenate([[False], occ.numpy() > 0.5])
+        return self._region_inside
+
+    def region_inside(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For (k, 3) points: (k,) bool resolved (the point's voxel is a certified surface-free voxel,
+        so it shares the sign of its whole region) and (k,) bool inside (meaningful where resolved)."""
+        cell = np.floor((points - self.lo) / self.h).astype(np.int64)
+        ok = np.all((cell >= 0) & (cell < np.array(self.shape)), axis=1)
+        label = np.zeros(len(points), np.int64)
+        label[ok] = self.region[np.ravel_multi_index(cell[ok].T, self.shape)]
+        resolved = label > 0
+        if not resolved.any():
+            return resolved, resolved.copy()
+        return resolved, self._region_signs()[label]
+
     def _strides(self):
         return zip(np.ndindex(2, 2, 2), np.ravel_multi_index(np.array(list(np.ndindex(2, 2, 2))).T, self.shape))
 
     def grid_lower(self, points: np.ndarray) -> np.ndarray:
         """(k,) float64 certified lower bound on the unsigned distance of (k, 3) points (module doc, step 4)."""
-        flat, frac, outside = self._corners(points)
-        lower = np.full(len(points), -np.inf, np.float32)
+        return self._lower(*self._corners(points))
+
+    def _lower(self, flat: np.ndarray, frac: np.ndarray, outside: np.ndarray) -> np.ndarray:
+        lower = np.full(len(flat), -np.inf, np.float32)
         h = np.float32(self.h)
         sq = [(np.square(frac[:, k]), np.square(h - frac[:, k])) for k in range(3)]   # per axis, corner 0 / 1
         for (i, j, k), stride in self._strides():
@@ -276,7 +267,9 @@ class MeshDistance:
 
     def grid_upper(self, points: np.ndarray) -> np.ndarray:
         """(k,) float64 upper bound (the estimate): distance to the nearest of 8 kept surface samples."""
-        flat, _, _ = self._corners(points)
+        return self._upper(points, self._corners(points)[0])
+
+    def _upper(self, points: np.ndarray, flat: np.ndarray) -> np.ndarray:
         p32 = points.astype(np.float32)
         upper = np.full(len(points), np.inf, np.float32)
         for _, stride in self._strides():
@@ -289,16 +282,20 @@ class MeshDistance:
         return self.grid_lower(points), self.grid_upper(points)
 
     def split(self, points: np.ndarray, upper_bound: np.ndarray | None) -> tuple:
-        """Which points need the exact query: (near mask (k,), far index, far estimate, far lower bound)."""
+        """Which points need the exact query: (near index, far index, far estimate, far lower bound)."""
         n = len(points)
         bound = np.full(n, np.inf) if upper_bound is None else np.asarray(upper_bound, np.float64)
         near = bound <= self.band
         rest = np.flatnonzero(~near)
-        lower = self.grid_lower(points[rest])
+        flat, frac, outside = self._corners(points[rest])
+        by_cell = np.argsort(flat)                                  # coherent grid gathers below
+        rest, flat, frac, outside = rest[by_cell], flat[by_cell], frac[by_cell], outside[by_cell]
+        lower = self._lower(flat, frac, outside)
         is_far = lower > self.band
         near[rest[~is_far]] = True
         far = rest[is_far]
-        return near, far, np.minimum(self.grid_upper(points[far]), bound[far]), lower[is_far]
+        estimate = np.minimum(self._upper(points[far], flat[is_far]), bound[far])
+        return np.flatnonzero(near), far, estimate, lower[is_far]
 
     def signed_distance(self, points: np.ndarray, upper_bound: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
         """(k,) float32 signed distance, negative inside, and an info dict (counts, seconds, error bound).
@@ -312,31 +309,31 @@ class MeshDistance:
         if len(points) == 0:
             return np.zeros(0, np.float32), {"n_points": 0, "n_exact": 0, "n_far": 0}
         t0 = time.perf_counter()
-        perm = morton_order(points)
-        points = points[perm]
-        upper_bound = None if upper_bound is None else np.asarray(upper_bound, np.float64)[perm]
         near, far, estimate, lower = self.split(points, upper_bound)
+        near = near[morton_order(points[near])] if len(near) else near                   # only the exact queries need Z-order
         t1 = time.perf_counter()
         out = np.empty(len(points), np.float64)
         use_pseudo = self.pseudo.ok
+        near_points = points[near]
         if use_pseudo:
-            out[near] = self.exact_signed_distance(points[near])
-            use_pseudo = self._signs_agree(points[near], out[near])
+            out[near] = exact = self.exact_signed_distance(near_points)
+            use_pseudo = self._signs_agree(near_points, exact)
         else:
-            out[near] = self.exact_distance(points[near])
+            out[near] = self.exact_distance(near_points)
         out[far] = estimate
         t2 = time.perf_counter()
-        ray = far if use_pseudo else np.arange(len(points))
-        inside = self.is_inside(points[ray]) if len(ray) else np.zeros(0, bool)
-        out[ray] = np.where(inside, -np.abs(out[ray]), np.abs(out[ray]))
+        signed = far if use_pseudo else np.arange(len(points))
+        resolved, inside = self.region_inside(points[signed])
+        ray = signed[~resolved]
+        if len(ray):
+            inside[~resolved] = self.is_inside(points[ray])
+        out[signed] = np.where(inside, -np.abs(out[signed]), np.abs(out[signed]))
         width = estimate - lower
-        info = {"n_points": len(points), "n_exact": int(near.sum()), "n_far": int(len(far)),
-                "n_rays_cast": int(len(ray)) * self.n_rays, "grid_s": t1 - t0, "exact_s": t2 - t1,
+        info = {"n_points": len(points), "n_exact": int(len(near)), "n_far": int(len(far)),
+                "n_rays_cast": int(len(ray)) * self.n_rays, "n_region_sign": int(resolved.sum()), "grid_s": t1 - t0, "exact_s": t2 - t1,
                 "sign_s": time.perf_counter() - t2, "far_bound_max": float(width.max()) if len(far) else 0.0,
                 "far_bound_mean": float(width.mean()) if len(far) else 0.0, "pseudo_normal_sign": use_pseudo}
-        values = np.empty(len(points), np.float32)
-        values[perm] = out
-        return values, info
+        return out.astype(np.float32), info
 
 
 def signed_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,

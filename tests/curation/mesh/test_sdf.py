@@ -142,3 +142,20 @@ def test_doubly_covered_mesh_falls_back_to_parity(rng):
     assert info["pseudo_normal_sign"] is False
     exact = signed_distance_naive(v, f, pts)
     assert np.mean(np.sign(values) == np.sign(exact)) >= 0.999
+
+
+def test_far_signs_come_from_surface_free_regions(rng):
+    """Far points take their sign from a certified surface-free grid region (one ray test per region):
+    the inside of a torus and its outside are separate regions, and every point's sign is right."""
+    major, minor = 0.6, 0.25
+    v, f = meshes.torus(major, minor, n_major=64, n_minor=32)
+    field = MeshDistance(v, f, domain=(np.full(3, -1.1), np.full(3, 1.1)), resolution=48)
+    pts = rng.uniform(-1.1, 1.1, (4000, 3))
+    analytic = np.hypot(np.hypot(pts[:, 0], pts[:, 1]) - major, pts[:, 2]) - minor
+    resolved, inside = field.region_inside(pts)
+    assert field.n_regions >= 2 and resolved.mean() > 0.5
+    clear = np.abs(analytic) > 5e-3                     # the mesh is within ~1.5e-3 of the analytic torus
+    assert np.array_equal(inside[resolved & clear], analytic[resolved & clear] < 0)
+    values, info = field.signed_distance(pts)
+    assert info["n_region_sign"] > 0
+    assert np.array_equal(values[clear] < 0, analytic[clear] < 0)
