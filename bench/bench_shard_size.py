@@ -23,21 +23,44 @@ from schemas import io as sio  # noqa: E402
 from schemas.samples import FLOAT_ARRAY_COLUMNS  # noqa: E402
 
 
-def _rows_from_mesh(path: str | None) -> pa.Table:
-    from curation.config import RunConfig
+def _rows_from_mesh(path: str | None) -> tuple[pa.Table, pa.Table]:
+    """One object sampled at the default counts: (contract table, same rows with true float32 arrays)."""
+    from curation.config import load_config
     from curation.engine import run_one
+    from curation.sink import samples_row
 
     if path is None:
         import trimesh
 
         path = str(Path(tempfile.mkdtemp()) / "sphere.obj")
         trimesh.creation.icosphere(5).export(path)
-    rec = run_one(RunConfig(), path, isolate=False)
+    cfg = load_config(None, ["repair.resolution=512", "engine.stages=load,normalize,repair,render,sample"])
+    rec = run_one(cfg, path, isolate=False)
     if rec.status != "accepted":
         raise SystemExit(f"{path}: {rec.status} {rec.reason} {rec.message}")
-    from curation.sink import samples_row
+    raw = {k: v for k, v in rec.out.items()}
+    contract = sio.to_table([samples_row(rec, "bench")], "samples")
+    rec.out = raw
+    row32 = samples_row(rec, "bench")
+    for k in FLOAT_ARRAY_COLUMNS:
+        if k in raw and raw[k] is not None:
+            row32[k] = np.asarray(raw[k], dtype=np.float32)
+    schema32 = pa.schema([pa.field(f.name, pa.list_(pa.float32())) if f.name in FLOAT_ARRAY_COLUMNS else f
+                          for f in contract.schema])
+    cols = {f.name: pa.array([sio._arrow_value(row32.get(f.name), f.type)], type=f.type) for f in schema32}
+    return contract, pa.table(cols, schema=schema32)
 
-    return sio.to_table([samples_row(rec, "bench")], "samples")
+
+def _per_column(path: Path) -> dict[str, int]:
+    md = pq.read_metadata(path)
+    out: dict[str, int] = {}
+    for g in range(md.num_row_groups):
+        rg = md.row_group(g)
+        for j in range(rg.num_columns):
+            c = rg.column(j)
+            top = c.path_in_schema.split(".")[0]
+            out[top] = out.get(top, 0) + c.total_compressed_size
+    return out
 
 
 def _size(tbl: pa.Table, **kw) -> int:
@@ -52,40 +75,37 @@ def _contract(tbl: pa.Table) -> int:
         return sio.write_table(tbl, Path(d) / "x.parquet", "samples", "bench", row_group_size=1).stat().st_size
 
 
-def _all_float32(tbl: pa.Table) -> pa.Table:
-    cols = {}
-    for name in tbl.column_names:
-        col = tbl.column(name)
-        if name in FLOAT_ARRAY_COLUMNS:
-            col = col.cast(pa.list_(pa.float32()))
-        cols[name] = col
-    return pa.table(cols)
-
-
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--shards")
-    ap.add_argument("--mesh")
+    ap.add_argument("--shards", help="a samples folder: per-column MiB per object of real shards")
+    ap.add_argument("--mesh", help="a mesh to sample for the encoding comparison (default: an icosphere)")
     args = ap.parse_args()
-    tbl = sio.read_table(args.shards) if args.shards else _rows_from_mesh(args.mesh)
-    n = tbl.num_rows
-    f32 = _all_float32(tbl)
+    if args.shards:
+        files = sorted(Path(args.shards).glob("*.parquet"))
+        n = sum(pq.read_metadata(f).num_rows for f in files)
+        cols: dict[str, int] = {}
+        for f in files:
+            for k, v in _per_column(f).items():
+                cols[k] = cols.get(k, 0) + v
+        total = sum(f.stat().st_size for f in files)
+        print(f"{len(files)} shards, {n} objects, {total / n / 2**20:.2f} MiB per object on disk")
+        for k, v in sorted(cols.items(), key=lambda kv: -kv[1])[:12]:
+            print(f"  {k:<28} {v / n / 2**20:>8.2f} MiB/object")
+        return
+    tbl, f32 = _rows_from_mesh(args.mesh)
     variants = {
         "contract (f16 normals+values, BYTE_STREAM_SPLIT, zstd)": _contract(tbl),
-        "same, all float32": _contract(f32),
+        "contract encoding, all arrays float32": _contract(f32),
         "pyarrow defaults (dictionary, snappy), all float32": _size(f32),
-        "pyarrow defaults, contract dtypes": _size(tbl),
-        "no dictionary, zstd, all float32 (plain)": _size(f32, use_dictionary=False, compression="zstd"),
+        "no dictionary, zstd, plain, all float32": _size(f32, use_dictionary=False, compression="zstd"),
     }
     base = variants["contract (f16 normals+values, BYTE_STREAM_SPLIT, zstd)"]
-    points = sum(len(tbl.column(c)[0]) for c in FLOAT_ARRAY_COLUMNS if c.endswith("_points") and c in tbl.column_names) // 3
-    print(f"rows: {n}   points per object: {points:,}")
+    print(f"one object, {sum(len(tbl.column(c)[0]) for c in FLOAT_ARRAY_COLUMNS if c.endswith('_points')) // 3:,} points")
     print(f"{'variant':<58} {'MiB/object':>11} {'ratio':>7}")
     for name, size in variants.items():
-        print(f"{name:<58} {size / n / 2**20:>11.2f} {size / base:>7.2f}")
-    step16 = float(np.spacing(np.float16(1.0)))
-    print(f"float16 step near 1.0: {step16:.1e} (coordinates stay float32); near 0.01: "
-          f"{float(np.spacing(np.float16(0.01))):.1e}; near 0.05: {float(np.spacing(np.float16(0.05))):.1e}")
+        print(f"{name:<58} {size / 2**20:>11.2f} {size / base:>7.2f}")
+    print(f"float16 step near 1.0: {float(np.spacing(np.float16(1.0))):.1e} (so coordinates stay float32); "
+          f"near 0.01: {float(np.spacing(np.float16(0.01))):.1e}; near 0.05: {float(np.spacing(np.float16(0.05))):.1e}")
 
 
 if __name__ == "__main__":
