@@ -12,6 +12,10 @@ run: env
 test: env
 	.venv/bin/python -m pytest -q
 
+# Benchmarks (not part of the tests): each prints figures and ratios against a peer measured in the same run.
 bench: env
-	.venv/bin/python bench/bench_sampling.py
-	.venv/bin/python bench/bench_repair.py --limit 8
+	.venv/bin/pip install -q -e ".[bench]"
+	.venv/bin/python bench/bench_sampling.py --meshes armadillo,icosphere,box --repeats 3 --naive-sorted
+	.venv/bin/python bench/bench_shard_size.py
+	.venv/bin/python bench/bench_render.py
+	.venv/bin/python bench/bench_repair.py --limit 8 --peers ours512,ours1024,pymeshlab,pcu,mesh2sdf128
