@@ -33,6 +33,19 @@ def rng():
     return np.random.default_rng(0)
 
 
+def _assert_sign_and_band(v, f, pts, analytic, clear_tol):
+    """Sign agrees with ``analytic`` >= 99.9% beyond ``clear_tol``; exact in the band; far error within the bound."""
+    values, info = signed_distance(v, f, pts)
+    clear = np.abs(analytic) > clear_tol
+    assert np.mean(np.sign(values[clear]) == np.sign(analytic[clear])) >= 0.999
+    exact = signed_distance_naive(v, f, pts)
+    near = np.abs(exact) <= BAND
+    assert np.abs(values[near] - exact[near]).max() <= 1e-4
+    over = np.abs(values[~near]) - np.abs(exact[~near])
+    assert -1e-5 <= over.min() and over.max() <= info["far_bound_max"] + 1e-5
+    return info
+
+
 def test_box_exact_band_sign_and_far_bound(rng):
     v, f = meshes.box(extents=(1.6, 1.2, 1.0))
     pts = _queries(rng, v, f)
@@ -53,15 +66,8 @@ def test_sphere_sign_and_band_against_analytic_and_exact(rng):
     radius = 0.8
     v, f = meshes.icosphere(4, radius=radius)
     pts = _queries(rng, v, f)
-    values, info = signed_distance(v, f, pts)
     analytic = np.linalg.norm(pts, axis=1) - radius
-    clear = np.abs(analytic) > 2e-3                              # beyond the faceting error of subdiv 4
-    assert np.mean(np.sign(values[clear]) == np.sign(analytic[clear])) >= 0.999
-    exact = signed_distance_naive(v, f, pts)
-    near = np.abs(exact) <= BAND
-    assert np.abs(values[near] - exact[near]).max() <= 1e-4
-    over = np.abs(values[~near]) - np.abs(exact[~near])
-    assert -1e-5 <= over.min() and over.max() <= info["far_bound_max"] + 1e-5
+    info = _assert_sign_and_band(v, f, pts, analytic, clear_tol=2e-3)  # beyond the faceting error of subdiv 4
     assert info["n_exact"] + info["n_far"] == len(pts)
 
 
@@ -69,15 +75,8 @@ def test_torus_sign_and_band(rng):
     major, minor = 0.6, 0.25
     v, f = meshes.torus(major, minor, n_major=64, n_minor=32)
     pts = _queries(rng, v, f)
-    values, info = signed_distance(v, f, pts)
     analytic = np.hypot(np.hypot(pts[:, 0], pts[:, 1]) - major, pts[:, 2]) - minor
-    clear = np.abs(analytic) > 5e-3
-    assert np.mean(np.sign(values[clear]) == np.sign(analytic[clear])) >= 0.999
-    exact = signed_distance_naive(v, f, pts)
-    near = np.abs(exact) <= BAND
-    assert np.abs(values[near] - exact[near]).max() <= 1e-4
-    over = np.abs(values[~near]) - np.abs(exact[~near])
-    assert -1e-5 <= over.min() and over.max() <= info["far_bound_max"] + 1e-5
+    _assert_sign_and_band(v, f, pts, analytic, clear_tol=5e-3)
 
 
 def test_upper_bound_hint_and_points_outside_domain(rng):
