@@ -143,7 +143,9 @@ class IoRunner:
         self._final = final
 
     def __call__(self, batch: dict) -> dict:
-        records = _records(batch)
+        return _rows(self.process_records(_records(batch)))
+
+    def process_records(self, records: list[Record]) -> list[Record]:
         for stage in self._stages:
             records = stage.run_batch(records) if hasattr(stage, "run_batch") else [stage(r) for r in records]
         if self._final:
@@ -151,7 +153,7 @@ class IoRunner:
                 if r.is_pending:
                     r.status = "accepted"
                 r.strip()
-        return _rows([_pass_on(r, self._final) for r in records])
+        return [_pass_on(r, self._final) for r in records]
 
 
 def _records(batch: dict) -> list[Record]:
@@ -234,8 +236,7 @@ def _run_in_process(cfg, todo: list[dict], out: Path, fp: str) -> None:
             rec = _record(item)
             for k, r in enumerate(runners):
                 final = k == len(runners) - 1
-                rec = _pass_on(r.process(rec), final) if isinstance(r, Supervisor) else \
-                    pickle.loads(r(_rows([rec]))["payload"][0])
+                rec = _pass_on(r.process(rec), final) if isinstance(r, Supervisor) else r.process_records([rec])[0]
             block.append(rec)
             if len(block) >= cfg.engine.rows_per_shard:
                 write_block(block, out, fp, cfg.engine.keep_meshes)
