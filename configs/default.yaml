@@ -141,5 +141,6 @@ engine:
   object_memory_mb: 8192.0
   max_attempts: 3
   keep_meshes: true
+  dedup: true
   ray_address: ''
   in_process: false

@@ -34,7 +34,7 @@ DEFAULT_STAGES = ("load", "normalize", "repair", "canonicalize", "geometry", "va
 
 @dataclasses.dataclass(frozen=True)
 class EngineConfig:
-    """How the run is scheduled and guarded. Not part of the fingerprint except max_attempts."""
+    """How the run is scheduled and guarded. Only stages, max_attempts, keep_meshes and dedup are in the fingerprint."""
 
     stages: tuple[str, ...] = DEFAULT_STAGES  # names, or "package.module:Class" for a custom stage
     num_workers: int = 0              # CPU worker actors; 0 = one per CPU of the cluster (at least 1)
@@ -44,6 +44,7 @@ class EngineConfig:
     object_memory_mb: float = 8192.0  # RSS limit of the worker process while on one object
     max_attempts: int = 3             # failed objects are retried on later runs up to this many attempts
     keep_meshes: bool = True          # write the watertight mesh to OUT/meshes/<uid>.ply
+    dedup: bool = True                # identical file bytes (sha256): one accepted, the rest rejected dedup.exact
     ray_address: str = ""             # "" = RAY_ADDRESS or a local Ray; "local" forces a new local Ray
     in_process: bool = False          # run without Ray (debugging, tests)
 

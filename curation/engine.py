@@ -199,7 +199,7 @@ def run(cfg, input_path: str, output: str, log=print) -> dict:
     out = Path(output).resolve()
     fp = prepare_output(out, cfg)
     inputs = discover_inputs(input_path)
-    cur = reconcile(out, fp)
+    cur = reconcile(out, fp, dedup=cfg.engine.dedup)
     todo, skipped = plan(inputs, cur, cfg.engine.max_attempts)
     reconcile(out, fp, retry=retry_set(todo, cur))
     log(f"inputs: {len(inputs)}  to run: {len(todo)}  already final: {skipped['final']}  "
@@ -216,7 +216,7 @@ def run(cfg, input_path: str, output: str, log=print) -> dict:
         error = f"{type(e).__name__}: {str(e)[:500]}"
         log(f"engine error, unfinished objects are recorded as error.lost (rerun to retry them): {error}")
     _record_lost(todo, out, fp, f"no result reached the sink ({error})" if error else "no result reached the sink")
-    reconcile(out, fp)
+    reconcile(out, fp, dedup=cfg.engine.dedup)
     check = check_complete(out, inputs)
     check["engine_error"] = error
     check["seconds"] = time.monotonic() - t0

@@ -120,11 +120,15 @@ def current_rows(tbl: pa.Table) -> tuple[pa.Table, pa.Table]:
     return tbl.filter(pa.array(keep)), tbl.filter(pa.array(~keep))
 
 
-def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = None) -> pa.Table | None:
+def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = None,
+              dedup: bool = False) -> pa.Table | None:
     """Make the folder consistent: one current ledger row per input, no orphan shards.
 
     Superseded ledger rows, and the current rows of ``retry`` inputs (failed
-    objects about to run again), move to ``history/``. Samples shards that no
+    objects about to run again), move to ``history/``. With ``dedup``, accepted
+    inputs whose file bytes are identical (same sha256) keep one accepted row
+    (the smallest ``source_uri``); the others become ``rejected`` with
+    ``dedup.exact`` and their samples rows are dropped. Samples shards that no
     current accepted row names move to ``history/orphans/``. Returns the
     current ledger rows that remain.
     """
@@ -136,6 +140,11 @@ def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = No
         mask = pc.is_in(cur.column("source_uri"), pa.array(sorted(retry)))
         old = _concat(old, cur.filter(mask))
         cur = cur.filter(pc.invert(mask))
+    if cur is not None and dedup:
+        cur, superseded = dedup_accepted(cur)
+        old = _concat(old, superseded)
+        if superseded is not None:
+            _drop_duplicate_meshes(out, cur, superseded)
     rewrite = old is not None and old.num_rows > 0
     if rewrite:
         stamp = f"{_now():%Y%m%dT%H%M%S}-{uuid.uuid4().hex[:8]}"
@@ -146,6 +155,41 @@ def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = No
             f.unlink(missing_ok=True)
     _move_orphan_shards(out, cur)
     return cur
+
+
+def dedup_accepted(cur: pa.Table) -> tuple[pa.Table, pa.Table | None]:
+    """Exact duplicates among accepted rows (same sha256): keep the smallest source_uri, reject the rest.
+
+    Returns the current rows (duplicates replaced by new ``rejected`` rows with
+    reason ``dedup.exact`` and a fresh ``finished_at``) and the superseded
+    accepted rows, which go to history. Idempotent: a second call finds nothing.
+    """
+    status = cur.column("status").to_pylist()
+    sha = cur.column("sha256").to_pylist()
+    uris = cur.column("source_uri").to_pylist()
+    first: dict[str, str] = {}
+    for i in sorted(range(len(uris)), key=lambda i: uris[i]):
+        if status[i] == "accepted" and sha[i]:
+            first.setdefault(sha[i], uris[i])
+    dup = [status[i] == "accepted" and bool(sha[i]) and first[sha[i]] != uris[i] for i in range(len(uris))]
+    if not any(dup):
+        return cur, None
+    mask = pa.array(dup)
+    superseded = cur.filter(mask)
+    rows = superseded.to_pylist()
+    now = _now()
+    for r in rows:
+        r.update(status="rejected", reason="dedup.exact", shard=None, finished_at=now,
+                 message=f"same file bytes (sha256) as {first[r['sha256']]}, which is kept")
+    replaced = pa.Table.from_pylist(rows, schema=cur.schema)
+    return pa.concat_tables([cur.filter(pc.invert(mask)), replaced]), superseded
+
+
+def _drop_duplicate_meshes(out: Path, cur: pa.Table, superseded: pa.Table) -> None:
+    """Delete the kept mesh file of a rejected duplicate unless an accepted row shares its uid."""
+    kept = set(cur.filter(pc.equal(cur.column("status"), "accepted")).column("uid").to_pylist())
+    for uid in set(superseded.column("uid").to_pylist()) - kept:
+        (out / MESHES / f"{uid}.ply").unlink(missing_ok=True)
 
 
 def _concat(a, b):

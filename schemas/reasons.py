@@ -6,7 +6,7 @@ public contract: never rename one; add a new one and retire the old.
 
 Prefixes: ``load.*`` (reading the file), ``normalize.*``, ``repair.*``,
 ``canonicalize.*``, ``filter.<gate>.*`` (quality gates), ``render.*``,
-``sample.*``, ``error.*`` (crashes, timeouts, memory, endpoint failures: the
+``sample.*``, ``dedup.*`` (exact duplicates, decided when the run ends), ``error.*`` (crashes, timeouts, memory, endpoint failures: the
 object is ``failed`` and retried on the next run).
 """
 
@@ -50,6 +50,8 @@ REASONS: dict[str, str] = {
     "filter.vlm.ground_plane": "the VLM saw a ground plane",
     "filter.vlm.noisy_scan": "the VLM judged the object a noisy scan",
     "filter.vlm.fragmented": "the VLM judged the object fragmented",
+    # --- dedup ---------------------------------------------------------------
+    "dedup.exact": "the same file bytes (sha256) as another accepted input, which is kept (engine.dedup)",
     # --- render / sample ----------------------------------------------------
     "render.failed": "the renderer produced no image (no visible geometry)",
     "sample.failed": "surface or SDF sampling failed (no area, or sign test failed)",

@@ -196,3 +196,30 @@ def test_default_stages_run_and_the_ledger_names_the_skipped_ones(tmp_path):
     assert "vae.iou" in metrics and "geometry.n_parts" in metrics, sorted(metrics)  # the gates ran and scored
     shard = sio.read_table(next((tmp_path / "out" / "samples").glob("*.parquet")))
     assert len(shard.column("render_png")[0]) == 2
+
+
+def test_identical_files_keep_one_accepted_row_and_reject_the_copies(tmp_path):
+    import shutil
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "a_sphere.obj", meshes.icosphere(3))
+    shutil.copy(src / "a_sphere.obj", src / "b_copy.obj")
+    _write(src / "torus.ply", meshes.torus())
+    cfg = _cfg("engine.in_process=true", stages="load,normalize,repair,sample")
+    check = engine.run(cfg, str(src), str(tmp_path / "out"), log=lambda *_: None)
+    assert not check["missing"] and not check["duplicated"] and check["shard_duplicates"] == 0
+    assert not check["accepted_not_in_shards"]
+    led = _ledger(tmp_path / "out")
+    assert led["a_sphere.obj"]["status"] == "accepted" and led["torus.ply"]["status"] == "accepted"
+    copy = led["b_copy.obj"]
+    assert (copy["status"], copy["reason"], copy["shard"]) == ("rejected", "dedup.exact", None)
+    assert "a_sphere.obj" in copy["message"]
+    assert set(_samples(tmp_path / "out")) == {"a_sphere.obj", "torus.ply"}
+    # the superseded accepted row is kept in history, and a rerun changes nothing (rejected is final)
+    hist = read_ledger(tmp_path / "out", include_history=True).to_pylist()
+    assert any(Path(r["source_uri"]).name == "b_copy.obj" and r["status"] == "accepted" for r in hist)
+    engine.run(cfg, str(src), str(tmp_path / "out"), log=lambda *_: None)
+    assert {k: (v["status"], v["reason"]) for k, v in _ledger(tmp_path / "out").items()} == \
+        {k: (v["status"], v["reason"]) for k, v in led.items()}
+    assert len(list((tmp_path / "out" / "meshes").glob("*.ply"))) == 2  # same bytes, same uid: one file, kept
