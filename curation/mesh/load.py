@@ -58,7 +58,7 @@ def load_mesh(path: str, cfg: LoadConfig) -> tuple[Asset, dict]:
     folder = os.path.dirname(os.path.abspath(path))
     info = {"format": fmt, "format_detail": fmt, "draco": False, "skinned": False}
     header = check_header(data, fmt, folder, info, cfg.max_faces)
-    parts = _parse_parts(data, fmt, folder, info, cfg.max_faces)
+    parts = _parse_parts(data, fmt, folder, info, cfg.max_faces, header)
     asset, metrics = _assemble(parts, cfg, info)
     metrics.update(bytes=n_bytes, n_nodes=len(header.get("nodes", [])) if header else 1,
                    n_skipped_primitives=_count_fans(header))
@@ -83,12 +83,12 @@ class _Part:
     material: object = None
 
 
-def _parse_parts(data: bytes, fmt: str, folder: str, info: dict, max_faces: int) -> list:
+def _parse_parts(data: bytes, fmt: str, folder: str, info: dict, max_faces: int, header: dict | None = None) -> list:
     """Parse bytes into world-space parts, or Reject load.corrupt / load.no_triangles / load.empty."""
     try:
         fast = _parse_off_triangles(data) if fmt == "off" else None
         parts, n_other = (([fast], 0) if fast is not None else _parse_ply(data, info) if fmt == "ply"
-                          else _parse_trimesh(data, fmt, folder, info, max_faces))
+                          else _parse_trimesh(data, fmt, folder, info, max_faces, header))
     except Reject:
         raise
     except Exception as exc:  # any parser failure is the file's fault
@@ -117,11 +117,16 @@ def _parse_off_triangles(data: bytes) -> "_Part | None":
     return _Part(values[: 3 * nv].reshape(nv, 3), faces[:, 1:])
 
 
-def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict, max_faces: int) -> tuple[list, int]:
+def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict, max_faces: int,
+                   header: dict | None = None) -> tuple[list, int]:
     """Parse with trimesh through a folder-confined resolver; flatten the scene graph.
 
     Instanced faces are counted before any instance is transformed, so a scene that
-    instances a mesh thousands of times is refused (load.too_many_faces) cheaply."""
+    instances a mesh thousands of times is refused (load.too_many_faces) cheaply.
+    A skinned glTF mesh is taken at its bind pose: the glTF spec says the skinned
+    mesh node's own world transform is ignored (only joints move a skinned mesh,
+    and at bind pose joint world x inverse bind matrix is the identity), so its
+    vertices are used as stored."""
     import trimesh
 
     resolver = FolderResolver(folder, info)
@@ -134,17 +139,34 @@ def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict, max_faces: in
     if n_faces > max_faces:
         raise Reject("load.too_many_faces", f"{n_faces} instanced faces > max_faces {max_faces}")
     parts, n_other = [], 0
+    skinned = _skinned_frames(header) if header else set()
+    parents = scene.graph.transforms.parents if skinned else {}
     for node in nodes:
         transform, name = scene.graph[node]
         geom = scene.geometry[name]
         if not hasattr(geom, "faces") or len(geom.faces) == 0:
             n_other += 1
             continue
+        if node in skinned or parents.get(node) in skinned:  # a multi-primitive mesh hangs under its node
+            transform = np.eye(4)
         parts.append(_part_from_trimesh(geom, transform))
     if fmt == "obj" and b"usemtl" not in data:  # trimesh's placeholder material for UVs, not the file's
         for part in parts:
             part.material = None
     return parts, n_other
+
+
+def _skinned_frames(header: dict) -> set[str]:
+    """Scene-graph frame names of glTF nodes that carry a skin, named as trimesh's glTF loader names nodes."""
+    from trimesh.util import unique_name
+
+    nodes = header.get("nodes", [])
+    if not header.get("skins") or not isinstance(nodes, list):
+        return set()
+    name_index, counts = {}, {}
+    for i, n in enumerate(nodes):
+        name_index[unique_name(n.get("name", str(i)), name_index, counts=counts)] = i
+    return {name for name, i in name_index.items() if "skin" in nodes[i] and "mesh" in nodes[i]}
 
 
 def _part_from_trimesh(geom, transform: np.ndarray) -> _Part:

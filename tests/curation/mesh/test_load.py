@@ -452,3 +452,23 @@ def test_malformed_gltf_json_is_corrupt(tmp_path, mutate):
     with pytest.raises(Reject) as err:
         load_mesh(str(tmp_path / "bad.gltf"), CFG)
     assert err.value.code == "load.corrupt"
+
+
+def test_skinned_gltf_mesh_is_taken_at_bind_pose_ignoring_its_node_transforms(tmp_path):
+    """glTF spec: a skinned mesh node's world transform is ignored; the stored vertices are the bind pose."""
+    v, f = meshes.box((1.0, 2.0, 3.0), center=(0.5, 0.0, 0.0))
+    quarter = [np.sin(np.pi / 4), 0.0, 0.0, np.cos(np.pi / 4)]  # 90 deg about X (xyzw)
+    nodes = [{"name": "armature", "rotation": quarter, "children": [1, 2]},
+             {"name": "body", "mesh": 0, "translation": [5.0, 0.0, 0.0], "scale": [2.0, 2.0, 2.0]},
+             {"name": "joint"}]
+    plain = {"scenes": [{"nodes": [0]}], "nodes": nodes}
+    _write_glb(tmp_path / "plain.glb", v, f, extra=plain)
+    skinned = {"scenes": [{"nodes": [0]}], "skins": [{"joints": [2]}],
+               "nodes": [nodes[0], {**nodes[1], "skin": 0}, nodes[2]]}
+    _write_glb(tmp_path / "skinned.glb", v, f, extra=skinned)
+    a_plain, _ = load_mesh(str(tmp_path / "plain.glb"), CFG)
+    a_skin, _ = load_mesh(str(tmp_path / "skinned.glb"), CFG)
+    assert a_skin.info["skinned"] and not a_plain.info["skinned"]
+    np.testing.assert_allclose(np.sort(a_skin.vertices, axis=0), np.sort(v, axis=0), atol=1e-6)
+    ext = np.ptp(a_plain.vertices, axis=0)  # the control: node transforms applied (x2, then Y <-> Z)
+    np.testing.assert_allclose(ext, [2.0, 6.0, 4.0], atol=1e-5)
