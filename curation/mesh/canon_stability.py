@@ -116,3 +116,27 @@ def stable_prior(ups: np.ndarray, down: np.ndarray) -> np.ndarray:
         return np.zeros(ups.shape[:-1])
     match = (ups @ (-down).T > np.cos(np.radians(K.CANON_REST_MATCH_DEG))).any(axis=-1)
     return np.where(match, 0.0, np.log(K.CANON_REST_FLOOR))
+
+
+REST_CUES = ("stable", "log_basin", "rel_height")    # columns of rest_cues
+
+
+def rest_cues(ups: np.ndarray, down: np.ndarray, prob: np.ndarray, height: np.ndarray) -> np.ndarray:
+    """Physical cues (..., 3) of candidate ups (..., 3) unit from the rest poses (``rest_poses``' outputs).
+
+    Columns (``REST_CUES``): 1 where some rest pose's up (``-down``) is within CANON_REST_MATCH_DEG, else 0;
+    for a matched up, the log of its rest pose's basin probability (floored at CANON_REST_MIN_PROB), else 0;
+    for a matched up, its centre-of-mass height over the highest rest pose's (low = hard to tip), else 0.
+    The learned method weighs them (weights trained with the model, in its JSON); no rest poses: all 0.
+    """
+    out = np.zeros(ups.shape[:-1] + (len(REST_CUES),))
+    if len(down) == 0:
+        return out
+    cos = ups @ (-down).T                                                     # (..., p)
+    match = cos > np.cos(np.radians(K.CANON_REST_MATCH_DEG))
+    best = np.argmax(np.where(match, prob, -1.0), axis=-1)                    # most probable matching pose
+    any_match = match.any(axis=-1)
+    out[..., 0] = any_match
+    out[..., 1] = np.where(any_match, np.log(np.maximum(prob[best], K.CANON_REST_MIN_PROB)), 0.0)
+    out[..., 2] = np.where(any_match, height[best] / max(float(height.max()), K.CANON_EPS), 0.0)
+    return out

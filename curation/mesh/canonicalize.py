@@ -21,9 +21,12 @@ up onto a convex-hull support plane when one is within CANON_SNAP_MAX_DEG (the r
 - ``ensemble``: the sum of the two log-distributions over all options (a product of experts: on each
   object the more confident method dominates).
 
-With ``rest_prior`` (default) every method adds a physical prior: an up that is not one of the object's
-gravity rest poses (``canon_stability.rest_poses``, a quasi-static rolling test on the convex hull) gets
-log CANON_REST_FLOOR. Candidate frames include the most probable rest poses.
+With ``rest_prior`` (default) every method adds a physical prior from the object's gravity rest poses
+(``canon_stability.rest_poses``, a quasi-static rolling test on the convex hull): for ``geometric`` (and a
+model JSON without ``cue_weights``) an up that is no rest pose's up gets log CANON_REST_FLOOR; ``learned`` and
+``ensemble`` add ``canon_stability.rest_cues`` (stable, log basin probability, relative centre-of-mass height)
+weighed by the model's ``cue_weights``, which were trained with it. Candidate frames include the most
+probable rest poses.
 
 Confidence is the probability of the chosen *up* axis (front is less certain by nature: a table's
 front is ambiguous); the front's conditional probability is in ``metrics["front_confidence"]``.
@@ -107,8 +110,13 @@ class Canonicalizer:
         if self.cfg.method in ("learned", "ensemble"):
             logp += _log_softmax(learned_scores(self._session, framed[:, : K.CANON_NET_POINTS]))
         if self.cfg.rest_prior:
-            down, _, _ = cs.rest_poses(pts[:: max(1, len(pts) // K.CANON_HULL_POINTS)], pts.mean(0))
-            logp = logp + cs.stable_prior(option_rotations(frames)[:, :, 1], down)
+            down, prob, height = cs.rest_poses(pts[:: max(1, len(pts) // K.CANON_HULL_POINTS)], pts.mean(0))
+            ups = option_rotations(frames)[:, :, 1]
+            weights = self._meta.get("cue_weights") if self.cfg.method != "geometric" else None
+            if weights is not None:        # rest-pose cues weighed as the model was trained with them
+                logp = logp + cs.rest_cues(ups, down, prob, height) @ np.asarray(weights, float)
+            else:
+                logp = logp + cs.stable_prior(ups, down)
             metrics["rest_poses"] = len(down)
         return _decide(logp, frames, pts, self.cfg, metrics)
 
@@ -126,7 +134,7 @@ def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: Canonica
     prob = np.exp(logp - logp.max()).ravel()
     prob /= prob.sum()
     rots = option_rotations(frames).reshape(-1, 3, 3)
-    k = int(np.argmax(prob))
+    k = _choose(prob, rots)
     rot = rots[k]
     same_up = rots[:, 1] @ rot[1] > np.cos(np.radians(K.CANON_SAME_UP_DEG))
     p_up = float(prob[same_up].sum())
@@ -138,6 +146,11 @@ def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: Canonica
     metrics.update({"up_confidence": p_up, "front_confidence": float(prob[k]) / max(p_up, 1e-12),
                     "snap_deg": snap_deg, "option": k, "symmetry_residual": sym_res})
     return rot, float(np.clip(p_up, 0.0, 1.0)), metrics
+
+
+def _choose(prob: np.ndarray, rots: np.ndarray) -> int:
+    """The most probable option (index into prob (q,) / rots (q, 3, 3))."""
+    return int(np.argmax(prob))
 
 
 def symmetric_front(rot: np.ndarray, pts: np.ndarray, rots: np.ndarray, prob: np.ndarray) -> tuple[np.ndarray, float]:

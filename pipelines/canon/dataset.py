@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from curation import constants as K
 from curation.mesh import canon_features as cf
+from curation.mesh import canon_stability as cs
 from pipelines.canon import procedural
 
 G24 = cf.rotations_24()
@@ -36,7 +37,8 @@ def example(vertices, faces, rng, keep_points: int, with_normals: bool = False, 
 
     Returns a dict: framed (M, keep_points, 3) float32 points in each candidate frame, normals (same, only
     with_normals), target (int: m * 24 + k of the option nearest the truth), up_err (M, 6) and front_err
-    (M, 24) degrees of each option's up / front from the true ones.
+    (M, 24) degrees of each option's up / front from the true ones, cues (M, 6, len(REST_CUES)) the rest-pose
+    cues of each frame's 6 ups (``canon_stability.rest_cues``, computed as ``canonicalize`` does).
     """
     rr = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
     pts, nrm = cf.sample_surface(vertices @ rr.T, faces, K.CANON_SAMPLE_POINTS, int(rng.integers(2**31)))
@@ -49,20 +51,23 @@ def example(vertices, faces, rng, keep_points: int, with_normals: bool = False, 
         return None
     up_err = np.degrees(np.arccos(np.clip(opts[:, ::4, 1] @ r_true[1], -1, 1)))   # (M, 6)
     front_err = np.degrees(np.arccos(np.clip(opts[:, :, 2] @ r_true[2], -1, 1)))  # (M, 24)
+    down, prob, height = cs.rest_poses(pts[:: max(1, len(pts) // K.CANON_HULL_POINTS)], pts.mean(0))
     out = {"framed": np.stack([cf.to_frame(pts, f)[:keep_points] for f in frames]).astype(np.float32),
-           "target": int(np.argmin(err)), "up_err": up_err, "front_err": front_err}
+           "target": int(np.argmin(err)), "up_err": up_err, "front_err": front_err,
+           "cues": cs.rest_cues(opts[:, ::4, 1], down, prob, height).astype(np.float32)}
     if with_normals:
         out["normals"] = np.stack([(nrm @ f.T)[:keep_points] for f in frames]).astype(np.float32)
     return out
 
 
-def procedural_meshes(n_per_category: int, seed: int, warp: float = 0.0):
+def procedural_meshes(n_per_category: int, seed: int, warp: float = 0.0, augment: bool = False):
     """Yield (category, vertices, faces) for n_per_category random objects of every procedural category
-    (every other one bent by ``procedural.make_object``'s warp when warp > 0)."""
+    (every other one bent by ``procedural.make_object``'s warp when warp > 0; ``augment``: its scan-like
+    nuisances)."""
     rng = np.random.default_rng(seed)
     for i in range(n_per_category):
         for cat in procedural.CATEGORIES:
-            v, f = procedural.make_object(cat, rng, warp=warp if i % 2 else 0.0)
+            v, f = procedural.make_object(cat, rng, warp=warp if i % 2 else 0.0, augment=augment)
             yield cat, v, f
 
 
@@ -93,13 +98,14 @@ def build(meshes, rotations_per_mesh: int, seed: int, keep_points: int = K.CANON
     e = len(rows)
     out = {"framed": np.zeros((e, M_MAX, keep_points, 3), np.float32), "mask": np.zeros((e, M_MAX), bool),
            "target": np.array([r["target"] for r in rows], np.int64), "group": np.asarray(groups),
-           "up_err": np.full((e, M_MAX, 6), 180.0), "front_err": np.full((e, M_MAX, 24), 180.0)}
+           "up_err": np.full((e, M_MAX, 6), 180.0), "front_err": np.full((e, M_MAX, 24), 180.0),
+           "cues": np.zeros((e, M_MAX, 6, len(cs.REST_CUES)), np.float32)}
     if with_normals:
         out["normals"] = np.zeros_like(out["framed"])
     for i, r in enumerate(rows):
         m = len(r["framed"])
         out["mask"][i, :m] = True
-        for key in ("framed", "normals", "up_err", "front_err"):
+        for key in ("framed", "normals", "up_err", "front_err", "cues"):
             if key in r:
                 out[key][i, :m] = r[key]
     return out

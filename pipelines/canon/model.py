@@ -28,7 +28,8 @@ class CanonNetConfig:
     dropout: float = 0.1
 
 
-PRESETS = {"tiny": CanonNetConfig(lattice=6, widths=(32,)), "small": CanonNetConfig()}
+PRESETS = {"tiny": CanonNetConfig(lattice=6, widths=(32,)), "small": CanonNetConfig(),
+           "medium": CanonNetConfig(lattice=10, widths=(256, 64))}
 
 
 def lattice(n: int) -> np.ndarray:

@@ -13,6 +13,8 @@ bounding-box centre at the origin, longest side 2 (fits [-1, 1]).
 import numpy as np
 import trimesh
 
+from pipelines.canon import organic
+
 
 def _box(size, centre):
     m = trimesh.creation.box(extents=np.asarray(size, float))
@@ -254,23 +256,90 @@ def tree(rng):
     return [_cyl(tr, th, (0, th / 2, 0)), _ell((fr, fr * rng.uniform(0.8, 1.4), fr), (0, th + fr * 0.6, 0))]
 
 
+def office_chair(rng):
+    """A swivel chair: star base with casters, a column, seat, a back at -Z, optional armrests."""
+    r, h = rng.uniform(0.25, 0.35), rng.uniform(0.35, 0.5)
+    w, d = rng.uniform(0.4, 0.55), rng.uniform(0.4, 0.5)
+    parts = [_cyl(0.03, h, (0, h / 2 + 0.05, 0))]
+    n = int(rng.integers(4, 6))
+    for i in range(n):
+        a = 2 * np.pi * i / n + rng.uniform(0, 0.3)
+        arm = _box((0.04, 0.04, r), (0, 0.07, r / 2))
+        arm.apply_transform(trimesh.transformations.rotation_matrix(a, [0, 1, 0]))
+        parts += [arm, _ell((0.03, 0.03, 0.03), (r * np.sin(a), 0.03, r * np.cos(a)))]
+    parts.append(_box((w, 0.07, d), (0, h + 0.08, 0)))
+    bh = rng.uniform(0.3, 0.6)
+    back = _box((w * 0.9, bh, 0.06), (0, h + 0.12 + bh / 2, 0))
+    back.apply_transform(trimesh.transformations.rotation_matrix(-rng.uniform(0, 0.25), [1, 0, 0], (0, h + 0.12, 0)))
+    back.apply_translation((0, 0, -d / 2))
+    parts.append(back)
+    if rng.random() < 0.6:
+        for sx in (-1, 1):
+            parts.append(_box((0.04, 0.04, d * 0.7), (sx * w / 2, h + 0.3, 0)))
+            parts.append(_box((0.03, 0.2, 0.03), (sx * w / 2, h + 0.2, 0)))
+    return parts
+
+
+def round_table(rng):
+    """A pedestal table: a round or square top on one column and a foot plate (no front)."""
+    r, h = rng.uniform(0.3, 0.8), rng.uniform(0.4, 0.8)
+    top = _cyl(r, 0.04, (0, h, 0), sections=24) if rng.random() < 0.7 else _box((2 * r, 0.04, 2 * r), (0, h, 0))
+    return [top, _cyl(rng.uniform(0.02, 0.06), h, (0, h / 2, 0)), _cyl(r * rng.uniform(0.3, 0.6), 0.03, (0, 0.015, 0))]
+
+
+def bench(rng):
+    """A bench: a long seat on two slab legs, with a backrest at -Z half of the time."""
+    w, d, h = rng.uniform(1.0, 2.0), rng.uniform(0.3, 0.5), rng.uniform(0.35, 0.5)
+    parts = [_box((w, 0.05, d), (0, h, 0))] + [_box((0.05, h, d * 0.9), (sx * w * 0.4, h / 2, 0)) for sx in (-1, 1)]
+    if rng.random() < 0.5:
+        parts.append(_box((w, rng.uniform(0.2, 0.4), 0.04), (0, h + 0.2, -d / 2)))
+    return parts
+
+
+def helmet(rng):
+    """A helmet: a dome shell, open at the bottom, with a visor or face opening at the front (+Z)."""
+    r = rng.uniform(0.3, 0.45)
+    dome = trimesh.creation.icosphere(subdivisions=3)
+    dome.vertices *= (r, r * rng.uniform(0.9, 1.2), r * rng.uniform(1.0, 1.2))
+    c = dome.triangles_center
+    keep = (c[:, 1] > -0.3 * r) & ~((c[:, 2] > 0.5 * r) & (c[:, 1] < 0.3 * r) & (np.abs(c[:, 0]) < 0.6 * r))
+    dome.update_faces(keep)
+    dome.remove_unreferenced_vertices()
+    dome.apply_translation((0, r * 0.3, 0))
+    parts = [dome, _box((r * 1.2, r * 0.08, r * 0.4), (0, r * 0.3, r * 1.0))]     # visor / brim at the front
+    if rng.random() < 0.5:                                                       # on a stand
+        parts += [_cyl(0.03, r, (0, -r * 0.3 - r / 2, 0)), _cyl(r * 0.5, 0.04, (0, -r * 1.3, 0))]
+    return parts
+
+
 CATEGORIES = {
     "chair": chair, "sofa": sofa, "table": table, "desk": desk, "shelf": shelf, "cabinet": cabinet,
     "bed": bed, "lamp": lamp, "bottle": bottle, "mug": mug, "car": car,
     "truck": lambda rng: car(rng, truck=True), "airplane": airplane, "quadruped": quadruped,
     "bird": bird, "humanoid": humanoid, "glasses": glasses, "house": house, "monitor": monitor,
-    "bust": bust, "tree": tree, "rabbit": rabbit,
+    "bust": bust, "tree": tree, "rabbit": rabbit, "office_chair": office_chair, "round_table": round_table,
+    "bench": bench, "helmet": helmet,
 }
 
 
-def make_object(category: str, rng: np.random.Generator, warp: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+CATEGORIES.update(organic.GENERATORS)     # smooth SDF shapes (``organic.py``; make_object meshes them)
+
+
+def make_object(category: str, rng: np.random.Generator, warp: float = 0.0,
+                augment: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """One random object of ``category`` in the canonical frame, normalized to fit [-1, 1].
 
     ``warp`` > 0 bends it by a random smooth displacement of up to about that amplitude (normalized units),
     subdividing first so that boxes bend too: less primitive-looking shapes with the same up and front.
-    Returns vertices (n, 3) float64 and faces (m, 3) int64 (a concatenation of closed primitives).
+    ``augment`` applies scan-like nuisances that keep up and front (``augment_mesh``).
+    Returns vertices (n, 3) float64 and faces (m, 3) int64 (a concatenation of closed primitives, or one
+    marching-cubes surface for the ``organic`` categories).
     """
-    mesh = trimesh.util.concatenate(CATEGORIES[category](rng))
+    if category in organic.GENERATORS:
+        v, f = organic.mesh_sdf(*organic.GENERATORS[category](rng))
+        mesh = trimesh.Trimesh(v, f, process=False)
+    else:
+        mesh = trimesh.util.concatenate(CATEGORIES[category](rng))
     if warp > 0:
         mesh = mesh.subdivide_to_size(mesh.extents.max() / 10, max_iter=8)
     v = np.asarray(mesh.vertices, float)
@@ -280,6 +349,27 @@ def make_object(category: str, rng: np.random.Generator, warp: float = 0.0) -> t
         w, ph = rng.uniform(1.0, 3.0, (3, 3)), rng.uniform(0, 2 * np.pi, (3, 3))
         amp = rng.uniform(0, warp, 3) * (hi - lo).max() / 2
         v = v + amp * np.sin(np.einsum("ij,nj->ni", w, u) + ph[:, 0]).reshape(-1, 3)
+    f = np.asarray(mesh.faces, np.int64)
+    if augment:
+        v, f = augment_mesh(v, f, rng)
     lo, hi = v.min(0), v.max(0)
     v = (v - (lo + hi) / 2) / ((hi - lo).max() / 2)
-    return v, np.asarray(mesh.faces, np.int64)
+    return v, f
+
+
+def augment_mesh(v: np.ndarray, f: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Nuisances of real assets that keep the pose: a mild per-axis stretch (0.8-1.25), and each with
+    probability 0.3, surface noise (a random displacement of 0.3-1.5% of the size per vertex) and an open
+    bottom (the faces lying entirely in the lowest 1-4% of the height removed, like a scan of an object on a
+    turntable). v (n, 3) canonical vertices, f (m, 3); returns new arrays."""
+    v = v * rng.uniform(0.8, 1.25, 3)
+    size = np.ptp(v, axis=0).max()
+    if rng.random() < 0.3:
+        v = v + rng.normal(size=v.shape) * size * rng.uniform(0.003, 0.015)
+    if rng.random() < 0.3:
+        y = v[:, 1]
+        cut = y.min() + np.ptp(y) * rng.uniform(0.01, 0.04)
+        keep = ~(y[f] < cut).all(axis=1)
+        if keep.sum() > 0.5 * len(f):
+            f = f[keep]
+    return v, f

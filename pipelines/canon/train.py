@@ -23,17 +23,19 @@ import torch
 import torch.nn.functional as F
 
 from curation import constants as K
+from curation.mesh import canon_stability as cs
 from pipelines.canon import dataset
 from pipelines.canon.model import PRESETS, CanonNet
 
 def load_data(args, seed: int, per_category: int, rotations: int) -> dict:
     """Built examples, read from / written to ``--cache`` (a folder) when given."""
-    cache = Path(args.cache) / f"{Path(args.data).name}-{per_category}x{rotations}-s{seed}-n{args.points}-w{args.warp}.npz" \
+    aug = "-aug" if args.augment else ""
+    cache = Path(args.cache) / f"{Path(args.data).name}-{per_category}x{rotations}-s{seed}-n{args.points}-w{args.warp}{aug}-v2.npz" \
         if args.cache else None
     if cache is not None and cache.is_file():
         with np.load(cache) as z:
             return {k: z[k] for k in z.files}
-    meshes = (dataset.procedural_meshes(per_category, seed, args.warp) if args.data == "procedural"
+    meshes = (dataset.procedural_meshes(per_category, seed, args.warp, args.augment) if args.data == "procedural"
               else dataset.folder_meshes(args.data))
     d = dataset.build(meshes, rotations, seed, keep_points=args.points)
     if cache is not None:
@@ -50,25 +52,49 @@ def encode_all(model: CanonNet, d: dict) -> torch.Tensor:
     return torch.cat([model.encode(flat[i:i + 256]) for i in range(0, e * m, 256)]).reshape(e, m, -1)
 
 
-def option_logits(model: CanonNet, fields: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
-    """Logits (B, M * 24) over all (frame, pose) options; padded frames get -1e4."""
+def option_logits(model: CanonNet, fields: torch.Tensor, mask: torch.Tensor, cues: torch.Tensor | None = None,
+                  cue_w: torch.Tensor | None = None) -> torch.Tensor:
+    """Logits (B, M * 24) over all (frame, pose) options; padded frames get -1e4.
+
+    With cues (B, M, 6, C) and weights cue_w (C,), each option also gets ``cues @ cue_w`` of its up (the
+    rest-pose cues, weighed exactly as ``canonicalize`` weighs them at inference)."""
     b, m, c = fields.shape
     logits = model.score(fields.reshape(b * m, c)).reshape(b, m, 24)
+    if cues is not None:
+        logits = logits + torch.repeat_interleave(cues @ cue_w, 4, dim=2)
     return logits.masked_fill(~mask[:, :, None], -1e4).reshape(b, m * 24)
 
 
 @torch.no_grad()
-def evaluate(model, fields, d: dict) -> dict:
+def evaluate(model, fields, d: dict, cue_w: torch.Tensor | None = None) -> dict:
     """Up accuracy (chosen up within 10 deg) and pose accuracy (and front within 15 deg) of the argmax option."""
     model.eval()
-    mask = torch.from_numpy(d["mask"])
-    o = torch.cat([option_logits(model, fields[i:i + 512], mask[i:i + 512]).argmax(1)
+    mask, cues = torch.from_numpy(d["mask"]), torch.from_numpy(d["cues"])
+    o = torch.cat([option_logits(model, fields[i:i + 512], mask[i:i + 512],
+                                 cues[i:i + 512] if cue_w is not None else None, cue_w).argmax(1)
                    for i in range(0, len(mask), 512)]).numpy()
     model.train()
     e = np.arange(len(o))
     up = d["up_err"][e, o // 24, (o % 24) // 4] <= 10.0
     front = d["front_err"][e, o // 24, o % 24] <= 15.0
     return {"up_acc": round(float(up.mean()), 4), "pose_acc": round(float((up & front).mean()), 4)}
+
+
+def positives(d: dict) -> tuple[torch.Tensor, torch.Tensor]:
+    """Boolean (E, M * 24) masks of the correct options: pose (up within 10 deg and front within 15 deg) and
+    up only; padded frames are never correct, and the nearest option (``target``) always is."""
+    up = np.repeat(d["up_err"] <= 10.0, 4, axis=2) & d["mask"][:, :, None]
+    pose = up & (d["front_err"] <= 15.0)
+    e = np.arange(len(d["target"]))
+    flat = [x.reshape(len(e), -1).copy() for x in (pose, up)]
+    for x in flat:
+        x[e, d["target"]] = True
+    return torch.from_numpy(flat[0]), torch.from_numpy(flat[1])
+
+
+def set_nll(logits: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """Mean of -log(total probability of the positive options): logits (B, Q), pos (B, Q) bool."""
+    return (torch.logsumexp(logits, 1) - torch.logsumexp(logits.masked_fill(~pos, -1e4), 1)).mean()
 
 
 def train(args) -> tuple[CanonNet, dict]:
@@ -79,9 +105,15 @@ def train(args) -> tuple[CanonNet, dict]:
     va = load_data(args, args.seed + 10_000, args.val_per_category, 1)
     model = CanonNet(PRESETS[args.preset])
     xtr, xva = encode_all(model, tr), encode_all(model, va)
-    mtr, ytr = torch.from_numpy(tr["mask"]), torch.from_numpy(tr["target"])
+    mtr, ytr, ctr = torch.from_numpy(tr["mask"]), torch.from_numpy(tr["target"]), torch.from_numpy(tr["cues"])
+    pose_tr, up_tr = positives(tr)
     log(f"data: train {len(ytr)} examples, val {len(va['target'])}, in {time.time() - t0:.0f}s")
-    opt = torch.optim.AdamW(model.parameters(), lr=args.lr, weight_decay=args.weight_decay)
+    # rest-pose cue weights, trained with the scorer; start = the fixed prior (log 1/CANON_REST_FLOOR if stable)
+    cue_w = torch.zeros(ctr.shape[-1])
+    cue_w[0] = -float(np.log(K.CANON_REST_FLOOR))
+    cue_w = torch.nn.Parameter(cue_w) if args.cues else None
+    groups = [{"params": list(model.parameters())}] + ([{"params": [cue_w], "weight_decay": 0.0}] if args.cues else [])
+    opt = torch.optim.AdamW(groups, lr=args.lr, weight_decay=args.weight_decay)
     deadline, step, t1 = time.time() + 60 * args.minutes, 0, time.time()
     while step < args.steps and time.time() < deadline:
         frac = min(1.0, max(step / args.steps, (time.time() - t1) / (60 * args.minutes)))
@@ -89,15 +121,23 @@ def train(args) -> tuple[CanonNet, dict]:
             g["lr"] = args.lr * 0.5 * (1 + np.cos(np.pi * frac))
         idx = torch.from_numpy(rng.integers(0, len(ytr), args.batch))
         x = xtr[idx] * torch.exp(0.05 * torch.randn(len(idx), 1, 1))          # contrast jitter of the field
-        loss = F.cross_entropy(option_logits(model, x, mtr[idx]), ytr[idx], label_smoothing=0.02)
+        logits = option_logits(model, x, mtr[idx], ctr[idx] if cue_w is not None else None, cue_w)
+        if args.multi_positive:
+            loss = set_nll(logits, pose_tr[idx]) + args.up_loss * set_nll(logits, up_tr[idx])
+        else:
+            loss = F.cross_entropy(logits, ytr[idx], label_smoothing=0.02)
         opt.zero_grad()
         loss.backward()
         opt.step()
         step += 1
         if step % 500 == 0:
-            log(f"step {step} loss {loss.item():.3f} val {evaluate(model, xva, va)}")
+            log(f"step {step} loss {loss.item():.3f} val {evaluate(model, xva, va, cue_w)}")
     stats = {"steps": step, "train_examples": int(len(ytr)), "val_examples": int(len(va["target"])),
-             "train_seconds": round(time.time() - t0), **{f"val_{k}": v for k, v in evaluate(model, xva, va).items()}}
+             "train_seconds": round(time.time() - t0), "train_cpu_seconds": round(time.process_time()),
+             **{f"val_{k}": v for k, v in evaluate(model, xva, va, cue_w).items()}}
+    if cue_w is not None:
+        stats["cue_weights"] = [round(float(w), 4) for w in cue_w.detach()]
+        stats["cues"] = list(cs.REST_CUES)
     log(f"done: {stats}")
     return model.eval(), stats
 
@@ -111,7 +151,8 @@ def export(model: CanonNet, out: Path, stats: dict, args) -> None:
     meta = {"format": "canon-kpfield-equivariant-v1", "input": "points (B, N, 3) float32, frame points (to_frame)",
             "output": "logits (B, 24) over curation.mesh.canon_features.rotations_24()",
             "rotations": dataset.G24.astype(int).tolist(), "points": args.points, "preset": args.preset,
-            "data": args.data, "warp": args.warp, "per_category": args.per_category, "rotations_per_mesh": args.rotations,
+            "data": args.data, "warp": args.warp, "augment": args.augment, "per_category": args.per_category,
+            "rotations_per_mesh": args.rotations, "multi_positive": args.multi_positive, "up_loss": args.up_loss,
             "seed": args.seed, "command": "python -m pipelines.canon.train " + " ".join(sys.argv[1:]),
             "sha256": hashlib.sha256(out.read_bytes()).hexdigest(), **stats}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
@@ -126,6 +167,12 @@ def main(argv=None) -> None:
     ap.add_argument("--data", default="procedural", help="'procedural' or a folder of canonical meshes")
     ap.add_argument("--per-category", type=int, default=60)
     ap.add_argument("--warp", type=float, default=0.0, help="bend every other procedural shape up to this much")
+    ap.add_argument("--augment", action="store_true", help="scan-like nuisances (procedural.augment_mesh)")
+    ap.add_argument("--cues", action=argparse.BooleanOptionalAction, default=True,
+                    help="train weights of the rest-pose cues with the scorer (written to the JSON)")
+    ap.add_argument("--multi-positive", action=argparse.BooleanOptionalAction, default=True,
+                    help="loss: -log P(any correct option) (+ --up-loss x the same for the up alone), not one target")
+    ap.add_argument("--up-loss", type=float, default=0.5)
     ap.add_argument("--val-per-category", type=int, default=10)
     ap.add_argument("--rotations", type=int, default=3, help="random rotations per mesh")
     ap.add_argument("--points", type=int, default=K.CANON_NET_POINTS)

@@ -182,3 +182,32 @@ def test_rest_prior_and_symmetry_front_switches_keep_a_proper_rotation(flag):
     r, conf, metrics = c(v @ G24[5].T, f, seed=0)
     _assert_proper(r)
     assert ("rest_poses" in metrics) == flag and 0.0 <= conf <= 1.0
+
+
+def test_rest_cues_of_a_flat_box():
+    from curation.mesh import canon_stability as cs
+
+    v, f = meshes.box((2.0, 0.3, 1.0))
+    pts, _ = cf.sample_surface(v, f, 2048, 0)
+    down, prob, height = cs.rest_poses(pts, pts.mean(0))
+    ups = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.6, 0.8]])
+    c = cs.rest_cues(ups, down, prob, height)
+    assert c.shape == (3, len(cs.REST_CUES))
+    assert c[0, 0] == 1.0 and c[1, 0] == 1.0 and (c[2] == 0).all()           # a tilted up is no rest pose
+    assert c[0, 1] > c[1, 1] and c[0, 1] <= 0.0                                # lying flat is the likelier pose
+    assert 0.0 < c[0, 2] < c[1, 2] <= 1.0                                      # ... with the lower centre of mass
+    assert (cs.rest_cues(ups, np.zeros((0, 3)), np.zeros(0), np.zeros(0)) == 0).all()
+
+
+def test_learned_turns_a_rotated_upright_chair_back_upright():
+    """An upright procedural chair under a known random rotation R0 comes back with up = R0^T's up (det +1)."""
+    from scipy.spatial.transform import Rotation
+
+    v, f = procedural.make_object("chair", np.random.default_rng(11))
+    c = _canon("learned")
+    ok = 0
+    for k, r0 in enumerate(Rotation.random(6, random_state=3).as_matrix()):
+        r, _, _ = c(v @ r0.T, f, seed=k)
+        _assert_proper(r)
+        ok += _angle(r @ r0 @ [0.0, 1.0, 0.0], np.array([0.0, 1.0, 0.0])) < 10.0   # true up lands on +Y
+    assert ok >= 5

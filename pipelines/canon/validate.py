@@ -1,0 +1,62 @@
+"""Procedural validation of the canonicalizers: the corpus evaluation's metrics on held-out procedural shapes.
+
+    python -m pipelines.canon.validate --per-category 2 --n-rot 2 --seed 20000 \
+        --methods geometric,learned,ensemble [--model-path M.onnx] [--json OUT]
+
+Shapes are drawn from ``procedural`` with a seed no training run uses (training: 0, validation inside
+``train.py``: seed + 10000; here 20000 by default), warped and augmented like the training data, then
+scored exactly like ``curation.mesh.canon_eval`` scores the corpus (the whole canonicalizer, rest prior,
+snapping and symmetric front included): ``--n-rot`` axis-aligned and as many uniformly random rotations
+each; up within 10 deg, pose = up and front within 15 deg, over the categories that have a front.
+"""
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from curation.mesh import canon_eval
+from curation.mesh.canonicalize import CanonicalizeConfig, make_canonicalizer
+from pipelines.canon import procedural
+
+NO_FRONT = {"lamp", "bottle", "tree", "round_table", "sdf_vase"}     # turned about up they look the same
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="canonicalizer accuracy on held-out procedural shapes")
+    ap.add_argument("--per-category", type=int, default=2)
+    ap.add_argument("--n-rot", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=20_000)
+    ap.add_argument("--warp", type=float, default=0.08)
+    ap.add_argument("--methods", default="geometric,learned,ensemble")
+    ap.add_argument("--categories", default="", help="comma-separated subset of procedural.CATEGORIES ('' = all)")
+    ap.add_argument("--model-path", default="")
+    ap.add_argument("--json", default="")
+    a = ap.parse_args(argv)
+    methods = [m for m in a.methods.split(",") if m]
+    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path))
+              for m in methods}
+    for c in canons.values():
+        c.setup()
+    cats = [c for c in a.categories.split(",") if c] or list(procedural.CATEGORIES)
+    rng = np.random.default_rng(a.seed)
+    rows, j = [], 0
+    for i in range(a.per_category):
+        for cat in cats:
+            v, f = procedural.make_object(cat, rng, warp=a.warp if i % 2 else 0.0, augment=True)
+            front = None if cat in NO_FRONT else (0, 0, 1)
+            rows += canon_eval.evaluate_asset(cat, v, f, front, canons, a.n_rot, a.seed + j)
+            j += 1
+    summary = canon_eval.summarize(rows, methods)
+    print(canon_eval.format_table(summary))
+    print()
+    print(canon_eval.per_asset_table(rows, methods))
+    if a.json:
+        Path(a.json).write_text(json.dumps({"summary": summary, "rows": rows}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+"""pipelines.canon: organic SDF shapes, augmentation, training targets and the procedural validation command."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from pipelines.canon import organic, procedural
+
+
+@pytest.mark.parametrize("name", sorted(organic.GENERATORS))
+def test_organic_shapes_are_closed_normalized_and_stand_on_the_floor(name):
+    v, f = procedural.make_object(name, np.random.default_rng(3))
+    assert v.dtype == np.float64 and f.dtype == np.int64
+    assert np.abs(v).max() == pytest.approx(1.0) and np.allclose((v.min(0) + v.max(0)) / 2, 0.0, atol=1e-9)
+    m = trimesh.Trimesh(v, f, process=True)
+    assert m.is_watertight and m.volume > 0                       # one closed, outward surface
+    # upright: it can stand, its centre of mass lies over the x/z box of its lowest 5%
+    low = v[v[:, 1] < v[:, 1].min() + 0.1]
+    com = m.center_mass
+    assert low[:, 0].min() - 0.05 <= com[0] <= low[:, 0].max() + 0.05
+    assert low[:, 2].min() - 0.05 <= com[2] <= low[:, 2].max() + 0.05
+
+
+def test_quadruped_head_is_at_the_front():
+    """The snout is the +Z extreme: the vertices in the front 5% of the length are above the body's middle."""
+    for seed in range(5):
+        v, _ = procedural.make_object("sdf_quadruped", np.random.default_rng(seed))
+        front = v[v[:, 2] > v[:, 2].max() - 0.1]
+        assert front[:, 1].mean() > v[:, 1].min() + 0.3 * np.ptp(v[:, 1])   # a head, not a foot
+
+
+def test_smooth_min_is_below_both_and_exact_far_apart():
+    a, b = np.array([0.0, 1.0, 5.0]), np.array([0.0, 0.0, 0.0])
+    s = organic.smin(a, b, 0.5)
+    assert (s <= np.minimum(a, b) + 1e-12).all() and s[2] == 0.0 and s[0] < 0.0
+
+
+def test_augment_keeps_the_pose():
+    v, f = procedural.make_object("chair", np.random.default_rng(0))
+    rng = np.random.default_rng(1)
+    for _ in range(10):
+        va, fa = procedural.augment_mesh(v, f, rng)
+        assert len(fa) > 0.5 * len(f) and fa.max() < len(va)
+        # a stretch of 0.8-1.25 per axis plus noise: the back (high points) stays at -Z
+        top = va[va[:, 1] > va[:, 1].max() - 0.2 * np.ptp(va[:, 1])]
+        assert top[:, 2].mean() < va[:, 2].mean()
+
+
+def test_positives_mark_every_correct_option_and_never_padding():
+    import torch
+
+    from pipelines.canon import dataset
+    from pipelines.canon.train import positives, set_nll
+
+    d = dataset.build(dataset.procedural_meshes(1, 7), 1, 7)
+    pose, up = positives(d)
+    e = np.arange(len(d["target"]))
+    assert pose[e, d["target"]].all() and (up | ~pose).all()          # pose-correct implies up-correct
+    pad = ~np.repeat(d["mask"], 24, axis=1)
+    assert not up.numpy()[pad].any()
+    assert d["cues"].shape == d["up_err"].shape + (3,)
+    logits = torch.zeros(pose.shape)
+    assert set_nll(logits, torch.ones_like(pose)).item() == pytest.approx(0.0, abs=1e-6)
+    assert set_nll(logits, up).item() > 0.0
+
+
+def test_validate_command_on_two_categories(tmp_path, capsys):
+    from pipelines.canon import validate
+
+    out = tmp_path / "val.json"
+    assert validate.main(["--per-category", "1", "--n-rot", "1", "--categories", "chair,sdf_vase",
+                          "--methods", "learned", "--json", str(out)]) == 0
+    res = json.loads(out.read_text())
+    assert len(res["rows"]) == 2 * 2 and all(abs(r["det"] - 1.0) < 1e-9 for r in res["rows"])
+    assert [r["has_front"] for r in res["rows"]] == [True, True, False, False]
+    assert "| learned | all |" in capsys.readouterr().out
