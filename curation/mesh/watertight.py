@@ -21,7 +21,7 @@ import numpy as np
 from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS, REPAIR_RETRY_SHIFT
 from curation.errors import Reject
 from curation.mesh.metrics import normal_consistency
-from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities
+from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities, signed_volume
 from curation.mesh.voxel_crossings import find_crossings, lattice_coords, normalized_coords
 from curation.mesh.watertight_field import build_field
 from curation.mesh.watertight_surface import extract_surface
@@ -100,21 +100,16 @@ def _repair(vertices, faces, cfg, metrics, timer, shift: float):
     if len(out_f) == 0:
         raise Reject("repair.failed", "the signed field has no zero crossing")
     out_v = normalized_coords(lat_v - shift, res, pad)
-    if _volume(out_v, out_f) < 0:
+    if signed_volume(out_v, out_f) < 0:
         out_f = out_f[:, ::-1].copy()
     out_f, metrics["n_cavities_removed"], topo = drop_cavities(out_v, out_f)
     if metrics["n_cavities_removed"]:
-        used = np.unique(out_f)
-        remap = np.full(len(out_v), -1, np.int64)
-        remap[used] = np.arange(len(used))
+        used = np.zeros(len(out_v), bool)
+        used[out_f.reshape(-1)] = True
+        remap = np.cumsum(used) - 1
         out_v, out_f = out_v[used], remap[out_f]
     timer("check")
     return out_v, out_f, topo
-
-
-def _volume(v: np.ndarray, f: np.ndarray) -> float:
-    a, b, c = (v[f[:, k]] for k in range(3))
-    return float(np.einsum("ij,ij->i", a, cross_rows(b, c)).sum() / 6.0)
 
 
 def _decimate(v, f, topo, cfg, metrics, timer):

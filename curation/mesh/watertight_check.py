@@ -1,13 +1,18 @@
 """Fast topology check of a repaired mesh: closed, consistently wound, vertex-manifold, parts.
 
 ``metrics.mesh_stats`` is the reference definition; this is the same test specialised for the
-large outputs of the repair (millions of faces): one sort of the directed edges and a pointer-
-jumping cycle count of the corners around each vertex, all vectorized.
+large outputs of the repair (millions of faces), as linear-time compiled loops (numba): the
+directed edges are bucketed by their smaller vertex (a counting sort) and matched inside each
+bucket, the corners around each vertex are walked once (one cycle per fan), and parts are a
+union-find over the matched edges.
 """
 
+import numba
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+
+_OK, _OPEN, _FLIPPED = 0, 1, 2          # every edge twice in opposite directions / not closed / closed, mis-wound
 
 
 def cross_rows(u: np.ndarray, v: np.ndarray) -> np.ndarray:
@@ -22,29 +27,34 @@ def cross_rows(u: np.ndarray, v: np.ndarray) -> np.ndarray:
 def check_topology(vertices: np.ndarray, faces: np.ndarray) -> dict:
     """Topology of a triangle mesh.
 
-    vertices: (n, 3) float64; faces: (m, 3) int64. Returns is_watertight (every edge used by
+    vertices: (n, 3) float; faces: (m, 3) int. Returns is_watertight (every edge used by
     exactly two faces), is_winding_consistent (those two traverse it in opposite directions),
     is_manifold (both, and the faces around every used vertex form one fan), n_components
     (parts joined through edges, -1 when not closed and consistently wound), volume (signed, units^3), area (units^2).
     """
-    faces = np.asarray(faces, np.int64).reshape(-1, 3)
-    nv, nf = len(vertices), len(faces)
-    a, b, c = (np.asarray(vertices, np.float64)[faces[:, k]] for k in range(3))
-    cr = cross_rows(b - a, c - a)
-    out = {"volume": float(np.einsum("ij,ij->i", a, cr).sum() / 6.0),
-           "area": float(0.5 * np.linalg.norm(cr, axis=1).sum()), "n_faces": int(nf)}
-    twin = _twins(faces, nv) if nf else None
-    if twin is None:
-        und = np.sort(np.stack([faces.reshape(-1), faces[:, [1, 2, 0]].reshape(-1)], axis=1), axis=1)
-        counts = np.unique(und[:, 0] * nv + und[:, 1], return_counts=True)[1] if nf else np.zeros(0)
-        out.update(is_watertight=bool(nf and np.all(counts == 2)), is_winding_consistent=False,
-                   is_manifold=False, n_components=-1)
-        return out
-    out.update(is_watertight=True, is_winding_consistent=True)
-    valence = np.bincount(faces.reshape(-1), minlength=nv)
-    out["is_manifold"] = _count_fans(twin, int(valence.max())) == int((valence > 0).sum())
-    out["n_components"] = int(_face_parts(twin, nf)[0])
-    return out
+    faces = np.ascontiguousarray(np.asarray(faces).reshape(-1, 3), dtype=_index_dtype(len(vertices)))
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    return _analyse(vertices, faces, drop_negative=False)[1]
+
+
+def drop_cavities(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int, dict]:
+    """Remove closed parts of negative signed volume (inward-facing cavity walls) from an outward mesh.
+
+    Returns (faces (k, 3) of the input's integer dtype, number of parts removed, ``check_topology`` of the
+    result), from one pass over the edges. A mesh that is not closed is returned as is.
+    """
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    fc = np.ascontiguousarray(np.asarray(faces).reshape(-1, 3), dtype=_index_dtype(len(vertices)))
+    keep, out = _analyse(vertices, fc, drop_negative=True)
+    if keep is None:
+        return faces, 0, out
+    return np.asarray(faces)[keep], out.pop("n_removed"), out
+
+
+def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
+    """Divergence-theorem volume of a closed mesh (units^3), positive when the faces wind outward."""
+    fc = np.ascontiguousarray(np.asarray(faces).reshape(-1, 3), dtype=_index_dtype(len(vertices)))
+    return float(_face_volume_area(np.ascontiguousarray(vertices, dtype=np.float64), fc)[0].sum())
 
 
 def count_parts(faces: np.ndarray, n_vertices: int) -> int:
@@ -58,61 +68,159 @@ def count_parts(faces: np.ndarray, n_vertices: int) -> int:
     return int(len(np.unique(lab[:nf])))
 
 
-def _face_parts(twin: np.ndarray, nf: int) -> tuple[int, np.ndarray]:
-    adj = coo_matrix((np.ones(3 * nf, np.int8), (np.repeat(np.arange(nf), 3), twin // 3)), shape=(nf, nf))
-    return connected_components(adj, directed=False)
+def _index_dtype(nv: int):
+    return np.int32 if nv < 2**31 - 1 else np.int64
 
 
-def drop_cavities(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int, dict]:
-    """Remove closed parts of negative signed volume (inward-facing cavity walls) from an outward mesh.
+def _analyse(vertices: np.ndarray, faces: np.ndarray, drop_negative: bool):
+    """(keep (m,) bool or None, topology dict); keep drops the negative-volume parts when asked."""
+    nf = len(faces)
+    vol_f, area = _face_volume_area(vertices, faces)
+    out = {"volume": float(vol_f.sum()), "area": float(area), "n_faces": int(nf)}
+    if nf == 0:
+        out.update(is_watertight=False, is_winding_consistent=False, is_manifold=False, n_components=-1)
+        return None, out
+    twin, status = _twins(faces, len(vertices))
+    if status != _OK:
+        out.update(is_watertight=status == _FLIPPED, is_winding_consistent=False, is_manifold=False,
+                   n_components=-1)
+        return None, out
+    comp, n = _face_parts(twin, nf)
+    part_vol = np.bincount(comp, vol_f, minlength=n)
+    keep_part = part_vol > 0 if drop_negative else np.ones(n, bool)
+    fans, used = _fans_and_vertices(faces, twin, comp, keep_part, len(vertices))
+    out.update(is_watertight=True, is_winding_consistent=True, is_manifold=bool(fans == used),
+               n_components=int(keep_part.sum()))
+    if not drop_negative:
+        return None, out
+    keep = keep_part[comp]
+    n_removed = int(n - keep_part.sum())
+    if n_removed:
+        out["volume"] = float(part_vol[keep_part].sum())
+        out["area"] = float(_face_volume_area(vertices, faces[keep])[1])
+        out["n_faces"] = int(keep.sum())
+    out["n_removed"] = n_removed
+    return keep, out
 
-    Returns (faces (k, 3) int64, number of parts removed, ``check_topology`` of the result), sharing
-    one edge sort between the two. A mesh that is not closed is returned as is.
+
+@numba.njit(cache=True, nogil=True)
+def _face_volume_area(v, f):
+    """Per-face signed volume contribution (m,) float64 (a . (b x c) / 6) and the total area."""
+    m = f.shape[0]
+    vol = np.empty(m, np.float64)
+    area = 0.0
+    for i in range(m):
+        a0, a1, a2 = v[f[i, 0], 0], v[f[i, 0], 1], v[f[i, 0], 2]
+        b0, b1, b2 = v[f[i, 1], 0], v[f[i, 1], 1], v[f[i, 1], 2]
+        c0, c1, c2 = v[f[i, 2], 0], v[f[i, 2], 1], v[f[i, 2], 2]
+        vol[i] = (a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2) + a2 * (b0 * c1 - b1 * c0)) / 6.0
+        u0, u1, u2 = b0 - a0, b1 - a1, b2 - a2
+        w0, w1, w2 = c0 - a0, c1 - a1, c2 - a2
+        x, y, z = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+        area += 0.5 * np.sqrt(x * x + y * y + z * z)
+    return vol, area
+
+
+@numba.njit(cache=True, nogil=True)
+def _twins(f, nv):
+    """Opposite directed edge of every directed edge 3i+k (f[i,k] -> f[i,k+1]), and a status.
+
+    Status _OK when every undirected edge is used exactly twice, once in each direction; _FLIPPED
+    when exactly twice but once in the same direction; _OPEN otherwise (boundary or non-manifold edge).
     """
-    twin = _twins(faces, len(vertices)) if len(faces) else None
-    if twin is None:
-        return faces, 0, check_topology(vertices, faces)
-    n, lab = _face_parts(twin, len(faces))
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    vol = np.bincount(lab, np.einsum("ij,ij->i", a, cross_rows(b, c)) / 6.0, minlength=n)
-    keep = vol > 0
-    if keep.all():
-        valence = np.bincount(faces.reshape(-1), minlength=len(vertices))
-        cr = cross_rows(b - a, c - a)
-        return faces, 0, {"volume": float(vol.sum()), "area": float(0.5 * np.linalg.norm(cr, axis=1).sum()),
-                          "n_faces": int(len(faces)), "is_watertight": True, "is_winding_consistent": True,
-                          "is_manifold": _count_fans(twin, int(valence.max())) == int((valence > 0).sum()),
-                          "n_components": int(n)}
-    faces = faces[keep[lab]]
-    return faces, int((~keep).sum()), check_topology(vertices, faces)
+    ne = 3 * f.shape[0]
+    start = np.zeros(nv + 1, np.int64)
+    for e in range(ne):
+        a, b = f[e // 3, e % 3], f[e // 3, (e % 3 + 1) % 3]
+        start[min(a, b) + 1] += 1
+    for i in range(nv):
+        start[i + 1] += start[i]
+    fill = start[:-1].copy()
+    bucket = np.empty(ne, np.int64)
+    for e in range(ne):
+        a, b = f[e // 3, e % 3], f[e // 3, (e % 3 + 1) % 3]
+        lo = min(a, b)
+        bucket[fill[lo]] = e
+        fill[lo] += 1
+    twin = np.full(ne, -1, np.int64)
+    status = _OK
+    for lo in range(nv):
+        for p in range(start[lo], start[lo + 1]):
+            e = bucket[p]
+            if twin[e] >= 0:
+                continue
+            a, b = f[e // 3, e % 3], f[e // 3, (e % 3 + 1) % 3]
+            hi = max(a, b)
+            match = -1
+            for q in range(p + 1, start[lo + 1]):
+                g = bucket[q]
+                c, d = f[g // 3, g % 3], f[g // 3, (g % 3 + 1) % 3]
+                if max(c, d) == hi:
+                    if match >= 0 or twin[g] >= 0:
+                        return twin, _OPEN                   # a third use of the edge
+                    match = g
+            if match < 0:
+                return twin, _OPEN                           # a boundary edge
+            if f[match // 3, match % 3] == a:
+                status = _FLIPPED
+            twin[e], twin[match] = match, e
+    return twin, status
 
 
-def _twins(faces: np.ndarray, nv: int) -> np.ndarray | None:
-    """Index of the opposite directed edge of every directed edge 3f+k (f[k] -> f[k+1]).
+@numba.njit(cache=True, nogil=True)
+def _find(parent, x):
+    root = x
+    while parent[root] != root:
+        root = parent[root]
+    while parent[x] != root:
+        parent[x], x = root, parent[x]
+    return root
 
-    None unless every undirected edge is used exactly twice, once in each direction.
+
+@numba.njit(cache=True, nogil=True)
+def _face_parts(twin, nf):
+    """Part label (m,) int64 in [0, n) per face (faces joined through matched edges), and n."""
+    parent = np.arange(nf)
+    for e in range(twin.shape[0]):
+        a, b = _find(parent, e // 3), _find(parent, twin[e] // 3)
+        if a != b:
+            parent[max(a, b)] = min(a, b)
+    label = np.empty(nf, np.int64)
+    n = 0
+    for i in range(nf):
+        r = _find(parent, i)
+        if r == i:
+            label[i] = n
+            n += 1
+        else:
+            label[i] = label[r]                              # r < i: already labelled
+    return label, n
+
+
+@numba.njit(cache=True, nogil=True)
+def _fans_and_vertices(f, twin, comp, keep_part, nv):
+    """(corner cycles around vertices, distinct vertices) over the faces of kept parts.
+
+    The corner of f[i,k] steps to the corner of the same vertex across edge 3i+k; each cycle is
+    one fan, so a closed mesh is vertex-manifold when there is one cycle per used vertex. A cycle
+    never leaves its part, so dropping whole parts keeps the count exact.
     """
-    src = faces.reshape(-1)
-    dst = faces[:, [1, 2, 0]].reshape(-1)
-    lo, hi = np.minimum(src, dst), np.maximum(src, dst)
-    order = np.argsort(lo * nv + hi)
-    if len(order) % 2:
-        return None
-    a, b = order[0::2], order[1::2]
-    ka, kb = lo[a] * nv + hi[a], lo[b] * nv + hi[b]
-    if not np.array_equal(ka, kb) or np.any(kb[:-1] == ka[1:]) or np.any(src[a] == src[b]):
-        return None                                          # boundary, non-manifold or same-direction edge
-    twin = np.empty(len(order), np.int64 if len(order) >= 2**31 else np.int32)
-    twin[a], twin[b] = b, a
-    return twin
-
-
-def _count_fans(twin: np.ndarray, max_valence: int) -> int:
-    """Number of corner cycles around vertices (one per fan) by pointer jumping on the next-corner map."""
-    e = np.arange(len(twin), dtype=twin.dtype)
-    step = (3 * (twin // 3) + (twin % 3 + 1) % 3).astype(twin.dtype)   # corner of f[k] across edge 3f+k
-    label = e.copy()
-    for _ in range(int(np.ceil(np.log2(max(max_valence, 2)))) + 1):
-        label = np.minimum(label, label[step])               # min over 2^t corners along the cycle
-        step = step[step]
-    return int((label == e).sum())
+    ne = twin.shape[0]
+    seen = np.zeros(ne, np.bool_)
+    used = np.zeros(nv, np.bool_)
+    fans = 0
+    n_used = 0
+    for e0 in range(ne):
+        if seen[e0] or not keep_part[comp[e0 // 3]]:
+            continue
+        fans += 1
+        v = f[e0 // 3, e0 % 3]
+        if not used[v]:
+            used[v] = True
+            n_used += 1
+        e = e0
+        while not seen[e]:
+            seen[e] = True
+            t = twin[e]
+            e = 3 * (t // 3) + (t % 3 + 1) % 3
+    return fans, n_used
