@@ -5,16 +5,15 @@ The lattice has ``n`` nodes per side, cut into bricks of ``B`` nodes per side. O
 (nb, B, B, B); every other brick is uniform and is described by one value in a
 dense coarse grid of shape (G, G, G), G = n / B. Memory therefore grows with the
 surface area, not with n^3. Operations: halo extension from neighbour bricks,
-separable box dilation, and the exterior flood fill (per-brick labelling joined by
-a graph over brick faces and coarse empty space).
+separable box dilation, and the exterior flood fill (one compiled depth-first walk over
+band nodes and coarse empty bricks).
 """
 
 import dataclasses
 
+import numba
 import numpy as np
 from scipy import ndimage
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,19 +41,27 @@ def make_bricks(nodes: np.ndarray, size: int, grid: int, reach: int, full: bool 
         occ[bc[:, 0], bc[:, 1], bc[:, 2]] = True
         occ = ndimage.binary_dilation(occ, structure=np.ones((3, 3, 3), bool))
     else:
-        side = np.where(loc < reach, 0, np.where(loc >= size - reach, 2, 1))   # per axis: -1 / none / +1
-        code = np.unique(((bc[:, 0] * grid + bc[:, 1]) * grid + bc[:, 2]) * 27
-                         + side[:, 0] * 9 + side[:, 1] * 3 + side[:, 2])
-        key, side = code // 27, np.stack([code % 27 // 9, code % 9 // 3, code % 3], axis=1) - 1
-        bc = np.stack([key // (grid * grid), key // grid % grid, key % grid], axis=1)
-        for o in np.ndindex(2, 2, 2):                        # the brick, and each touched neighbour
-            sel = np.all((np.array(o) == 0) | (side != 0), axis=1)
-            t = bc[sel] + side[sel] * np.array(o)
-            occ[t[:, 0], t[:, 1], t[:, 2]] = True
+        _mark_reach(np.ascontiguousarray(nodes, np.int64), size, reach, occ)
     coords = np.argwhere(occ).astype(np.int64)
     index = np.full(occ.shape, -1, np.int32)
     index[coords[:, 0], coords[:, 1], coords[:, 2]] = np.arange(len(coords), dtype=np.int32)
     return Bricks(size, coords, index)
+
+
+@numba.njit(cache=True, nogil=True)
+def _mark_reach(nodes, size, reach, occ):
+    """Mark each node's brick, and the neighbours (faces, edges, corners) it is within ``reach`` of."""
+    side = np.empty(3, np.int64)
+    for r in range(nodes.shape[0]):
+        for a in range(3):
+            loc = nodes[r, a] % size
+            side[a] = -1 if loc < reach else (1 if loc >= size - reach else 0)
+        bx, by, bz = nodes[r, 0] // size, nodes[r, 1] // size, nodes[r, 2] // size
+        for o in range(8):                                   # the brick, and each touched neighbour
+            ox, oy, oz = o >> 2 & 1, o >> 1 & 1, o & 1
+            if (ox and side[0] == 0) or (oy and side[1] == 0) or (oz and side[2] == 0):
+                continue
+            occ[bx + ox * side[0], by + oy * side[1], bz + oz * side[2]] = True
 
 
 def locate(bricks: Bricks, nodes: np.ndarray) -> np.ndarray:
@@ -151,52 +158,105 @@ def flood_exterior(open_mask: np.ndarray, bricks: Bricks) -> tuple[np.ndarray, n
     open_mask: (nb, B, B, B) bool, band nodes the flood may enter (non-band bricks are all open).
     Returns (exterior (nb, B, B, B) bool, coarse_exterior (G, G, G) bool for non-band bricks).
     """
-    s4 = np.zeros((3, 3, 3, 3), bool)
-    s4[1] = ndimage.generate_binary_structure(3, 1)
-    lab, n_fine = ndimage.label(open_mask, structure=s4)
     empty = bricks.index < 0
-    coarse, n_coarse = ndimage.label(empty)
-    coarse_id = np.where(empty, coarse + n_fine, 0)
-    edges = [_face_edges(lab, bricks, coarse_id, axis) for axis in range(3)]
-    edges = np.concatenate([e for pair in edges for e in pair], axis=0) if edges else np.zeros((0, 2), np.int64)
-    n = n_fine + n_coarse + 1
-    graph = coo_matrix((np.ones(len(edges), np.int8), (edges[:, 0], edges[:, 1])), shape=(n, n))
-    _, comp = connected_components(graph, directed=False)
-    seed = coarse_id[0, 0, 0]
-    if seed == 0:
+    if not empty[0, 0, 0]:
         raise AssertionError("grid corner brick is in the band: padding too small")
-    ext_comp = comp[seed]
-    exterior = (comp[lab] == ext_comp) & (lab > 0)
-    coarse_ext = empty & (comp[coarse_id] == ext_comp)
-    return exterior, coarse_ext
+    ext, coarse_ext = _flood(np.ascontiguousarray(open_mask, np.bool_).reshape(-1),
+                             np.ascontiguousarray(bricks.index, np.int32), bricks.size)
+    return ext.reshape(open_mask.shape), coarse_ext
 
 
-def _face_edges(lab: np.ndarray, bricks: Bricks, coarse_id: np.ndarray, axis: int) -> list[np.ndarray]:
-    """Graph edges across the faces of band bricks along ``axis``: band-band (+ side) and band-coarse (both)."""
-    s, ax = bricks.size, axis + 1
-    out = []
-    for step in (1, -1):
-        slot, nc = _neighbor(bricks, axis, step)
-        own = np.take(lab, s - 1 if step > 0 else 0, axis=ax).reshape(len(slot), -1)
-        band = slot >= 0
-        if step > 0 and band.any():
-            other = np.take(lab[slot[band]], 0, axis=ax).reshape(int(band.sum()), -1)
-            out.append(_face_pairs(own[band], other))
-        if (~band).any():
-            cid = coarse_id[nc[~band, 0], nc[~band, 1], nc[~band, 2]]
-            mine = own[~band]
-            out.append(_face_pairs(mine, np.broadcast_to(cid[:, None], mine.shape)))
-    return out
+@numba.njit(cache=True, nogil=True)
+def _flood(open_flat, index, s):
+    """Depth-first 6-connected flood from the grid corner brick over band nodes and non-band bricks.
 
-
-def _face_pairs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Distinct (a, b) label pairs with both labels > 0, from (faces, nodes) arrays: sorted per face first."""
-    key = np.where((a > 0) & (b > 0), (a.astype(np.int64) << 32) | b.astype(np.int64), -1)
-    key = np.sort(key, axis=1)
-    first = np.ones(key.shape, bool)
-    first[:, 1:] = key[:, 1:] != key[:, :-1]
-    key = np.unique(key[first & (key >= 0)])
-    return np.stack([key >> 32, key & 0xFFFFFFFF], axis=1)
+    open_flat: (nb * s^3,) bool; index: (G, G, G) int32 slots. A non-band brick is one graph node,
+    joined to its non-band face neighbours and to the open nodes on the facing side of band
+    neighbours. Returns (exterior (nb * s^3,) bool, coarse exterior (G, G, G) bool).
+    """
+    g0, g1, g2 = index.shape
+    s3 = s * s * s
+    ext = np.zeros(open_flat.shape[0], np.bool_)
+    cext = np.zeros((g0, g1, g2), np.bool_)
+    slot_coords = np.empty((open_flat.shape[0] // s3, 3), np.int64)
+    for x in range(g0):
+        for y in range(g1):
+            for z in range(g2):
+                if index[x, y, z] >= 0:
+                    slot_coords[index[x, y, z], 0], slot_coords[index[x, y, z], 1] = x, y
+                    slot_coords[index[x, y, z], 2] = z
+    stack = np.empty(1 << 20, np.int64)
+    stack[0] = -1                                            # coarse brick (0, 0, 0) is -1 - 0
+    cext[0, 0, 0] = True
+    top = 1
+    dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
+    while top > 0:
+        top -= 1
+        x = stack[top]
+        if top + 6 * s * s + 8 > stack.shape[0]:
+            grown = np.empty(2 * stack.shape[0], np.int64)
+            grown[:top] = stack[:top]
+            stack = grown
+        if x >= 0:
+            slot, loc = x // s3, x % s3
+            li, lj, lk = loc // (s * s), loc // s % s, loc % s
+            for d in range(6):
+                ni, nj, nk = li + dirs[d, 0], lj + dirs[d, 1], lk + dirs[d, 2]
+                if 0 <= ni < s and 0 <= nj < s and 0 <= nk < s:
+                    nslot = slot
+                else:
+                    bx = slot_coords[slot, 0] + dirs[d, 0]
+                    by = slot_coords[slot, 1] + dirs[d, 1]
+                    bz = slot_coords[slot, 2] + dirs[d, 2]
+                    if not (0 <= bx < g0 and 0 <= by < g1 and 0 <= bz < g2):
+                        continue
+                    nslot = index[bx, by, bz]
+                    ni, nj, nk = ni % s, nj % s, nk % s
+                    if nslot < 0:
+                        if not cext[bx, by, bz]:
+                            cext[bx, by, bz] = True
+                            stack[top] = -1 - ((bx * g1 + by) * g2 + bz)
+                            top += 1
+                        continue
+                y = nslot * s3 + (ni * s + nj) * s + nk
+                if open_flat[y] and not ext[y]:
+                    ext[y] = True
+                    stack[top] = y
+                    top += 1
+        else:
+            c = -1 - x
+            cx, cy, cz = c // (g1 * g2), c // g2 % g1, c % g2
+            for d in range(6):
+                bx, by, bz = cx + dirs[d, 0], cy + dirs[d, 1], cz + dirs[d, 2]
+                if not (0 <= bx < g0 and 0 <= by < g1 and 0 <= bz < g2):
+                    continue
+                nslot = index[bx, by, bz]
+                if nslot < 0:
+                    if not cext[bx, by, bz]:
+                        cext[bx, by, bz] = True
+                        stack[top] = -1 - ((bx * g1 + by) * g2 + bz)
+                        top += 1
+                    continue
+                a = 0 if dirs[d, 0] != 0 else (1 if dirs[d, 1] != 0 else 2)
+                layer = 0 if dirs[d, a] > 0 else s - 1       # the band brick's side facing this brick
+                for u in range(s):
+                    for v in range(s):
+                        if a == 0:
+                            loc = (layer * s + u) * s + v
+                        elif a == 1:
+                            loc = (u * s + layer) * s + v
+                        else:
+                            loc = (u * s + v) * s + layer
+                        y = nslot * s3 + loc
+                        if open_flat[y] and not ext[y]:
+                            ext[y] = True
+                            if top >= stack.shape[0]:
+                                grown = np.empty(2 * stack.shape[0], np.int64)
+                                grown[:top] = stack[:top]
+                                stack = grown
+                            stack[top] = y
+                            top += 1
+    return ext, cext
 
 
 def border_mismatches(values: np.ndarray, bricks: Bricks, coarse: np.ndarray) -> int:

@@ -13,9 +13,10 @@ Frame: lattice coordinates, one unit = one voxel, see ``lattice_coords``.
 
 import dataclasses
 
+import numba
 import numpy as np
 
-from curation.constants import REPAIR_CROSSING_CHUNK, REPAIR_INSIDE_TOL
+from curation.constants import REPAIR_INSIDE_TOL
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,14 +61,8 @@ def _axis_crossings(tri: np.ndarray, normal: np.ndarray, norm: np.ndarray, a: in
     hi_b = np.floor(tri[idx, :, b].max(axis=1)).astype(np.int64)
     lo_c = np.ceil(tri[idx, :, c].min(axis=1)).astype(np.int64)
     hi_c = np.floor(tri[idx, :, c].max(axis=1)).astype(np.int64)
-    n_b, n_c = np.maximum(hi_b - lo_b + 1, 0), np.maximum(hi_c - lo_c + 1, 0)
-    counts = n_b * n_c
     cos = np.abs(den[idx]) / norm[idx]
-    parts = [_candidates(coef[sel], lo_b[sel], lo_c[sel], n_c[sel], counts[sel], cos[sel], a, b, c)
-             for sel in _chunks(counts, REPAIR_CROSSING_CHUNK)]
-    if not parts:
-        return Crossings(a, np.zeros((0, 3), np.int64), np.zeros(0), np.zeros(0))
-    nodes, t, cs = (np.concatenate(p) for p in zip(*parts))
+    nodes, t, cs = _candidates(coef, lo_b, hi_b, lo_c, hi_c, cos, a, b, c, REPAIR_INSIDE_TOL)
     return Crossings(a, nodes, t, cs)
 
 
@@ -85,31 +80,39 @@ def _linear_forms(tri: np.ndarray, den: np.ndarray, a: int, b: int, c: int) -> n
     return coef
 
 
-def _chunks(counts: np.ndarray, limit: int):
-    """Slices of consecutive triangles whose candidate counts sum to about ``limit``."""
-    csum = np.cumsum(counts)
-    start = 0
-    while start < len(counts):
-        base = csum[start - 1] if start else 0
-        stop = int(np.searchsorted(csum, base + limit, side="right"))
-        stop = max(stop, start + 1)
-        yield slice(start, stop)
-        start = stop
+@numba.njit(cache=True, nogil=True)
+def _candidates(coef, lo_b, hi_b, lo_c, hi_c, cos, a, b, c, tol):
+    """Test the lattice points (q_b, q_c) inside each triangle's (b, c) bounding box (two passes: count, fill).
 
-
-def _candidates(coef, lo_b, lo_c, n_c, counts, cos, a, b, c):
-    """Test the lattice points (q_b, q_c) inside each triangle's (b, c) bounding box."""
-    rep = np.repeat(np.arange(len(coef)), counts)
-    off = np.arange(len(rep)) - np.repeat(np.cumsum(counts) - counts, counts)
-    ncr = n_c[rep]
-    qb = lo_b[rep] + off // ncr
-    qc = lo_c[rep] + off % ncr
-    fb, fc = qb.astype(np.float64), qc.astype(np.float64)
-    cr = coef[rep]                                           # (k, 4, 3)
-    val = cr[:, :, 0] + cr[:, :, 1] * fb[:, None] + cr[:, :, 2] * fc[:, None]
-    inside = np.all(val[:, :3] >= -REPAIR_INSIDE_TOL, axis=1)
-    ua = val[inside, 3]
-    lower = np.floor(ua)
-    nodes = np.empty((len(ua), 3), np.int64)
-    nodes[:, a], nodes[:, b], nodes[:, c] = lower, qb[inside], qc[inside]
-    return nodes, ua - lower, cos[rep[inside]]
+    Returns (lower nodes (k, 3) int64, t (k,) float64 in [0, 1), cos (k,) float64), triangle by triangle.
+    """
+    total = 0
+    for pas in range(2):
+        if pas == 1:
+            nodes = np.empty((total, 3), np.int64)
+            ts = np.empty(total, np.float64)
+            cs = np.empty(total, np.float64)
+        n = 0
+        for r in range(coef.shape[0]):
+            for qb in range(lo_b[r], hi_b[r] + 1):
+                fb = np.float64(qb)
+                for qc in range(lo_c[r], hi_c[r] + 1):
+                    fc = np.float64(qc)
+                    inside = True
+                    for i in range(3):
+                        if coef[r, i, 0] + coef[r, i, 1] * fb + coef[r, i, 2] * fc < -tol:
+                            inside = False
+                            break
+                    if not inside:
+                        continue
+                    if pas == 1:
+                        ua = coef[r, 3, 0] + coef[r, 3, 1] * fb + coef[r, 3, 2] * fc
+                        lower = np.floor(ua)
+                        nodes[n, a] = np.int64(lower)
+                        nodes[n, b] = qb
+                        nodes[n, c] = qc
+                        ts[n] = ua - lower
+                        cs[n] = cos[r]
+                    n += 1
+        total = n
+    return nodes, ts, cs
