@@ -190,10 +190,8 @@ class RepairStage(Stage):
 
         v, f, metrics = make_watertight(record.vertices, record.faces, self.cfg.repair)
         record.add_metrics(self.name, metrics)
-        out = mesh_stats(v, f)
-        if not (out["is_watertight"] and out.get("is_manifold", True)):
-            raise Reject("repair.not_watertight", f"output has {out['n_boundary_edges']} boundary and "
-                         f"{out['n_nonmanifold_edges']} non-manifold edges")
+        if not (metrics["is_watertight"] and metrics["is_manifold"]):   # the fast check (same definition as
+            raise Reject("repair.not_watertight", "output is not closed and 2-manifold")   # mesh_stats, tested)
         record.vertices, record.faces = v, f
         return record
 

@@ -22,7 +22,7 @@ from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS,
 from curation.errors import Reject
 from curation.mesh.metrics import normal_consistency
 from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities, signed_volume
-from curation.mesh.voxel_crossings import find_crossings, lattice_coords, normalized_coords
+from curation.mesh.voxel_crossings import find_crossings, lattice_coords
 from curation.mesh.watertight_field import build_field
 from curation.mesh.watertight_surface import extract_surface
 
@@ -63,8 +63,10 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
     metrics["lattice_retry"] = False
     if not (topo["is_watertight"] and topo["is_manifold"]):   # a rare marching-cubes defect: shift the lattice
         metrics["lattice_retry"] = True
+        del out_v, out_f
         out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, REPAIR_RETRY_SHIFT)
     out_v, out_f, topo = _decimate(out_v, out_f, topo, cfg, metrics, timer)
+    out_f = out_f.astype(np.int64)
     _add_metrics(vertices, faces, out_v, out_f, topo, cfg, metrics, timer)
     if cfg.require_watertight and not (topo["is_watertight"] and topo["is_manifold"] and topo["volume"] > 0):
         raise Reject("repair.not_watertight", f"watertight={topo['is_watertight']} manifold={topo['is_manifold']}",
@@ -91,6 +93,7 @@ def _repair(vertices, faces, cfg, metrics, timer, shift: float):
     timer("voxelize")
     radius = -(-cfg.max_hole_voxels // 2)
     bricks, field, coarse_ext, counts = build_field(crossings, size, grid, radius, 0.5 * cfg.thicken_voxels, timer)
+    del crossings, u
     metrics.update(counts)
     if bricks is None:
         raise Reject("repair.failed", "the mesh crosses no lattice edge at this resolution")
@@ -99,14 +102,18 @@ def _repair(vertices, faces, cfg, metrics, timer, shift: float):
     timer("surface")
     if len(out_f) == 0:
         raise Reject("repair.failed", "the signed field has no zero crossing")
-    out_v = normalized_coords(lat_v - shift, res, pad)
+    lat_v -= shift                                           # in place: normalized_coords(lat_v - shift)
+    lat_v -= pad
+    lat_v *= 2.0 / res
+    lat_v -= 1.0
+    out_v = lat_v
     if signed_volume(out_v, out_f) < 0:
         out_f = out_f[:, ::-1].copy()
     out_f, metrics["n_cavities_removed"], topo = drop_cavities(out_v, out_f)
     if metrics["n_cavities_removed"]:
         used = np.zeros(len(out_v), bool)
         used[out_f.reshape(-1)] = True
-        remap = np.cumsum(used) - 1
+        remap = (np.cumsum(used) - 1).astype(out_f.dtype)
         out_v, out_f = out_v[used], remap[out_f]
     timer("check")
     return out_v, out_f, topo

@@ -72,6 +72,9 @@ def _index_dtype(nv: int):
     return np.int32 if nv < 2**31 - 1 else np.int64
 
 
+_MAX_FACES = (2**31 - 1) // 3                               # directed edges are numbered in int32
+
+
 def _analyse(vertices: np.ndarray, faces: np.ndarray, drop_negative: bool):
     """(keep (m,) bool or None, topology dict); keep drops the negative-volume parts when asked."""
     nf = len(faces)
@@ -80,6 +83,8 @@ def _analyse(vertices: np.ndarray, faces: np.ndarray, drop_negative: bool):
     if nf == 0:
         out.update(is_watertight=False, is_winding_consistent=False, is_manifold=False, n_components=-1)
         return None, out
+    if nf > _MAX_FACES:
+        raise ValueError(f"check_topology handles at most {_MAX_FACES} faces")
     twin, status = _twins(faces, len(vertices))
     if status != _OK:
         out.update(is_watertight=status == _FLIPPED, is_winding_consistent=False, is_manifold=False,
@@ -136,13 +141,13 @@ def _twins(f, nv):
     for i in range(nv):
         start[i + 1] += start[i]
     fill = start[:-1].copy()
-    bucket = np.empty(ne, np.int64)
+    bucket = np.empty(ne, np.int32)
     for e in range(ne):
         a, b = f[e // 3, e % 3], f[e // 3, (e % 3 + 1) % 3]
         lo = min(a, b)
-        bucket[fill[lo]] = e
+        bucket[fill[lo]] = np.int32(e)
         fill[lo] += 1
-    twin = np.full(ne, -1, np.int64)
+    twin = np.full(ne, -1, np.int32)
     status = _OK
     for lo in range(nv):
         for p in range(start[lo], start[lo + 1]):
@@ -163,7 +168,7 @@ def _twins(f, nv):
                 return twin, _OPEN                           # a boundary edge
             if f[match // 3, match % 3] == a:
                 status = _FLIPPED
-            twin[e], twin[match] = match, e
+            twin[e], twin[match] = np.int32(match), np.int32(e)
     return twin, status
 
 
@@ -179,13 +184,13 @@ def _find(parent, x):
 
 @numba.njit(cache=True, nogil=True)
 def _face_parts(twin, nf):
-    """Part label (m,) int64 in [0, n) per face (faces joined through matched edges), and n."""
-    parent = np.arange(nf)
+    """Part label (m,) int32 in [0, n) per face (faces joined through matched edges), and n."""
+    parent = np.arange(nf, dtype=np.int32)
     for e in range(twin.shape[0]):
         a, b = _find(parent, e // 3), _find(parent, twin[e] // 3)
         if a != b:
-            parent[max(a, b)] = min(a, b)
-    label = np.empty(nf, np.int64)
+            parent[max(a, b)] = np.int32(min(a, b))
+    label = np.empty(nf, np.int32)
     n = 0
     for i in range(nf):
         r = _find(parent, i)

@@ -60,7 +60,7 @@ CORNERS, EDGES, FACE_CORNERS, FACE_EDGES, EDGE_FACES = _tables()
 
 
 def extract_surface(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray, n_nodes: int):
-    """Triangles of the zero level set: (lattice vertices (v, 3) float64, faces (f, 3) int64), outward.
+    """Triangles of the zero level set: (lattice vertices (v, 3) float64, faces (f, 3) int32), outward.
 
     field: (nb, B, B, B) float32 band values, nonzero (+ outside); coarse_ext: (G, G, G) bool, the sign
     of the bricks outside the band (exterior +1, else -1). Cells are taken from band bricks (their lower
@@ -77,6 +77,8 @@ def extract_surface(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray, n
     masks, counts = _crossing_masks(field, fill, index, coords, nbr)
     base = np.zeros(len(counts) + 1, np.int64)
     np.cumsum(counts, out=base[1:])
+    if base[-1] >= 2**31 - 2**20:
+        raise ValueError("more surface vertices than int32 face indices can number")
     prefix = _word_prefix(masks)
     verts, faces, nv = _mesh(field, fill, index, coords, nbr, masks, prefix, base,
                              CORNERS, EDGES, FACE_CORNERS, FACE_EDGES, EDGE_FACES)
@@ -175,7 +177,7 @@ def _mesh(field, fill, index, coords, nbr, masks, prefix, base, corners, edges, 
     cap_v = n_edge_verts + 1024
     verts = np.empty((cap_v, 3), np.float64)
     cap_f = 2 * n_edge_verts + 1024
-    faces = np.empty((cap_f, 3), np.int64)
+    faces = np.empty((cap_f, 3), np.int32)
     nv, nf = n_edge_verts, 0
     blk = np.empty((_B + 1, _B + 1, _B + 1), np.float32)
     val = np.empty(8, np.float32)
@@ -278,7 +280,7 @@ def _mesh(field, fill, index, coords, nbr, masks, prefix, base, corners, edges, 
                                 break
                         if nf + n + 2 > cap_f:
                             cap_f = 2 * cap_f
-                            grown = np.empty((cap_f, 3), np.int64)
+                            grown = np.empty((cap_f, 3), np.int32)
                             grown[:nf] = faces[:nf]
                             faces = grown
                         if apex >= 0:
