@@ -39,6 +39,14 @@ def normalized_coords(lattice: np.ndarray, resolution: int, pad: int) -> np.ndar
     return (np.asarray(lattice, np.float64) - pad) * (2.0 / resolution) - 1.0
 
 
+def count_crossings(u: np.ndarray, faces: np.ndarray) -> int:
+    """Number of lattice-edge crossings ``find_crossings`` would return, without storing them."""
+    tri = u[faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(normal, axis=1)
+    return sum(int(_axis_crossings(tri, normal, norm, a, count_only=True)) for a in range(3))
+
+
 def find_crossings(u: np.ndarray, faces: np.ndarray) -> list[Crossings]:
     """All lattice-edge crossings of the triangles, per axis.
 
@@ -52,7 +60,7 @@ def find_crossings(u: np.ndarray, faces: np.ndarray) -> list[Crossings]:
     return [_axis_crossings(tri, normal, norm, a) for a in range(3)]
 
 
-def _axis_crossings(tri: np.ndarray, normal: np.ndarray, norm: np.ndarray, a: int) -> Crossings:
+def _axis_crossings(tri: np.ndarray, normal: np.ndarray, norm: np.ndarray, a: int, count_only: bool = False):
     b, c = (a + 1) % 3, (a + 2) % 3
     den = normal[:, a]                                       # 2D signed double area in the (b, c) plane
     idx = np.flatnonzero(np.abs(den) > REPAIR_INSIDE_TOL * np.maximum(norm, 1e-300))
@@ -62,8 +70,8 @@ def _axis_crossings(tri: np.ndarray, normal: np.ndarray, norm: np.ndarray, a: in
     lo_c = np.ceil(tri[idx, :, c].min(axis=1)).astype(np.int64)
     hi_c = np.floor(tri[idx, :, c].max(axis=1)).astype(np.int64)
     cos = np.abs(den[idx]) / norm[idx]
-    nodes, t, cs = _candidates(coef, lo_b, hi_b, lo_c, hi_c, cos, a, b, c, REPAIR_INSIDE_TOL)
-    return Crossings(a, nodes, t, cs)
+    nodes, t, cs = _candidates(coef, lo_b, hi_b, lo_c, hi_c, cos, a, b, c, REPAIR_INSIDE_TOL, count_only)
+    return len(t) if count_only else Crossings(a, nodes, t, cs)
 
 
 def _linear_forms(tri: np.ndarray, den: np.ndarray, a: int, b: int, c: int) -> np.ndarray:
@@ -81,16 +89,21 @@ def _linear_forms(tri: np.ndarray, den: np.ndarray, a: int, b: int, c: int) -> n
 
 
 @numba.njit(cache=True, nogil=True)
-def _candidates(coef, lo_b, hi_b, lo_c, hi_c, cos, a, b, c, tol):
+def _candidates(coef, lo_b, hi_b, lo_c, hi_c, cos, a, b, c, tol, count_only):
     """Test the lattice points (q_b, q_c) inside each triangle's (b, c) bounding box (two passes: count, fill).
 
-    Returns (lower nodes (k, 3) int64, t (k,) float64 in [0, 1), cos (k,) float64), triangle by triangle.
+    Returns (lower nodes (k, 3) int64, t (k,) float64 in [0, 1), cos (k,) float64), triangle by triangle;
+    with count_only, empty nodes and cos and a t of length k that is never filled.
     """
     total = 0
+    nodes = np.empty((0, 3), np.int64)
+    cs = np.empty(0, np.float64)
     for pas in range(2):
         if pas == 1:
-            nodes = np.empty((total, 3), np.int64)
             ts = np.empty(total, np.float64)
+            if count_only:
+                break
+            nodes = np.empty((total, 3), np.int64)
             cs = np.empty(total, np.float64)
         n = 0
         for r in range(coef.shape[0]):

@@ -22,7 +22,7 @@ from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS,
 from curation.errors import Reject
 from curation.mesh.metrics import normal_consistency
 from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities, signed_volume
-from curation.mesh.voxel_crossings import find_crossings, lattice_coords
+from curation.mesh.voxel_crossings import count_crossings, find_crossings, lattice_coords
 from curation.mesh.watertight_field import build_field
 from curation.mesh.watertight_surface import extract_surface
 
@@ -33,6 +33,8 @@ class RepairConfig:
     resolution: int = 1024            # voxels across [-1, 1] (256-2048); voxel = 2 / resolution
     max_hole_voxels: int = 6          # gaps up to about this many voxels wide are sealed (0-8)
     thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
+    max_crossings: int = 8_000_000    # memory bound: with more lattice-edge crossings than this at `resolution`
+                                      # (they grow as R^2) the resolution is lowered to fit (metrics: resolution); 0 = off
     max_faces: int = 0                # decimate to this many faces if above (0 = keep all); verified watertight
     require_watertight: bool = True   # raise Reject("repair.not_watertight") if the output fails the check
     quality_metrics: bool = True      # Chamfer / F-score / normal consistency against the input (costs time)
@@ -53,7 +55,7 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
     _check_config(cfg)
     vertices = np.asarray(vertices, np.float64).reshape(-1, 3)
     faces = np.asarray(faces, np.int64).reshape(-1, 3)
-    metrics: dict = {"resolution": cfg.resolution, "faces_in": int(len(faces))}
+    metrics: dict = {"resolution": cfg.resolution, "resolution_requested": cfg.resolution, "faces_in": int(len(faces))}
     timer = _Timer(metrics)
     if len(faces) == 0 or not np.all(np.isfinite(vertices)):
         raise Reject("repair.failed", "no finite triangles")
@@ -83,17 +85,28 @@ def _check_config(cfg: RepairConfig) -> None:
         raise ValueError("repair.thicken_voxels must be in (0, 2]")
 
 
+def _crossings(vertices, faces, cfg, metrics, shift: float):
+    """Lattice-edge crossings at metrics['resolution'], lowered first (and recorded) when over cfg.max_crossings."""
+    res, pad = metrics["resolution"], REPAIR_PAD_BRICKS * REPAIR_BRICK
+    while cfg.max_crossings > 0 and res > 64:
+        k = count_crossings(lattice_coords(vertices, res, pad) + shift, faces)
+        if k <= cfg.max_crossings:
+            break
+        res = max(64, int(res * np.sqrt(cfg.max_crossings / k) * 0.98) // 16 * 16)
+    crossings = find_crossings(lattice_coords(vertices, res, pad) + shift, faces)
+    metrics["resolution"], metrics["n_crossings"] = res, int(sum(len(c.t) for c in crossings))
+    return res, crossings
+
+
 def _repair(vertices, faces, cfg, metrics, timer, shift: float):
-    res, size = cfg.resolution, REPAIR_BRICK
-    pad = REPAIR_PAD_BRICKS * size
+    res, crossings = _crossings(vertices, faces, cfg, metrics, shift)
+    size, pad = REPAIR_BRICK, REPAIR_PAD_BRICKS * REPAIR_BRICK
     grid = -(-(res + 1 + 2 * pad) // size)
     n_nodes = grid * size
-    u = lattice_coords(vertices, res, pad) + shift
-    crossings = find_crossings(u, faces)
     timer("voxelize")
     radius = -(-cfg.max_hole_voxels // 2)
     bricks, field, coarse_ext, counts = build_field(crossings, size, grid, radius, 0.5 * cfg.thicken_voxels, timer)
-    del crossings, u
+    del crossings
     metrics.update(counts)
     if bricks is None:
         raise Reject("repair.failed", "the mesh crosses no lattice edge at this resolution")

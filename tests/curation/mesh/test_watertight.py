@@ -164,3 +164,13 @@ def test_fast_check_agrees_with_mesh_stats():
         assert a["is_manifold"] == (b["is_manifold"] and b["is_winding_consistent"])
         if a["is_watertight"]:
             assert a["n_components"] == b["n_components"] and a["volume"] == pytest.approx(b["volume"])
+
+
+def test_crossing_budget_lowers_the_resolution():
+    v, f = M.icosphere(3)
+    v = v * 0.9
+    _, _, full, _ = _repair(v, f, res=256)
+    ov, of, m, st = _repair(v, f, res=256, max_crossings=full["n_crossings"] // 3)
+    assert m["resolution_requested"] == 256 and m["resolution"] < 256 * 0.6
+    assert m["n_crossings"] <= full["n_crossings"] // 3
+    assert st["volume"] == pytest.approx(M.signed_volume(v, f), rel=0.03)
