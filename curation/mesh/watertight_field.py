@@ -18,6 +18,7 @@ Winding and normals are never used.
 
 import dataclasses
 
+import numba
 import numpy as np
 
 from curation.constants import REPAIR_FIELD_EPS, REPAIR_PROPAGATE_STEPS
@@ -72,54 +73,111 @@ def exterior(bricks: Bricks, shell_mask: np.ndarray, radius: int) -> tuple[np.nd
     return ext_k & ~shell_mask, coarse_ext
 
 
-def _directions(shell: Shell, bricks: Bricks, ext: np.ndarray, flat: np.ndarray):
-    """Per direction: (neighbour shell index or -1, neighbour is E, edge crossed), each (ns,).
+def classify_shell(shell: Shell, bricks: Bricks, ext: np.ndarray, flat: np.ndarray):
+    """Shell node sides (ns,) bool each: (inner, closed_outer, sheet); flat: packed index per shell node."""
+    nid = _neighbours(shell.keys, shell.n)
+    is_e = _exterior_neighbours(nid, shell.coords, ext.reshape(-1), bricks.index, bricks.size)
+    return _sides(nid, is_e, shell.crossed, REPAIR_PROPAGATE_STEPS)
 
-    flat: (ns,) packed flat index of each shell node. Neighbours inside the same brick are found
-    by index arithmetic, the others through the brick index.
-    """
-    s = bricks.size
-    sid = np.full(ext.size, -1, np.int32)
-    sid[flat] = np.arange(len(flat), dtype=np.int32)
-    flat_ext = ext.reshape(-1)
-    loc = shell.coords % s
-    out = []
-    for a, stride in enumerate((s * s, s, 1)):
-        for sign in (-1, 1):
-            nflat = flat + sign * stride
-            edge = loc[:, a] == (0 if sign < 0 else s - 1)
-            if edge.any():
-                nc = shell.coords[edge].copy()
-                nc[:, a] += sign
-                nflat[edge] = locate(bricks, nc)
-            nid = sid[nflat].astype(np.int64)
-            crossed = shell.crossed[a] if sign > 0 else np.where(nid >= 0, shell.crossed[a][nid], False)
-            out.append((nid, flat_ext[nflat], crossed))
+
+@numba.njit(cache=True, nogil=True)
+def _neighbours(keys, n):
+    """(6, ns) int32: shell index of the -x, +x, -y, +y, -z, +z neighbour node, or -1 (sorted-key merges)."""
+    ns = keys.shape[0]
+    out = np.full((6, ns), -1, np.int32)
+    for d in range(6):
+        step = (n * n, n, 1)[d // 2]
+        off = step if d % 2 else -step
+        j = 0
+        for i in range(ns):
+            target = keys[i] + off
+            while j < ns and keys[j] < target:
+                j += 1
+            if j < ns and keys[j] == target:
+                out[d, i] = j
     return out
 
 
-def _any(dirs, term) -> np.ndarray:
-    acc = np.zeros(len(dirs[0][0]), bool)
-    for nid, is_e, crossed in dirs:
-        acc |= term(nid, is_e, crossed)
-    return acc
+@numba.njit(cache=True, nogil=True)
+def _exterior_neighbours(nid, coords, ext_flat, index, s):
+    """(6, ns) bool: the neighbour node is a non-shell exterior node (looked up in the packed band)."""
+    ns = coords.shape[0]
+    out = np.zeros((6, ns), np.bool_)
+    for d in range(6):
+        a = d // 2
+        sign = 1 if d % 2 else -1
+        for i in range(ns):
+            if nid[d, i] >= 0:
+                continue
+            x, y, z = coords[i, 0], coords[i, 1], coords[i, 2]
+            if a == 0:
+                x += sign
+            elif a == 1:
+                y += sign
+            else:
+                z += sign
+            slot = index[x // s, y // s, z // s]
+            if slot < 0:
+                raise AssertionError("shell neighbour outside the band bricks")
+            out[d, i] = ext_flat[((slot * s + x % s) * s + y % s) * s + z % s]
+    return out
 
 
-def classify_shell(shell: Shell, bricks: Bricks, ext: np.ndarray, flat: np.ndarray):
-    """Shell node sides (ns,) bool each: (inner, closed_outer, sheet); flat: packed index per shell node."""
-    dirs = _directions(shell, bricks, ext, flat)
-    outer = _any(dirs, lambda nid, e, x: (nid < 0) & e & ~x)
-    inner = _any(dirs, lambda nid, e, x: (nid < 0) & ~e & ~x)
-    for _ in range(REPAIR_PROPAGATE_STEPS):                  # a node reached by both sides counts as inner
-        o, i = outer & ~inner, inner                         # and does not pass "outer" on
-        outer = outer | _any(dirs, lambda nid, e, x: (nid >= 0) & ~x & o[np.maximum(nid, 0)])
-        inner = i | _any(dirs, lambda nid, e, x: (nid >= 0) & ~x & i[np.maximum(nid, 0)])
-    inner = inner | ~outer
-    outer = ~inner
-    to_outer = _any(dirs, lambda nid, e, x: (nid >= 0) & x & outer[np.maximum(nid, 0)])
-    to_inner = _any(dirs, lambda nid, e, x: (nid >= 0) & x & inner[np.maximum(nid, 0)])
-    closed = outer & to_inner & ~to_outer
-    return inner, closed, outer & ~closed
+@numba.njit(cache=True, nogil=True)
+def _sides(nid, is_e, crossed, steps):
+    """Side labels from uncrossed edges to E / D, spread ``steps`` times through uncrossed shell edges (a
+    node reached by both sides counts as inner and passes nothing on); then an outer node is a closed
+    outer node when a crossed edge leads to an inner node and none to an outer one, else a sheet node."""
+    ns = nid.shape[1]
+    outer = np.zeros(ns, np.bool_)
+    inner = np.zeros(ns, np.bool_)
+    for i in range(ns):
+        for d in range(6):
+            if nid[d, i] < 0:                                # a crossed edge always joins two shell nodes
+                if is_e[d, i]:
+                    outer[i] = True
+                else:
+                    inner[i] = True
+    for _ in range(steps):
+        o = outer & ~inner
+        i0 = inner.copy()
+        for i in range(ns):
+            for d in range(6):
+                j = nid[d, i]
+                if j < 0 or _crossed(crossed, nid, d, i):
+                    continue
+                if o[j]:
+                    outer[i] = True
+                if i0[j]:
+                    inner[i] = True
+    inner |= ~outer
+    closed = np.zeros(ns, np.bool_)
+    sheet = np.zeros(ns, np.bool_)
+    for i in range(ns):
+        if inner[i]:
+            continue
+        to_outer = False
+        to_inner = False
+        for d in range(6):
+            j = nid[d, i]
+            if j >= 0 and _crossed(crossed, nid, d, i):
+                if inner[j]:
+                    to_inner = True
+                else:
+                    to_outer = True
+        closed[i] = to_inner and not to_outer
+        sheet[i] = not closed[i]
+    return inner, closed, sheet
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _crossed(crossed, nid, d, i):
+    """The edge from shell node i in direction d is crossed (crossed[a, k]: edge from k to its +a neighbour)."""
+    a = d // 2
+    if d % 2:
+        return crossed[a, i]
+    j = nid[d, i]
+    return j >= 0 and crossed[a, j]
 
 
 def shell_values(shell: Shell, inner, closed, sheet, half_thickness: float) -> np.ndarray:
