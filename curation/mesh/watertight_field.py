@@ -39,29 +39,67 @@ class Shell:
     n: int
 
 
-def _key(nodes: np.ndarray, n: int) -> np.ndarray:
-    return (nodes[:, 0] * n + nodes[:, 1]) * n + nodes[:, 2]
-
-
 def build_shell(crossings: list[Crossings], n: int) -> Shell | None:
-    """Both end nodes of every crossed edge, with distances and crossing flags; None if no crossing."""
-    lows = [_key(cr.nodes, n) for cr in crossings]
-    steps = [n * n, n, 1]
-    allk = np.concatenate(lows + [k + steps[a] for a, k in enumerate(lows)])
-    if len(allk) == 0:
+    """Both end nodes of every crossed edge, with distances and crossing flags; None if no crossing.
+
+    Each edge end is packed into one int64 (node key, its distance quantized to 2^-d voxels with d >= 24,
+    and a 2-bit code: lower end of an axis-a edge, or upper end), sorted once, and reduced per key.
+    """
+    total = sum(len(c.t) for c in crossings)
+    if total == 0:
         return None
-    keys, inv = np.unique(allk, return_inverse=True)
-    coords = np.stack([keys // (n * n), (keys // n) % n, keys % n], axis=1)
-    dist = np.full(len(keys), np.inf, np.float32)
-    crossed = np.zeros((3, len(keys)), bool)
-    sizes = [len(k) for k in lows]
-    lo_inv = np.split(inv[:sum(sizes)], np.cumsum(sizes)[:-1])
-    up_inv = np.split(inv[sum(sizes):], np.cumsum(sizes)[:-1])
+    kbits = int(np.ceil(np.log2(float(n) ** 3 + 1)))
+    dbits = 61 - kbits
+    if dbits < 20:
+        raise ValueError("lattice too large for the packed shell keys")
+    packed = np.empty(2 * total, np.int64)
+    at = 0
     for a, cr in enumerate(crossings):
-        crossed[a, lo_inv[a]] = True
-        np.minimum.at(dist, lo_inv[a], (cr.t * cr.cos).astype(np.float32))
-        np.minimum.at(dist, up_inv[a], ((1.0 - cr.t) * cr.cos).astype(np.float32))
+        _pack_ends(cr.nodes, cr.t, cr.cos, a, n, dbits, packed[at:at + 2 * len(cr.t)])
+        at += 2 * len(cr.t)
+    packed.sort()
+    keys, dist, crossed = _reduce_ends(packed, dbits)
+    del packed
+    coords = np.stack([keys // (n * n), (keys // n) % n, keys % n], axis=1)
     return Shell(keys, coords, dist, crossed, n)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pack_ends(nodes, t, cos, a, n, dbits, out):
+    scale = np.float64((1 << dbits) - 1)
+    step = (n * n, n, 1)[a]
+    for r in range(t.shape[0]):
+        key = (nodes[r, 0] * n + nodes[r, 1]) * n + nodes[r, 2]
+        d_lo = min(max(np.float64(np.float32(t[r] * cos[r])), 0.0), 1.0)
+        d_hi = min(max(np.float64(np.float32((1.0 - t[r]) * cos[r])), 0.0), 1.0)
+        out[2 * r] = (key << (dbits + 2)) | (np.int64(np.round(d_lo * scale)) << 2) | a
+        out[2 * r + 1] = ((key + step) << (dbits + 2)) | (np.int64(np.round(d_hi * scale)) << 2) | 3
+
+
+@numba.njit(cache=True, nogil=True)
+def _reduce_ends(packed, dbits):
+    """Sorted packed ends -> (keys (ns,) int64, dist (ns,) float32: the smallest, crossed (3, ns) bool)."""
+    m = packed.shape[0]
+    ns = 0
+    for r in range(m):
+        if r == 0 or (packed[r] >> (dbits + 2)) != (packed[r - 1] >> (dbits + 2)):
+            ns += 1
+    keys = np.empty(ns, np.int64)
+    dist = np.empty(ns, np.float32)
+    crossed = np.zeros((3, ns), np.bool_)
+    scale = np.float64((1 << dbits) - 1)
+    mask = (np.int64(1) << dbits) - 1
+    i = -1
+    for r in range(m):
+        key = packed[r] >> (dbits + 2)
+        if i < 0 or key != keys[i]:
+            i += 1
+            keys[i] = key
+            dist[i] = np.float32(((packed[r] >> 2) & mask) / scale)   # the first of a key has the smallest distance
+        code = packed[r] & 3
+        if code < 3:
+            crossed[code, i] = True
+    return keys, dist, crossed
 
 
 def exterior(bricks: Bricks, shell_mask: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
