@@ -36,8 +36,8 @@ def make_bricks(nodes: np.ndarray, size: int, grid: int, reach: int, full: bool 
     shell's bricks plus all 26 neighbours (larger, used as the safe fallback).
     """
     occ = np.zeros((grid,) * 3, bool)
-    bc, loc = nodes // size, nodes % size
     if full:
+        bc = nodes // size
         occ[bc[:, 0], bc[:, 1], bc[:, 2]] = True
         occ = ndimage.binary_dilation(occ, structure=np.ones((3, 3, 3), bool))
     else:
@@ -66,12 +66,20 @@ def _mark_reach(nodes, size, reach, occ):
 
 def locate(bricks: Bricks, nodes: np.ndarray) -> np.ndarray:
     """Flat indices into a packed (nb, B, B, B) array of lattice ``nodes`` (k, 3) int64 (all in the band)."""
-    s = bricks.size
-    bc, loc = nodes // s, nodes % s
-    slot = bricks.index[bc[:, 0], bc[:, 1], bc[:, 2]].astype(np.int64)
-    if np.any(slot < 0):
+    out = _locate(np.ascontiguousarray(nodes, np.int64), bricks.index, bricks.size)
+    if len(out) and out.min() < 0:
         raise AssertionError("node outside the band bricks")
-    return ((slot * s + loc[:, 0]) * s + loc[:, 1]) * s + loc[:, 2]
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _locate(nodes, index, s):
+    out = np.empty(nodes.shape[0], np.int64)
+    for r in range(nodes.shape[0]):
+        x, y, z = nodes[r, 0], nodes[r, 1], nodes[r, 2]
+        slot = index[x // s, y // s, z // s]
+        out[r] = -1 if slot < 0 else ((slot * s + x % s) * s + y % s) * s + z % s
+    return out
 
 
 def _neighbor(bricks: Bricks, axis: int, step: int) -> tuple[np.ndarray, np.ndarray]:

@@ -21,7 +21,8 @@ import numpy as np
 from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS, REPAIR_RETRY_SHIFT
 from curation.errors import Reject
 from curation.mesh.metrics import normal_consistency
-from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities, signed_volume
+from curation.mesh.watertight_check import (check_topology, count_parts, cross_rows, drop_cavities, face_areas,
+                                             signed_volume)
 from curation.mesh.voxel_crossings import count_crossings, find_crossings, lattice_coords
 from curation.mesh.watertight_field import build_field
 from curation.mesh.watertight_surface import extract_surface
@@ -172,17 +173,22 @@ def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
 
 
 def sample_surface(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generator):
-    """Area-weighted surface samples: (points (n, 3) float64, unit face normals (n, 3)), same frame as v."""
-    a, b, c = (v[f[:, k]] for k in range(3))
-    cr = cross_rows(b - a, c - a)
-    area = np.linalg.norm(cr, axis=1)
-    if area.sum() <= 0:
+    """Area-weighted surface samples: (points (n, 3) float64, unit face normals (n, 3)), same frame as v.
+
+    Faces are drawn by inverse transform of the cumulative area (one compiled pass for the areas),
+    so millions of faces cost about as much as their index arrays.
+    """
+    area = face_areas(v, f)
+    cdf = np.cumsum(area)
+    if not cdf[-1] > 0:
         raise Reject("repair.failed", "zero surface area")
-    idx = rng.choice(len(f), size=n, p=area / area.sum())
+    idx = np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(f) - 1)
+    a, b, c = (np.asarray(v, np.float64)[np.asarray(f)[idx, k]] for k in range(3))
     r1, r2 = rng.random(n), rng.random(n)
     s = np.sqrt(r1)
-    pts = (1 - s)[:, None] * a[idx] + (s * (1 - r2))[:, None] * b[idx] + (s * r2)[:, None] * c[idx]
-    nrm = cr[idx] / np.maximum(area[idx], 1e-300)[:, None]
+    pts = (1 - s)[:, None] * a + (s * (1 - r2))[:, None] * b + (s * r2)[:, None] * c
+    cr = cross_rows(b - a, c - a)
+    nrm = cr / np.maximum(np.linalg.norm(cr, axis=1), 1e-300)[:, None]
     return pts, nrm
 
 

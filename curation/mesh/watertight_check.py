@@ -57,6 +57,24 @@ def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(_face_volume_area(np.ascontiguousarray(vertices, dtype=np.float64), fc)[0].sum())
 
 
+def face_areas(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """(m,) float64 triangle areas (units^2)."""
+    fc = np.ascontiguousarray(np.asarray(faces).reshape(-1, 3), dtype=_index_dtype(len(vertices)))
+    return _areas(np.ascontiguousarray(vertices, dtype=np.float64), fc)
+
+
+@numba.njit(cache=True, nogil=True)
+def _areas(v, f):
+    out = np.empty(f.shape[0], np.float64)
+    for i in range(f.shape[0]):
+        a, b, c = f[i, 0], f[i, 1], f[i, 2]
+        u0, u1, u2 = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+        w0, w1, w2 = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+        x, y, z = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+        out[i] = 0.5 * np.sqrt(x * x + y * y + z * z)
+    return out
+
+
 def count_parts(faces: np.ndarray, n_vertices: int) -> int:
     """Connected parts of any triangle mesh: faces joined through shared vertices."""
     nf = len(faces)

@@ -58,9 +58,8 @@ def build_shell(crossings: list[Crossings], n: int) -> Shell | None:
         _pack_ends(cr.nodes, cr.t, cr.cos, a, n, dbits, packed[at:at + 2 * len(cr.t)])
         at += 2 * len(cr.t)
     packed.sort()
-    keys, dist, crossed = _reduce_ends(packed, dbits)
+    keys, coords, dist, crossed = _reduce_ends(packed, dbits, n)
     del packed
-    coords = np.stack([keys // (n * n), (keys // n) % n, keys % n], axis=1)
     return Shell(keys, coords, dist, crossed, n)
 
 
@@ -77,14 +76,16 @@ def _pack_ends(nodes, t, cos, a, n, dbits, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _reduce_ends(packed, dbits):
-    """Sorted packed ends -> (keys (ns,) int64, dist (ns,) float32: the smallest, crossed (3, ns) bool)."""
+def _reduce_ends(packed, dbits, n):
+    """Sorted packed ends -> (keys (ns,) int64, coords (ns, 3) int64, dist (ns,) float32: the smallest,
+    crossed (3, ns) bool)."""
     m = packed.shape[0]
     ns = 0
     for r in range(m):
         if r == 0 or (packed[r] >> (dbits + 2)) != (packed[r - 1] >> (dbits + 2)):
             ns += 1
     keys = np.empty(ns, np.int64)
+    coords = np.empty((ns, 3), np.int64)
     dist = np.empty(ns, np.float32)
     crossed = np.zeros((3, ns), np.bool_)
     scale = np.float64((1 << dbits) - 1)
@@ -95,11 +96,12 @@ def _reduce_ends(packed, dbits):
         if i < 0 or key != keys[i]:
             i += 1
             keys[i] = key
+            coords[i, 0], coords[i, 1], coords[i, 2] = key // (n * n), key // n % n, key % n
             dist[i] = np.float32(((packed[r] >> 2) & mask) / scale)   # the first of a key has the smallest distance
         code = packed[r] & 3
         if code < 3:
             crossed[code, i] = True
-    return keys, dist, crossed
+    return keys, coords, dist, crossed
 
 
 def exterior(bricks: Bricks, shell_mask: np.ndarray, radius: int) -> tuple[np.ndarray, np.ndarray]:
