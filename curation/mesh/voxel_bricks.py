@@ -5,8 +5,8 @@ The lattice has ``n`` nodes per side, cut into bricks of ``B`` nodes per side. O
 (nb, B, B, B); every other brick is uniform and is described by one value in a
 dense coarse grid of shape (G, G, G), G = n / B. Memory therefore grows with the
 surface area, not with n^3. Operations: halo extension from neighbour bricks,
-separable box dilation, and the exterior flood fill (one compiled depth-first walk over
-band nodes and coarse empty bricks).
+separable box dilation, and the exterior flood fill (bit-parallel inside bricks, a
+work list of bricks and coarse empty bricks between them).
 """
 
 import dataclasses
@@ -169,102 +169,139 @@ def flood_exterior(open_mask: np.ndarray, bricks: Bricks) -> tuple[np.ndarray, n
     empty = bricks.index < 0
     if not empty[0, 0, 0]:
         raise AssertionError("grid corner brick is in the band: padding too small")
-    ext, coarse_ext = _flood(np.ascontiguousarray(open_mask, np.bool_).reshape(-1),
-                             np.ascontiguousarray(bricks.index, np.int32), bricks.size)
-    return ext.reshape(open_mask.shape), coarse_ext
+    if bricks.size != 8:
+        raise ValueError("the bit-parallel flood needs 8-node bricks")
+    nb = len(open_mask)
+    open_w = np.packbits(np.ascontiguousarray(open_mask).reshape(nb, 8, 64), axis=2, bitorder="little")
+    open_w = np.ascontiguousarray(open_w).view(np.uint64).reshape(nb, 8)
+    ext_w, coarse_ext = _flood_bits(open_w, np.ascontiguousarray(bricks.index, np.int32),
+                                    np.ascontiguousarray(bricks.coords, np.int64))
+    ext = np.unpackbits(ext_w.view(np.uint8).reshape(nb, 8, 8), axis=2, bitorder="little")
+    return ext.reshape(open_mask.shape).view(bool), coarse_ext
+
+
+_Z0 = np.uint64(0x0101010101010101)                          # bits with z = 0 in a (y, z) word (bit 8 y + z)
+_Z7 = np.uint64(0x8080808080808080)
+_Y0 = np.uint64(0xFF)
+_FULL = np.uint64(0xFFFFFFFFFFFFFFFF)
 
 
 @numba.njit(cache=True, nogil=True)
-def _flood(open_flat, index, s):
-    """Depth-first 6-connected flood from the grid corner brick over band nodes and non-band bricks.
+def _seed(ext_w, open_w, slot, face, in_q, stack, top):
+    """OR face bits (placed on the brick's side they enter through) into a band brick; queue it if it grew."""
+    changed = False
+    for x in range(8):
+        f = face[x] & open_w[slot, x]
+        if f & ~ext_w[slot, x]:
+            ext_w[slot, x] |= f
+            changed = True
+    if changed and not in_q[slot]:
+        in_q[slot] = True
+        stack[top] = slot
+        top += 1
+    return top
 
-    open_flat: (nb * s^3,) bool; index: (G, G, G) int32 slots. A non-band brick is one graph node,
-    joined to its non-band face neighbours and to the open nodes on the facing side of band
-    neighbours. Returns (exterior (nb * s^3,) bool, coarse exterior (G, G, G) bool).
-    """
+
+@numba.njit(cache=True, nogil=True)
+def _flood_bits(open_w, index, coords):
+    """Bit-parallel 6-connected flood from the grid corner brick: each band brick is 8 words of 64 (y, z)
+    bits, grown inside the brick to a fixed point and passed on through its faces; non-band bricks are
+    single graph nodes joined to their non-band face neighbours and to the facing open nodes of band ones.
+    Returns (exterior words (nb, 8) uint64, coarse exterior (G, G, G) bool)."""
+    nb = open_w.shape[0]
     g0, g1, g2 = index.shape
-    s3 = s * s * s
-    ext = np.zeros(open_flat.shape[0], np.bool_)
+    ext_w = np.zeros((nb, 8), np.uint64)
     cext = np.zeros((g0, g1, g2), np.bool_)
-    slot_coords = np.empty((open_flat.shape[0] // s3, 3), np.int64)
-    for x in range(g0):
-        for y in range(g1):
-            for z in range(g2):
-                if index[x, y, z] >= 0:
-                    slot_coords[index[x, y, z], 0], slot_coords[index[x, y, z], 1] = x, y
-                    slot_coords[index[x, y, z], 2] = z
-    stack = np.empty(1 << 20, np.int64)
-    stack[0] = -1                                            # coarse brick (0, 0, 0) is -1 - 0
+    in_q = np.zeros(nb, np.bool_)
+    stack = np.empty(nb + 1, np.int64)
+    cstack = np.empty(g0 * g1 * g2 + 1, np.int64)
+    top, ctop = 0, 1
+    cstack[0] = 0
     cext[0, 0, 0] = True
-    top = 1
+    face = np.empty(8, np.uint64)
+    zero = np.uint64(0)
     dirs = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]])
-    while top > 0:
-        top -= 1
-        x = stack[top]
-        if top + 6 * s * s + 8 > stack.shape[0]:
-            grown = np.empty(2 * stack.shape[0], np.int64)
-            grown[:top] = stack[:top]
-            stack = grown
-        if x >= 0:
-            slot, loc = x // s3, x % s3
-            li, lj, lk = loc // (s * s), loc // s % s, loc % s
-            for d in range(6):
-                ni, nj, nk = li + dirs[d, 0], lj + dirs[d, 1], lk + dirs[d, 2]
-                if 0 <= ni < s and 0 <= nj < s and 0 <= nk < s:
-                    nslot = slot
-                else:
-                    bx = slot_coords[slot, 0] + dirs[d, 0]
-                    by = slot_coords[slot, 1] + dirs[d, 1]
-                    bz = slot_coords[slot, 2] + dirs[d, 2]
-                    if not (0 <= bx < g0 and 0 <= by < g1 and 0 <= bz < g2):
-                        continue
-                    nslot = index[bx, by, bz]
-                    ni, nj, nk = ni % s, nj % s, nk % s
-                    if nslot < 0:
-                        if not cext[bx, by, bz]:
-                            cext[bx, by, bz] = True
-                            stack[top] = -1 - ((bx * g1 + by) * g2 + bz)
-                            top += 1
-                        continue
-                y = nslot * s3 + (ni * s + nj) * s + nk
-                if open_flat[y] and not ext[y]:
-                    ext[y] = True
-                    stack[top] = y
-                    top += 1
-        else:
-            c = -1 - x
+    while top > 0 or ctop > 0:
+        if ctop > 0:
+            ctop -= 1
+            c = cstack[ctop]
             cx, cy, cz = c // (g1 * g2), c // g2 % g1, c % g2
             for d in range(6):
                 bx, by, bz = cx + dirs[d, 0], cy + dirs[d, 1], cz + dirs[d, 2]
                 if not (0 <= bx < g0 and 0 <= by < g1 and 0 <= bz < g2):
                     continue
-                nslot = index[bx, by, bz]
-                if nslot < 0:
+                slot = index[bx, by, bz]
+                if slot < 0:
                     if not cext[bx, by, bz]:
                         cext[bx, by, bz] = True
-                        stack[top] = -1 - ((bx * g1 + by) * g2 + bz)
-                        top += 1
+                        cstack[ctop] = (bx * g1 + by) * g2 + bz
+                        ctop += 1
                     continue
-                a = 0 if dirs[d, 0] != 0 else (1 if dirs[d, 1] != 0 else 2)
-                layer = 0 if dirs[d, a] > 0 else s - 1       # the band brick's side facing this brick
-                for u in range(s):
-                    for v in range(s):
-                        if a == 0:
-                            loc = (layer * s + u) * s + v
-                        elif a == 1:
-                            loc = (u * s + layer) * s + v
-                        else:
-                            loc = (u * s + v) * s + layer
-                        y = nslot * s3 + loc
-                        if open_flat[y] and not ext[y]:
-                            ext[y] = True
-                            if top >= stack.shape[0]:
-                                grown = np.empty(2 * stack.shape[0], np.int64)
-                                grown[:top] = stack[:top]
-                                stack = grown
-                            stack[top] = y
-                            top += 1
-    return ext, cext
+                for x in range(8):                           # the band brick's side facing this brick
+                    if d == 0:
+                        face[x] = _FULL if x == 0 else zero
+                    elif d == 1:
+                        face[x] = _FULL if x == 7 else zero
+                    elif d == 2:
+                        face[x] = _Y0
+                    elif d == 3:
+                        face[x] = _Y0 << np.uint64(56)
+                    elif d == 4:
+                        face[x] = _Z0
+                    else:
+                        face[x] = _Z7
+                top = _seed(ext_w, open_w, slot, face, in_q, stack, top)
+            continue
+        top -= 1
+        b = stack[top]
+        in_q[b] = False
+        changed = True
+        while changed:                                       # grow inside the brick to a fixed point
+            changed = False
+            for x in range(8):
+                w = ext_w[b, x]
+                g = (w | ((w << np.uint64(1)) & ~_Z0) | ((w >> np.uint64(1)) & ~_Z7)
+                     | (w << np.uint64(8)) | (w >> np.uint64(8)))
+                if x > 0:
+                    g |= ext_w[b, x - 1]
+                if x < 7:
+                    g |= ext_w[b, x + 1]
+                g &= open_w[b, x]
+                if g != w:
+                    ext_w[b, x] = g
+                    changed = True
+        for d in range(6):                                   # pass the faces on
+            any_bit = zero
+            for x in range(8):
+                w = ext_w[b, x]
+                if d == 0:
+                    f = ext_w[b, 7] if x == 0 else zero
+                elif d == 1:
+                    f = ext_w[b, 0] if x == 7 else zero
+                elif d == 2:
+                    f = w >> np.uint64(56)
+                elif d == 3:
+                    f = (w & _Y0) << np.uint64(56)
+                elif d == 4:
+                    f = (w & _Z7) >> np.uint64(7)
+                else:
+                    f = (w & _Z0) << np.uint64(7)
+                face[x] = f
+                any_bit |= f
+            if any_bit == zero:
+                continue
+            bx, by, bz = coords[b, 0] + dirs[d, 0], coords[b, 1] + dirs[d, 1], coords[b, 2] + dirs[d, 2]
+            if not (0 <= bx < g0 and 0 <= by < g1 and 0 <= bz < g2):
+                continue
+            slot = index[bx, by, bz]
+            if slot < 0:
+                if not cext[bx, by, bz]:
+                    cext[bx, by, bz] = True
+                    cstack[ctop] = (bx * g1 + by) * g2 + bz
+                    ctop += 1
+                continue
+            top = _seed(ext_w, open_w, slot, face, in_q, stack, top)
+    return ext_w, cext
 
 
 def border_mismatches(values: np.ndarray, bricks: Bricks, coarse: np.ndarray) -> int:
