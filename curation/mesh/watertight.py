@@ -21,8 +21,7 @@ import numpy as np
 from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS, REPAIR_RETRY_SHIFT
 from curation.errors import Reject
 from curation.mesh.metrics import normal_consistency
-from curation.mesh.watertight_check import (check_topology, count_parts, cross_rows, drop_cavities, face_areas,
-                                             signed_volume)
+from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities, face_areas
 from curation.mesh.voxel_crossings import count_crossings, find_crossings, lattice_coords
 from curation.mesh.watertight_field import build_field
 from curation.mesh.watertight_surface import extract_surface
@@ -121,9 +120,7 @@ def _repair(vertices, faces, cfg, metrics, timer, shift: float):
     lat_v *= 2.0 / res
     lat_v -= 1.0
     out_v = lat_v
-    if signed_volume(out_v, out_f) < 0:
-        out_f = out_f[:, ::-1].copy()
-    out_f, metrics["n_cavities_removed"], topo = drop_cavities(out_v, out_f)
+    out_f, metrics["n_cavities_removed"], topo = drop_cavities(out_v, out_f, orient=True)
     if metrics["n_cavities_removed"]:
         used = np.zeros(len(out_v), bool)
         used[out_f.reshape(-1)] = True

@@ -37,18 +37,24 @@ def check_topology(vertices: np.ndarray, faces: np.ndarray) -> dict:
     return _analyse(vertices, faces, drop_negative=False)[1]
 
 
-def drop_cavities(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, int, dict]:
+def drop_cavities(vertices: np.ndarray, faces: np.ndarray, orient: bool = False) -> tuple[np.ndarray, int, dict]:
     """Remove closed parts of negative signed volume (inward-facing cavity walls) from an outward mesh.
 
+    With ``orient``, a mesh of negative total volume is first turned outward (every face reversed).
     Returns (faces (k, 3) of the input's integer dtype, number of parts removed, ``check_topology`` of the
-    result), from one pass over the edges. A mesh that is not closed is returned as is.
+    result), from one pass over the edges. A mesh that is not closed is returned as is (only reversed).
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     fc = np.ascontiguousarray(np.asarray(faces).reshape(-1, 3), dtype=_index_dtype(len(vertices)))
-    keep, out = _analyse(vertices, fc, drop_negative=True)
-    if keep is None:
-        return faces, 0, out
-    return np.asarray(faces)[keep], out.pop("n_removed"), out
+    keep, out = _analyse(vertices, fc, drop_negative=True, orient=orient)
+    flip = out.pop("flipped", False)
+    faces = np.asarray(faces)
+    if keep is not None:
+        faces = faces[keep] if out["n_removed"] else faces
+        n_removed = out.pop("n_removed")
+    else:
+        n_removed = 0
+    return (np.ascontiguousarray(faces[:, ::-1]) if flip else faces), n_removed, out
 
 
 def signed_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
@@ -93,11 +99,18 @@ def _index_dtype(nv: int):
 _MAX_FACES = (2**31 - 1) // 3                               # directed edges are numbered in int32
 
 
-def _analyse(vertices: np.ndarray, faces: np.ndarray, drop_negative: bool):
-    """(keep (m,) bool or None, topology dict); keep drops the negative-volume parts when asked."""
+def _analyse(vertices: np.ndarray, faces: np.ndarray, drop_negative: bool, orient: bool = False):
+    """(keep (m,) bool or None, topology dict); keep drops the negative-volume parts when asked. With
+    orient and a negative total volume, the figures are those of the reversed mesh (out["flipped"]): a
+    global reversal keeps every edge pairing, fan and part, and negates each volume."""
     nf = len(faces)
     vol_f, area = _face_volume_area(vertices, faces)
-    out = {"volume": float(vol_f.sum()), "area": float(area), "n_faces": int(nf)}
+    if orient and vol_f.sum() < 0:
+        np.negative(vol_f, out=vol_f)
+        out = {"flipped": True}
+    else:
+        out = {}
+    out.update(volume=float(vol_f.sum()), area=float(area), n_faces=int(nf))
     if nf == 0:
         out.update(is_watertight=False, is_winding_consistent=False, is_manifold=False, n_components=-1)
         return None, out

@@ -80,3 +80,12 @@ def test_check_flags_flips_and_pinched_vertices():
     inner = np.concatenate([f, f[:, ::-1] + len(v)])
     kept, n_removed, st = drop_cavities(np.concatenate([v, (v - 20) * 0.5 + 20]), inner)
     assert n_removed == 1 and np.array_equal(kept, f) and st["n_components"] == 1 and st["is_manifold"]
+
+
+def test_drop_cavities_orients_an_inward_mesh():
+    bricks = _bricks(5)
+    field = _field(bricks, lambda x, y, z: np.sqrt((x - 20) ** 2 + (y - 20) ** 2 + (z - 20) ** 2) - 8.5)
+    v, f = extract_surface(field, bricks, np.ones((5,) * 3, bool), 40)
+    out, n_removed, st = drop_cavities(v, f[:, ::-1], orient=True)
+    assert n_removed == 0 and np.array_equal(out, f) and st["volume"] > 0
+    assert st["volume"] == pytest.approx(check_topology(v, f)["volume"])
