@@ -36,6 +36,7 @@ sys.path.insert(0, str(REPO))
 DEFAULT_CORPUS = REPO.parent / "shared" / "corpus"
 PEERS = ("ours512", "ours1024", "mesh2sdf128", "mesh2sdf256", "pcu", "pymeshlab", "udf256")
 MARGIN = 0.01
+_EXTRA: dict = {}                                            # per-method facts (ours: the resolution used)
 LOST_TAU = 0.02
 
 
@@ -71,7 +72,8 @@ def run_method(method: str, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, n
     if method.startswith("ours"):
         from curation.mesh.watertight import RepairConfig, make_watertight
 
-        ov, of, _ = make_watertight(v, f, RepairConfig(resolution=int(method[4:]), quality_metrics=False))
+        ov, of, m = make_watertight(v, f, RepairConfig(resolution=int(method[4:]), quality_metrics=False))
+        _EXTRA.update(resolution_used=m["resolution"], n_crossings=m["n_crossings"])
         return ov, of
     if method.startswith("mesh2sdf"):
         import mesh2sdf
@@ -133,12 +135,9 @@ def _parts(f: np.ndarray, nv: int) -> np.ndarray:
 
 
 def _scene(v, f):
-    import open3d as o3d
+    from curation.mesh.watertight import mesh_scene
 
-    sc = o3d.t.geometry.RaycastingScene()
-    sc.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v, np.float32)),
-                     o3d.core.Tensor(np.ascontiguousarray(f, np.uint32)))
-    return sc
+    return mesh_scene(v, f)
 
 
 def _dirs() -> np.ndarray:
@@ -147,7 +146,7 @@ def _dirs() -> np.ndarray:
     return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
-def exterior_parts_lost(vin, fin, vout, fout, rng, max_parts=300, per_part=40) -> tuple[int, int]:
+def exterior_parts_lost(vin, fin, vout, fout, rng, max_parts=300, per_part=40, sc_out=None) -> tuple[int, int]:
     """(exterior input parts, of which lost): visible from outside by some of 14 rays, mostly > LOST_TAU away."""
     import open3d as o3d
 
@@ -167,7 +166,8 @@ def exterior_parts_lost(vin, fin, vout, fout, rng, max_parts=300, per_part=40) -
     rays = np.concatenate([o, np.tile(dirs, (len(allp), 1))], 1).astype(np.float32)
     hit = sc.cast_rays(o3d.core.Tensor(rays), nthreads=1)["t_hit"].numpy()
     visible = ~np.isfinite(hit).reshape(len(allp), len(dirs)).all(axis=1)
-    near = (_point_mesh_distance(allp, vout, fout) <= LOST_TAU) if len(fout) else np.zeros(len(allp), bool)
+    near = ((_point_mesh_distance(allp, vout, fout, scene=sc_out) <= LOST_TAU) if len(fout)
+            else np.zeros(len(allp), bool))
     part = np.repeat(np.arange(len(pts)), [len(x) for x in pts])
     n_vis = np.bincount(part, visible, minlength=len(pts))
     n_near = np.bincount(part, visible & near, minlength=len(pts))
@@ -175,7 +175,7 @@ def exterior_parts_lost(vin, fin, vout, fout, rng, max_parts=300, per_part=40) -
     return int(ext.sum()), int((ext & (n_near < 0.5 * n_vis)).sum())
 
 
-def inner_shells_left(v, f, max_parts=300) -> int:
+def inner_shells_left(v, f, max_parts=300, sc=None) -> int:
     """Output parts that lie inside another output part (odd number of crossings with the others)."""
     import open3d as o3d
 
@@ -185,7 +185,7 @@ def inner_shells_left(v, f, max_parts=300) -> int:
     n = lab.max() + 1
     if n == 1:
         return 0
-    sc = _scene(v, f)
+    sc = _scene(v, f) if sc is None else sc
     first = np.unique(lab, return_index=True)[1][:max_parts]
     origin = v[f[first]].mean(axis=1)
     dirs = np.tile(np.array([[0.5773, 0.5774, 0.5774]], np.float32), (len(first), 1))
@@ -210,9 +210,10 @@ def score(vin, fin, vout, fout, n_points: int, seed: int = 0) -> dict:
         return out
     pa, _ = sample_surface(vout, fout, n_points, rng)
     pb, _ = sample_surface(vin, fin, n_points, rng)
-    out.update(surface_chamfer(pa, pb, (vout, fout), (vin, fin)))
-    out["exterior_parts"], out["parts_lost"] = exterior_parts_lost(vin, fin, vout, fout, rng)
-    out["inner_shells"] = inner_shells_left(vout, fout)
+    sc_out = _scene(vout, fout)                               # one BVH of the output for all three
+    out.update(surface_chamfer(pa, pb, (vout, fout), (vin, fin), scenes=(sc_out, None)))
+    out["exterior_parts"], out["parts_lost"] = exterior_parts_lost(vin, fin, vout, fout, rng, sc_out=sc_out)
+    out["inner_shells"] = inner_shells_left(vout, fout, sc=sc_out)
     return out
 
 
@@ -228,7 +229,7 @@ def worker(method: str, path: str, out_json: str, n_points: int) -> None:
     t0, c0 = time.perf_counter(), time.process_time()
     ov, of = run_method(method, v, f)
     rec = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.process_time() - c0,
-           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "faces_in": int(len(f))}
+           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, "faces_in": int(len(f)), **_EXTRA}
     rec.update(score(v, f, np.asarray(ov, np.float64), np.asarray(of, np.int64), n_points))
     with open(out_json, "w") as fh:
         json.dump(rec, fh)

@@ -189,15 +189,16 @@ def sample_surface(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generato
     return pts, nrm
 
 
-def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01)) -> dict:
+def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01), scenes=(None, None)) -> dict:
     """Chamfer-L1 and F-scores from point-to-surface distances (not point-to-point).
 
     points_a: (n, 3) samples of mesh_a = (vertices, faces); points_b likewise of mesh_b; same frame.
     Distances of a's samples to b's triangles and back (exact, Open3D), so the figure does not
-    depend on the sampling density. Keys as ``metrics.chamfer_fscore``.
+    depend on the sampling density. Keys as ``metrics.chamfer_fscore``. scenes: optional prebuilt
+    ``mesh_scene`` of (mesh_a, mesh_b), to share one BVH between several queries.
     """
-    d_ab = _point_mesh_distance(points_a, *mesh_b)
-    d_ba = _point_mesh_distance(points_b, *mesh_a)
+    d_ab = _point_mesh_distance(points_a, *mesh_b, scene=scenes[1])
+    d_ba = _point_mesh_distance(points_b, *mesh_a, scene=scenes[0])
     out = {"chamfer_a_to_b": float(d_ab.mean()), "chamfer_b_to_a": float(d_ba.mean())}
     out["chamfer_l1"] = 0.5 * (out["chamfer_a_to_b"] + out["chamfer_b_to_a"])
     for tau in taus:
@@ -207,12 +208,20 @@ def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01)) -> d
     return out
 
 
-def _point_mesh_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray) -> np.ndarray:
+def mesh_scene(v: np.ndarray, f: np.ndarray):
+    """An Open3D ray-casting scene (BVH) of one triangle mesh, for distance and ray queries."""
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v, np.float32)),
                         o3d.core.Tensor(np.ascontiguousarray(f, np.uint32)))
+    return scene
+
+
+def _point_mesh_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray, scene=None) -> np.ndarray:
+    import open3d as o3d
+
+    scene = mesh_scene(v, f) if scene is None else scene
     return scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(points, np.float32)), nthreads=1).numpy()
 
 
