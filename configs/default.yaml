@@ -12,7 +12,7 @@ repair:
   resolution: 1024
   max_hole_voxels: 6
   thicken_voxels: 1.0
-  max_crossings: 8000000
+  max_crossings: 10000000
   max_faces: 0
   require_watertight: true
   quality_metrics: true

@@ -33,7 +33,7 @@ class RepairConfig:
     resolution: int = 1024            # voxels across [-1, 1] (256-2048); voxel = 2 / resolution
     max_hole_voxels: int = 6          # gaps up to about this many voxels wide are sealed (0-8)
     thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
-    max_crossings: int = 8_000_000    # memory bound: with more lattice-edge crossings than this at `resolution`
+    max_crossings: int = 10_000_000   # memory bound: with more lattice-edge crossings than this at `resolution`
                                       # (they grow as R^2) the resolution is lowered to fit (metrics: resolution); 0 = off
     max_faces: int = 0                # decimate to this many faces if above (0 = keep all); verified watertight
     require_watertight: bool = True   # raise Reject("repair.not_watertight") if the output fails the check
