@@ -38,6 +38,9 @@ class PseudoNormals:
         if self.ok:
             self.edge_key = self.edge_key[0::2]
             self.edge = n[order[0::2] // 3] + n[order[1::2] // 3]     # (e, 3) per unique edge
+            directed_edge = np.empty(len(key), np.int64)
+            directed_edge[order] = np.arange(len(key)) // 2
+            self.face_edge = directed_edge.reshape(-1, 3)[:, [1, 2, 0]]  # (m, 3) edge opposite corner k
         self.faces = faces
 
     def normal(self, face: np.ndarray, uv: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ import dataclasses
 import time
 
 import numpy as np
+from numba import njit
 
 from curation.constants import (GRID_BOUND, SDF_BAND, SDF_GRID_RESOLUTION, SDF_RAYS, SIGN_CHECK_SIGMAS,
                                 SIGN_CHECK_SLACK, VOXEL_GRID_TOKENS)
@@ -78,15 +79,32 @@ class _Surface:
         self._normal = self.normal.astype(np.float32)
         self._p = {False: self.p_uniform / self.p_uniform.sum(), True: self.p_curvature / self.p_curvature.sum()}
 
-    def draw(self, rng: np.random.Generator, n: int, curvature: bool) -> tuple[np.ndarray, np.ndarray]:
-        """n points (n, 3) float32 on the surface and their (n, 3) float32 unit outward face normals."""
+    def draw(self, rng: np.random.Generator, n: int, curvature: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """n points (n, 3) float32 on the surface, their (n, 3) float32 unit outward face normals and
+        (n,) int64 face ids."""
         # multinomial face counts, then a uniform shuffle: the same law as n i.i.d. face draws, without
         # a binary search per point, and the per-face gathers below run in face order
         face = np.repeat(np.arange(len(self.area)), rng.multinomial(n, self._p[curvature]))
-        r1, r2 = np.sqrt(rng.random(n, np.float32))[:, None], rng.random(n, np.float32)[:, None]
-        pts = self._a[face] + r1 * ((1 - r2) * self._e1[face] + r2 * self._e2[face])
-        perm = rng.permutation(n)
-        return pts[perm], self._normal[face[perm]]
+        r1, r2 = rng.random(n, np.float32), rng.random(n, np.float32)
+        face = face[rng.permutation(n)]
+        return (*_points_on_faces(face, r1, r2, self._a, self._e1, self._e2, self._normal), face)
+
+
+@njit(cache=True)
+def _points_on_faces(face, r1, r2, a, e1, e2, normal):
+    """Point i uniform on face[i] from two uniforms: a + sqrt(r1) * ((1 - r2) * e1 + r2 * e2), and its
+    face normal; (n, 3) float32 each."""
+    n = face.shape[0]
+    pts = np.empty((n, 3), np.float32)
+    nrm = np.empty((n, 3), np.float32)
+    for i in range(n):
+        f = face[i]
+        s = np.sqrt(r1[i])
+        u, w = s * (np.float32(1.0) - r2[i]), s * r2[i]
+        for k in range(3):
+            pts[i, k] = a[f, k] + u * e1[f, k] + w * e2[f, k]
+            nrm[i, k] = normal[f, k]
+    return pts, nrm
 
 
 def _face_curvature(vertices: np.ndarray, faces: np.ndarray, normal: np.ndarray) -> np.ndarray:
@@ -113,13 +131,14 @@ def _split(n: int, k: int) -> np.ndarray:
 
 
 def _near(surface: _Surface, rng: np.random.Generator, n: int, sigmas, clip: float, curvature: bool):
-    """Near-surface points (n, 3) float32 and upper bounds (n,) on their |sdf| (the offset lengths)."""
-    base, _ = surface.draw(rng, n, curvature)
+    """Near-surface points (n, 3) float32, upper bounds (n,) on their |sdf| (the offset lengths) and
+    (n,) int64 the faces they were drawn from (a start for the exact distance search)."""
+    base, _, face = surface.draw(rng, n, curvature)
     sigma = np.repeat(np.asarray(sigmas, np.float32), _split(n, len(sigmas)))
     offset = np.clip(rng.standard_normal((n, 3), np.float32) * sigma[:, None], -clip, clip)
     # distances are computed at the stored float32 points; the slack covers their rounding (and the base's)
     bound = np.sqrt(np.einsum("ij,ij->i", offset, offset, dtype=np.float64)) + 1e-6 * (1.0 + np.abs(base).max())
-    return base + offset, bound
+    return base + offset, bound, face
 
 
 def _check_sign(values: np.ndarray, volume: float, bound: float) -> dict:
@@ -155,13 +174,14 @@ def sample_object(vertices: np.ndarray, faces: np.ndarray, cfg: SampleConfig, se
     v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64)
     surface = _Surface(v, f, cfg.curvature_uniform_mix)
     rng = [np.random.default_rng(s) for s in np.random.SeedSequence([int(seed), int(cfg.seed)]).spawn(5)]
-    pu, nu = surface.draw(rng[0], cfg.n_surface_uniform, curvature=False)
-    pc, nc = surface.draw(rng[1], cfg.n_surface_curvature, curvature=True)
-    near_u, bound_u = _near(surface, rng[2], cfg.n_near_uniform, cfg.near_uniform_sigmas, cfg.near_clip, False)
-    near_c, bound_c = _near(surface, rng[3], cfg.n_near_curvature, cfg.near_curvature_sigmas, cfg.near_clip, True)
+    pu, nu, _ = surface.draw(rng[0], cfg.n_surface_uniform, curvature=False)
+    pc, nc, _ = surface.draw(rng[1], cfg.n_surface_curvature, curvature=True)
+    near_u, bound_u, face_u = _near(surface, rng[2], cfg.n_near_uniform, cfg.near_uniform_sigmas, cfg.near_clip, False)
+    near_c, bound_c, face_c = _near(surface, rng[3], cfg.n_near_curvature, cfg.near_curvature_sigmas, cfg.near_clip,
+                                    True)
     space = rng[4].uniform(-cfg.space_bound, cfg.space_bound, (cfg.n_space, 3)).astype(np.float32)
     t_draw = time.perf_counter() - t0
-    values, sdf_info = _distances(v, f, cfg, [near_u, near_c, space], [bound_u, bound_c, None])
+    values, sdf_info = _distances(v, f, cfg, [near_u, near_c, space], [bound_u, bound_c, None], [face_u, face_c, None])
     samples = {
         "surface_points": np.concatenate([pu, pc]),
         "surface_normals": np.concatenate([nu, nc]),
@@ -179,14 +199,17 @@ def sample_object(vertices: np.ndarray, faces: np.ndarray, cfg: SampleConfig, se
     return samples, metrics
 
 
-def _distances(v: np.ndarray, f: np.ndarray, cfg: SampleConfig, sets: list, bounds: list) -> tuple[list, dict]:
-    """Signed distances of several point sets in one query; returns per-set (k,) float32 and sdf metrics."""
+def _distances(v: np.ndarray, f: np.ndarray, cfg: SampleConfig, sets: list, bounds: list,
+               seeds: list) -> tuple[list, dict]:
+    """Signed distances of several point sets in one query (per set: its |sdf| upper bounds and the
+    faces its points were drawn from, or None); returns per-set (k,) float32 and sdf metrics."""
     reach = max(cfg.space_bound, float(np.abs(v).max()) + cfg.near_clip) + 0.01
     field = MeshDistance(v, f, domain=(np.full(3, -reach), np.full(3, reach)), band=cfg.sdf_band,
                          resolution=cfg.sdf_grid_resolution, n_rays=cfg.sdf_rays, n_threads=cfg.n_threads)
     points = np.concatenate(sets)
     upper = np.concatenate([np.full(len(p), np.inf) if b is None else b for p, b in zip(sets, bounds)])
-    values, info = field.signed_distance(points, upper)
+    seed = np.concatenate([np.full(len(p), -1, np.int64) if s is None else s for p, s in zip(sets, seeds)])
+    values, info = field.signed_distance(points, upper, seed)
     split = np.cumsum([len(p) for p in sets])[:-1]
     metrics = {f"sdf_{k}": val for k, val in info.items()}
     metrics.update(sdf_build_s=field.build_s, sdf_grid_step=field.h, sdf_cover_samples=field.n_cover_samples)

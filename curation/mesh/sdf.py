@@ -43,10 +43,12 @@ import math
 import time
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from curation.constants import (SDF_BAND, SDF_COVER_FRACTION, SDF_GRID_RESOLUTION, SDF_MAX_COVER_SAMPLES,
                                 SDF_RAYS, SIGN_CHECK_CLEARANCE, SIGN_CHECK_MAX_DISAGREE, SIGN_CHECK_POINTS)
+from curation.mesh.closest import TriangleBVH, _aligned_f32, morton_codes
 from curation.mesh.pseudo_normals import PseudoNormals
 
 
@@ -67,24 +69,9 @@ def _scene(vertices: np.ndarray, faces: np.ndarray, n_threads: int):
     return scene
 
 
-def _spread_bits(x: np.ndarray) -> np.ndarray:
-    """Interleave two zero bits after each of the low 21 bits of x (int64): the Morton-code step."""
-    x = x & 0x1FFFFF
-    for shift, mask in ((32, 0x1F00000000FFFF), (16, 0x1F0000FF0000FF), (8, 0x100F00F00F00F00F),
-                        (4, 0x10C30C30C30C30C3), (2, 0x1249249249249249)):
-        x = (x | (x << shift)) & mask
-    return x
-
-
 def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
-    """(k,) int64 permutation sorting (k, 3) points along a Z-order curve over their bounding box.
-
-    Embree's queries run about 1.8x faster on spatially coherent batches (measured, armadillo).
-    """
-    lo, hi = points.min(0), points.max(0)
-    g = ((points - lo) / max(float((hi - lo).max()), 1e-30) * ((1 << bits) - 1)).astype(np.int64)
-    code = _spread_bits(g[:, 0]) | (_spread_bits(g[:, 1]) << 1) | (_spread_bits(g[:, 2]) << 2)
-    return np.argsort(code)
+    """(k,) int64 permutation sorting (k, 3) points along a Z-order curve over their bounding box."""
+    return np.argsort(morton_codes(points, bits))
 
 
 def cover_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np.ndarray:
@@ -94,10 +81,18 @@ def cover_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np
     Returns (k, 3) float64: the referenced vertices plus barycentric lattices on faces whose
     longest edge exceeds ``spacing`` (points shared by neighbouring faces may repeat).
     """
+    return _cover(vertices, faces, spacing)[0]
+
+
+def _cover(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`cover_samples` and (k,) int64 a face holding each sample."""
     a, b, c = (vertices[faces[:, i]] for i in range(3))
     longest = np.sqrt(np.max([((b - a) ** 2).sum(1), ((c - b) ** 2).sum(1), ((a - c) ** 2).sum(1)], axis=0))
     steps = np.ceil(longest / spacing).astype(np.int64)
-    parts = [vertices[np.bincount(faces.ravel(), minlength=len(vertices)) > 0]]
+    vertex_face = np.full(len(vertices), -1, np.int64)
+    vertex_face[faces.ravel()] = np.repeat(np.arange(len(faces)), 3)          # a face at each vertex
+    used = vertex_face >= 0
+    parts, owner = [vertices[used]], [vertex_face[used]]
     for k in np.unique(steps[steps > 1]):
         sel = np.flatnonzero(steps == k)
         i, j = np.meshgrid(np.arange(k + 1), np.arange(k + 1), indexing="ij")
@@ -105,13 +100,89 @@ def cover_samples(vertices: np.ndarray, faces: np.ndarray, spacing: float) -> np
         u, w = i[keep] / k, j[keep] / k                                   # (p,) barycentric of b and c
         pts = a[sel, None] + u[None, :, None] * (b - a)[sel, None] + w[None, :, None] * (c - a)[sel, None]
         parts.append(pts.reshape(-1, 3))
-    return np.concatenate(parts)
+        owner.append(np.repeat(sel, len(u)))
+    return np.concatenate(parts), np.concatenate(owner)
 
 
 def _n_cover(faces_longest: np.ndarray, n_vertices: int, spacing: float) -> int:
     """How many points :func:`cover_samples` makes (to coarsen before allocating)."""
     k = np.maximum(np.ceil(faces_longest / spacing), 1)
     return int(n_vertices + ((k + 1) * (k + 2) / 2 - 3).sum())
+
+
+@njit(cache=True)
+def _grid_kernel(points, index, lo, h, shape, cell, celli, eps):
+    """Per point points[index[i]]: the certified lower bound (module doc, step 4), the upper bound
+    (nearest of the 8 corners' kept samples), that sample's face, and the region label of the
+    point's voxel (0: not a certified surface-free voxel, or outside the grid). cell: (n_voxels, 8)
+    float32 records (kept sample xyz, E, then as int32 bits its face and the voxel's region)."""
+    k = index.shape[0]
+    ny, nz = shape[1], shape[2]
+    lower = np.empty(k, np.float64)
+    upper = np.empty(k, np.float64)
+    face = np.empty(k, np.int64)
+    label = np.zeros(k, np.int64)
+    base = np.empty(3, np.int64)
+    frac = np.empty(3, np.float64)
+    p = np.empty(3, np.float64)
+    own = np.empty(3, np.int64)
+    for i in range(k):
+        q = index[i]
+        out2 = 0.0
+        cell_ok = True
+        for a in range(3):
+            p[a] = np.float64(points[q, a])
+            u = (p[a] - lo[a]) / h
+            c = np.floor(u)
+            if c < 0.0 or c >= shape[a]:
+                cell_ok = False
+            own[a] = np.int64(c) if cell_ok else 0
+            g = u - 0.5                                            # voxel-centre coordinates
+            inside = min(max(g, 0.0), shape[a] - 1.0)
+            out2 += (g - inside) * (g - inside)
+            b = min(np.int64(np.floor(inside)), shape[a] - 2)
+            base[a] = b
+            frac[a] = (inside - b) * h
+        if cell_ok:
+            label[i] = celli[(own[0] * ny + own[1]) * nz + own[2], 5]
+        best_l = -np.inf
+        best_u = np.inf
+        best_f = -1
+        for di in range(2):
+            ox = frac[0] if di == 0 else h - frac[0]
+            for dj in range(2):
+                oy = frac[1] if dj == 0 else h - frac[1]
+                for dk in range(2):
+                    oz = frac[2] if dk == 0 else h - frac[2]
+                    node = ((base[0] + di) * ny + base[1] + dj) * nz + base[2] + dk
+                    best_l = max(best_l, np.float64(cell[node, 3]) - np.sqrt(ox * ox + oy * oy + oz * oz))
+                    sx, sy, sz = p[0] - cell[node, 0], p[1] - cell[node, 1], p[2] - cell[node, 2]
+                    d2 = sx * sx + sy * sy + sz * sz
+                    if d2 < best_u:
+                        best_u, best_f = d2, celli[node, 4]
+        lower[i] = max(best_l - eps - np.sqrt(out2) * h - 1e-6 * (1.0 + abs(best_l)), 0.0)   # float32 slack
+        upper[i] = np.sqrt(best_u)
+        face[i] = best_f
+    return lower, upper, face, label
+
+
+@njit(cache=True)
+def _cell_records(index, shape, h, samples, sample_face, sample_of, cell, celli):
+    """Fill the grid records from the feature transform (index (3, nx, ny, nz): the nearest marked
+    voxel of every voxel): E (the distance to it), its kept sample and that sample's face."""
+    nx, ny, nz = shape[0], shape[1], shape[2]
+    for i in range(nx):
+        for j in range(ny):
+            for k in range(nz):
+                a, b, c = index[0, i, j, k], index[1, i, j, k], index[2, i, j, k]
+                v = (i * ny + j) * nz + k
+                s = sample_of[(a * ny + b) * nz + c]
+                cell[v, 0] = samples[s, 0]
+                cell[v, 1] = samples[s, 1]
+                cell[v, 2] = samples[s, 2]
+                cell[v, 3] = np.float32(np.sqrt(np.float32((a - i) * (a - i) + (b - j) * (b - j) + (c - k) * (c - k)))
+                                        * np.float32(h))
+                celli[v, 4] = sample_face[s]
 
 
 class MeshDistance:
@@ -121,7 +192,8 @@ class MeshDistance:
     domain: (lo (3,), hi (3,)) box of the far-field grid (queries outside it stay correct, with a
     looser bound); default the mesh bounding box grown by 25% of its longest side on every side.
     band: |d| up to this is exact; resolution: grid cells along the domain's longest side;
-    n_rays: odd number of parity rays for the sign; n_threads: 0 = all cores.
+    n_rays: odd number of parity rays for the sign; n_threads: Open3D ray threads (0 = all cores;
+    the exact and grid kernels run on one thread).
     """
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, domain: tuple | None = None,
@@ -133,6 +205,7 @@ class MeshDistance:
         self.band, self.n_rays, self.n_threads = float(band), int(n_rays), int(n_threads)
         self.scene = _scene(vertices, faces, self.n_threads)
         self.pseudo = PseudoNormals(vertices, faces)
+        self.bvh = TriangleBVH(vertices, faces, self.pseudo)
         if domain is None:
             lo, hi = vertices.min(0), vertices.max(0)
             pad = 0.25 * float((hi - lo).max())
@@ -150,7 +223,7 @@ class MeshDistance:
         spacing = SDF_COVER_FRACTION * self.h
         while _n_cover(longest, len(vertices), spacing) > SDF_MAX_COVER_SAMPLES:
             spacing *= 1.5
-        samples = cover_samples(vertices, faces, spacing)
+        samples, sample_face = _cover(vertices, faces, spacing)
         cell = np.floor((samples - lo) / self.h).astype(np.int64)
         contained = bool(np.all((cell >= 0) & (cell < np.array(self.shape))))   # else no region signs
         cell = np.clip(cell, 0, np.array(self.shape) - 1)
@@ -161,17 +234,16 @@ class MeshDistance:
         # outside the samples' voxels the shift to the centre is at most half the diagonal
         self.eps = spacing / math.sqrt(3.0) + self.h * math.sqrt(3.0) / 2.0
         index = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
-        nearest = np.ravel_multi_index(tuple(index), self.shape).ravel()          # nearest marked voxel
-        sq = np.zeros(self.shape, np.float32)
-        for k in range(3):
-            axis = np.arange(self.shape[k], dtype=np.int32).reshape([-1 if i == k else 1 for i in range(3)])
-            sq += np.square((index[k] - axis).astype(np.float32))
-        self.node_e = (np.sqrt(sq) * np.float32(self.h)).ravel()                 # E(n), exact
-        self.node_s = samples.astype(np.float32)[sample_of[nearest]]             # its kept sample
+        self.cell = _aligned_f32(int(np.prod(self.shape)), 8)          # per voxel: kept sample, E, face, region
+        celli = self.cell.view(np.int32)
+        _cell_records(index, np.array(self.shape, np.int64), self.h, samples.astype(np.float32), sample_face,
+                      sample_of, self.cell, celli)
+        self.node_e = self.cell[:, 3]                                        # E(n), exact (float32)
         # voxels certified free of surface (d(centre) >= E - eps > half diagonal), 6-connected regions
         free = contained & (self.node_e > np.float32(self.eps + self.h * math.sqrt(3.0) / 2.0) * np.float32(1.0 + 1e-5))
         labels, self.n_regions = ndimage.label(free.reshape(self.shape))
         self.region = labels.ravel()
+        celli[:, 5] = self.region
         self._region_inside = None
         self.n_cover_samples = len(samples)
         self.cover_spacing = spacing
@@ -184,22 +256,15 @@ class MeshDistance:
         occ = self.scene.compute_occupancy(self._tensor(points), nthreads=self.n_threads, nsamples=self.n_rays)
         return occ.numpy() > 0.5
 
-    def exact_distance(self, points: np.ndarray) -> np.ndarray:
-        """(k,) float32 exact unsigned distance (Embree closest point); slow far from the surface."""
-        if len(points) == 0:
-            return np.zeros(0, np.float32)
-        return self.scene.compute_distance(self._tensor(points), nthreads=self.n_threads).numpy()
+    def exact_distance(self, points: np.ndarray, seed_face: np.ndarray | None = None) -> np.ndarray:
+        """(k,) float64 exact unsigned distance (closest face, :mod:`curation.mesh.closest`)."""
+        return self.bvh.closest(_points(points), seed_face, signed=False)[0]
 
-    def exact_signed_distance(self, points: np.ndarray) -> np.ndarray:
-        """(k,) float64 exact signed distance: Embree closest point, sign from its pseudo-normal."""
-        if len(points) == 0:
-            return np.zeros(0)
-        p32 = np.ascontiguousarray(points, np.float32)
-        r = self.scene.compute_closest_points(_o3d().core.Tensor(p32), nthreads=self.n_threads)
-        diff = p32.astype(np.float64) - r["points"].numpy()
-        normal = self.pseudo.normal(r["primitive_ids"].numpy().astype(np.int64), r["primitive_uvs"].numpy())
-        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
-        return np.where(np.einsum("ij,ij->i", diff, normal) < 0, -dist, dist)
+    def exact_signed_distance(self, points: np.ndarray, seed_face: np.ndarray | None = None) -> np.ndarray:
+        """(k,) float64 exact signed distance: closest face, sign from its pseudo-normal (needs
+        ``self.pseudo.ok``). seed_face: optional (k,) face ids near the points (-1: none)."""
+        dist, _, sign = self.bvh.closest(_points(points), seed_face)
+        return dist * sign
 
     def _signs_agree(self, points: np.ndarray, signed: np.ndarray) -> bool:
         """Cross-check pseudo-normal signs against ray parity on a few points clear of the surface.
@@ -214,16 +279,6 @@ class MeshDistance:
         disagree = np.mean(self.is_inside(points[pick]) != (signed[pick] < 0))
         return bool(disagree <= SIGN_CHECK_MAX_DISAGREE)
 
-    def _corners(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Flat index (k,) of the lower voxel centre around each point, x - that centre (k, 3) float32,
-        and each point's distance (k,) to the box of voxel centres (0 inside)."""
-        g = (points - self.lo) / self.h - 0.5                   # voxel-centre coordinates
-        inside = np.clip(g, 0.0, np.array(self.shape) - 1.0)
-        outside = np.linalg.norm(g - inside, axis=1) * self.h
-        base = np.minimum(np.floor(inside).astype(np.int64), np.array(self.shape) - 2)
-        frac = ((inside - base) * self.h).astype(np.float32)
-        return np.ravel_multi_index(base.T, self.shape), frac, outside
-
     def _region_signs(self) -> np.ndarray:
         """(n_regions + 1,) bool: inside flag per free region (index 0 unused), by parity rays cast from
         one voxel centre of each region (``_REGION_RAYS`` rays, majority), computed once."""
@@ -236,104 +291,99 @@ class MeshDistance:
             self._region_inside = np.concatenate([[False], occ.numpy() > 0.5])
         return self._region_inside
 
+    def _grid(self, points: np.ndarray, index: np.ndarray) -> tuple:
+        """(lower, upper, face, label) (k,) of points[index] (:func:`_grid_kernel`)."""
+        return _grid_kernel(points, np.asarray(index, np.int64), self.lo, self.h, np.array(self.shape, np.int64),
+                            self.cell, self.cell.view(np.int32), self.eps)
+
     def region_inside(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """For (k, 3) points: (k,) bool resolved (the point's voxel is a certified surface-free voxel,
         so it shares the sign of its whole region) and (k,) bool inside (meaningful where resolved)."""
-        cell = np.floor((points - self.lo) / self.h).astype(np.int64)
-        ok = np.all((cell >= 0) & (cell < np.array(self.shape)), axis=1)
-        label = np.zeros(len(points), np.int64)
-        label[ok] = self.region[np.ravel_multi_index(cell[ok].T, self.shape)]
+        points = _points(points)
+        return self._resolve(self._grid(points, np.arange(len(points)))[3])
+
+    def _resolve(self, label: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         resolved = label > 0
         if not resolved.any():
             return resolved, resolved.copy()
         return resolved, self._region_signs()[label]
 
-    def _strides(self):
-        return zip(np.ndindex(2, 2, 2), np.ravel_multi_index(np.array(list(np.ndindex(2, 2, 2))).T, self.shape))
-
     def grid_lower(self, points: np.ndarray) -> np.ndarray:
         """(k,) float64 certified lower bound on the unsigned distance of (k, 3) points (module doc, step 4)."""
-        return self._lower(*self._corners(points))
-
-    def _lower(self, flat: np.ndarray, frac: np.ndarray, outside: np.ndarray) -> np.ndarray:
-        lower = np.full(len(flat), -np.inf, np.float32)
-        h = np.float32(self.h)
-        sq = [(np.square(frac[:, k]), np.square(h - frac[:, k])) for k in range(3)]   # per axis, corner 0 / 1
-        for (i, j, k), stride in self._strides():
-            to_node = np.sqrt(sq[0][i] + sq[1][j] + sq[2][k])                        # |x - n_ijk|
-            lower = np.maximum(lower, self.node_e[flat + stride] - to_node)
-        lower = lower.astype(np.float64)
-        return np.maximum(lower - self.eps - outside - 1e-6 * (1.0 + np.abs(lower)), 0.0)   # float32 slack
+        return self.grid_bounds(points)[0]
 
     def grid_upper(self, points: np.ndarray) -> np.ndarray:
         """(k,) float64 upper bound (the estimate): distance to the nearest of 8 kept surface samples."""
-        return self._upper(points, self._corners(points)[0])
-
-    def _upper(self, points: np.ndarray, flat: np.ndarray) -> np.ndarray:
-        p32 = points.astype(np.float32)
-        upper = np.full(len(points), np.inf, np.float32)
-        for _, stride in self._strides():
-            t = p32 - self.node_s[flat + stride]
-            upper = np.minimum(upper, np.einsum("ij,ij->i", t, t))
-        return np.sqrt(upper).astype(np.float64)
+        return self.grid_bounds(points)[1]
 
     def grid_bounds(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Certified (lower, upper) bounds (k,) float64 on the unsigned distance of (k, 3) points."""
-        return self.grid_lower(points), self.grid_upper(points)
+        points = _points(points)
+        lower, upper, _, _ = self._grid(points, np.arange(len(points)))
+        return lower, upper
 
-    def split(self, points: np.ndarray, upper_bound: np.ndarray | None) -> tuple:
-        """Which points need the exact query: (near index, far index, far estimate, far lower bound)."""
-        n = len(points)
-        bound = np.full(n, np.inf) if upper_bound is None else np.asarray(upper_bound, np.float64)
-        near = bound <= self.band
-        rest = np.flatnonzero(~near)
-        flat, frac, outside = self._corners(points[rest])
-        by_cell = np.argsort(flat)                                  # coherent grid gathers below
-        rest, flat, frac, outside = rest[by_cell], flat[by_cell], frac[by_cell], outside[by_cell]
-        lower = self._lower(flat, frac, outside)
-        is_far = lower > self.band
-        near[rest[~is_far]] = True
-        far = rest[is_far]
-        estimate = np.minimum(self._upper(points[far], flat[is_far]), bound[far])
-        return np.flatnonzero(near), far, estimate, lower[is_far]
-
-    def signed_distance(self, points: np.ndarray, upper_bound: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    def signed_distance(self, points: np.ndarray, upper_bound: np.ndarray | None = None,
+                        seed_face: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
         """(k,) float32 signed distance, negative inside, and an info dict (counts, seconds, error bound).
 
-        points: (k, 3) float, mesh frame; upper_bound: optional (k,) float, known ``>= |d|`` per point.
+        points: (k, 3) float, mesh frame; upper_bound: optional (k,) float, known ``>= |d|`` per point;
+        seed_face: optional (k,) int64 id of a face near each point (e.g. the face a near-surface point
+        was drawn from; -1: none), a start for the exact search (the result does not depend on it).
         Exact where ``|d| <= band`` (sign from pseudo-normals, or rays if the winding is inconsistent);
         elsewhere the grid estimate, overestimating ``|d|`` by at most ``info["far_bound_max"]``,
-        with the ray-parity sign.
+        with the sign of its surface-free grid region (or ray parity).
         """
-        points = np.asarray(points, np.float64).reshape(-1, 3)
-        if len(points) == 0:
+        points = _points(points).reshape(-1, 3)
+        n = len(points)
+        if n == 0:
             return np.zeros(0, np.float32), {"n_points": 0, "n_exact": 0, "n_far": 0}
         t0 = time.perf_counter()
-        near, far, estimate, lower = self.split(points, upper_bound)
-        near = near[morton_order(points[near])] if len(near) else near                   # only the exact queries need Z-order
+        bound = np.full(n, np.inf) if upper_bound is None else np.asarray(upper_bound, np.float64)
+        seed = np.full(n, -1, np.int64) if seed_face is None else np.array(seed_face, np.int64)
+        near_mask = bound <= self.band
+        rest = np.flatnonzero(~near_mask)
+        lower, upper, face, label = self._grid(points, rest)
+        is_far = lower > self.band
+        far, far_label = rest[is_far], label[is_far]
+        estimate = np.minimum(upper[is_far], bound[far])
+        lower = lower[is_far]
+        near_rest = ~is_far
+        seed[rest[near_rest]] = face[near_rest]                  # the grid's face: tighter than a drawn one
+        near_mask[rest[near_rest]] = True
+        near = np.flatnonzero(near_mask)
+        near = near[self.bvh.tree_order(seed[near])]               # coherent: queries reuse cached nodes
         t1 = time.perf_counter()
-        out = np.empty(len(points), np.float64)
-        use_pseudo = self.pseudo.ok
-        near_points = points[near]
+        out = np.empty(n, np.float64)
+        use_pseudo = self.bvh.signed
+        dist, _, sign = self.bvh.closest_at(points, near, seed[near], signed=use_pseudo)
+        out[near] = exact = dist * sign
         if use_pseudo:
-            out[near] = exact = self.exact_signed_distance(near_points)
-            use_pseudo = self._signs_agree(near_points, exact)
-        else:
-            out[near] = self.exact_distance(near_points)
+            use_pseudo = self._signs_agree(points[near], exact)
         out[far] = estimate
         t2 = time.perf_counter()
-        signed = far if use_pseudo else np.arange(len(points))
-        resolved, inside = self.region_inside(points[signed])
+        if use_pseudo:
+            signed, resolved, inside = far, *self._resolve(far_label)
+        else:
+            signed = np.arange(n)
+            resolved, inside = self._resolve(self._grid(points, signed)[3])
         ray = signed[~resolved]
         if len(ray):
             inside[~resolved] = self.is_inside(points[ray])
         out[signed] = np.where(inside, -np.abs(out[signed]), np.abs(out[signed]))
         width = estimate - lower
-        info = {"n_points": len(points), "n_exact": int(len(near)), "n_far": int(len(far)),
+        info = {"n_points": n, "n_exact": int(len(near)), "n_far": int(len(far)),
                 "n_rays_cast": int(len(ray)) * self.n_rays, "n_region_sign": int(resolved.sum()), "grid_s": t1 - t0, "exact_s": t2 - t1,
                 "sign_s": time.perf_counter() - t2, "far_bound_max": float(width.max()) if len(far) else 0.0,
                 "far_bound_mean": float(width.mean()) if len(far) else 0.0, "pseudo_normal_sign": use_pseudo}
         return out.astype(np.float32), info
+
+
+def _points(points: np.ndarray) -> np.ndarray:
+    """(k, 3) C-contiguous float32 or float64 view or copy of points."""
+    points = np.asarray(points)
+    if points.dtype != np.float32:
+        points = points.astype(np.float64, copy=False)
+    return np.ascontiguousarray(points).reshape(-1, 3)
 
 
 def signed_distance(vertices: np.ndarray, faces: np.ndarray, points: np.ndarray,
