@@ -120,43 +120,62 @@ def dilate(mask: np.ndarray, bricks: Bricks, radius: int, fill) -> np.ndarray:
     """Box (L-infinity) dilation of a packed bool mask by ``radius`` nodes (radius < B = 8), separable.
 
     The z axis is bit-packed (one uint8 per (x, y) column of a brick), so the work is 8x smaller:
-    z shifts are bit shifts, x and y are ORs of shifted slices. fill: scalar or (G, G, G) bool.
+    z shifts are bit shifts, x and y are ORs of neighbouring columns; each pass is one compiled loop
+    over the bricks. fill: scalar or (G, G, G) bool, the value of non-band bricks.
     """
     if bricks.size != 8:
         raise ValueError("bit-packed dilation needs 8-node bricks")
-    bits = np.packbits(mask, axis=3)                         # (nb, 8, 8, 1); z = 0 is the high bit
+    bits = np.ascontiguousarray(np.packbits(mask, axis=3)[..., 0])   # (nb, 8, 8); z = 0 is the high bit
     fill8 = np.uint8(255 if fill else 0) if np.isscalar(fill) else np.where(fill, 255, 0).astype(np.uint8)
-    for axis in (0, 1):
-        ext = extend(bits, bricks, axis, radius, radius, fill8)
-        out = np.zeros_like(bits)
-        for k in range(2 * radius + 1):
-            sl = [slice(None)] * 4
-            sl[axis + 1] = slice(k, k + bricks.size)
-            out |= ext[tuple(sl)]
-        bits = out
-    bits = _dilate_bits_z(bits, bricks, radius, fill8)
-    return np.unpackbits(bits, axis=3).astype(bool)
+    for axis in range(3):
+        sides = []
+        for step in (-1, 1):
+            slot, nc = _neighbor(bricks, axis, step)
+            val = (np.full(len(slot), fill8, np.uint8) if np.ndim(fill8) == 0
+                   else fill8[nc[:, 0], nc[:, 1], nc[:, 2]].astype(np.uint8))
+            sides += [np.ascontiguousarray(slot, np.int64), val]
+        bits = _dilate_pass(bits, *sides, axis, radius)
+    return np.unpackbits(bits[..., None], axis=3).view(bool)
 
 
-def _dilate_bits_z(bits: np.ndarray, bricks: Bricks, radius: int, fill8) -> np.ndarray:
-    """Dilate along the bit-packed z axis, with the spill from the z-1 / z+1 neighbour bricks."""
-    lo, _ = _neighbor(bricks, 2, -1)
-    hi, _ = _neighbor(bricks, 2, 1)
-    nbr = []
-    for slot, step in ((lo, -1), (hi, 1)):
-        v = bits[np.maximum(slot, 0)].copy()
-        miss = slot < 0
-        if miss.any():
-            if np.isscalar(fill8) or np.ndim(fill8) == 0:
-                v[miss] = fill8
-            else:
-                nc = bricks.coords[miss] + np.array([0, 0, step])
-                v[miss] = fill8[nc[:, 0], nc[:, 1], nc[:, 2]].reshape(-1, 1, 1, 1)
-        nbr.append(v)
-    out = bits.copy()
-    for k in range(1, radius + 1):
-        out |= (bits >> k) | (bits << k)                    # uint8 shifts drop the bits that leave the brick
-        out |= (nbr[0] << (8 - k)) | (nbr[1] >> (8 - k))
+@numba.njit(cache=True, nogil=True)
+def _dilate_pass(bits, lo, flo, hi, fhi, axis, r):
+    """One separable pass along axis 0 or 1 (columns) or 2 (bits), neighbours' values or their fill."""
+    nb = bits.shape[0]
+    out = np.empty_like(bits)
+    for b in range(nb):
+        for i in range(8):
+            for j in range(8):
+                if axis == 2:
+                    w = bits[b, i, j]
+                    acc = w
+                    below = bits[lo[b], i, j] if lo[b] >= 0 else flo[b]
+                    above = bits[hi[b], i, j] if hi[b] >= 0 else fhi[b]
+                    for k in range(1, r + 1):
+                        acc |= np.uint8((w >> k) | ((w << k) & 0xFF))
+                        acc |= np.uint8(((below << (8 - k)) & 0xFF) | (above >> (8 - k)))
+                    out[b, i, j] = acc
+                    continue
+                acc = np.uint8(0)
+                for k in range(-r, r + 1):
+                    t = i + k
+                    if 0 <= t < 8:
+                        v = bits[b, t, j] if axis == 0 else bits[b, j, t]
+                    elif t < 0:
+                        if lo[b] >= 0:
+                            v = bits[lo[b], t + 8, j] if axis == 0 else bits[lo[b], j, t + 8]
+                        else:
+                            v = flo[b]
+                    else:
+                        if hi[b] >= 0:
+                            v = bits[hi[b], t - 8, j] if axis == 0 else bits[hi[b], j, t - 8]
+                        else:
+                            v = fhi[b]
+                    acc |= v
+                if axis == 0:
+                    out[b, i, j] = acc
+                else:
+                    out[b, j, i] = acc
     return out
 
 

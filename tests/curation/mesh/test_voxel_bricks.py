@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from curation.mesh.voxel_bricks import Bricks, flood_exterior
+from curation.mesh.voxel_bricks import Bricks, dilate, flood_exterior
 
 
 def _band(g: int, rng) -> Bricks:
@@ -35,3 +35,20 @@ def test_flood_matches_dense_labelling(seed):
     lab, _ = ndimage.label(_dense(open_mask, bricks, True))      # 6-connected; non-band bricks are open
     want = lab == lab[0, 0, 0]
     assert np.array_equal(_dense(ext, bricks, coarse), want)
+
+
+@pytest.mark.parametrize("radius", [1, 3])
+def test_dilation_matches_dense_box(radius):
+    rng = np.random.default_rng(radius)
+    g = 6
+    coords = np.argwhere(np.ones((g - 2,) * 3, bool)).astype(np.int64) + 1
+    index = np.full((g,) * 3, -1, np.int32)
+    index[tuple(coords.T)] = np.arange(len(coords), dtype=np.int32)
+    bricks = Bricks(8, coords, index)
+    inner = np.all((coords >= 2) & (coords <= g - 3), axis=1)    # seeds away from the band's outer border
+    mask = (rng.random((bricks.n, 8, 8, 8)) < 0.003) & inner[:, None, None, None]
+    got = _dense(dilate(mask, bricks, radius, 0), bricks, False)
+    want = ndimage.binary_dilation(_dense(mask, bricks, False), np.ones((2 * radius + 1,) * 3, bool))
+    assert np.array_equal(got, want)
+    full = _dense(dilate(mask, bricks, radius, 1), bricks, False)  # fill 1: non-band neighbours spill in
+    assert full[8:16, 8:16, 8:16].any() and np.all(full[8:8 + radius, 8:40, 8:40])
