@@ -180,6 +180,7 @@ def _mesh(field, fill, index, coords, nbr, masks, prefix, base, corners, edges, 
     faces = np.empty((cap_f, 3), np.int32)
     nv, nf = n_edge_verts, 0
     blk = np.empty((_B + 1, _B + 1, _B + 1), np.float32)
+    loc_id = np.empty((_B, _B, _B, 3), np.int64)
     val = np.empty(8, np.float32)
     vid = np.empty(12, np.int64)
     nxt = np.empty(12, np.int64)
@@ -201,6 +202,7 @@ def _mesh(field, fill, index, coords, nbr, masks, prefix, base, corners, edges, 
                             verts[vb, 0] = ox + i + (t if a == 0 else 0.0)
                             verts[vb, 1] = oy + j + (t if a == 1 else 0.0)
                             verts[vb, 2] = oz + k + (t if a == 2 else 0.0)
+                            loc_id[i, j, k, a] = vb
                             vb += 1
         lo, hi = blk.min(), blk.max()
         if not (lo < 0 < hi):
@@ -221,8 +223,11 @@ def _mesh(field, fill, index, coords, nbr, masks, prefix, base, corners, edges, 
                         vid[e] = -1
                         nxt[e] = -1
                         if (val[p] > 0) != (val[q] > 0):
-                            vid[e] = _vertex_id(index, masks, prefix, base, ox + i + corners[p, 0],
-                                                oy + j + corners[p, 1], oz + k + corners[p, 2], a)
+                            ii, jj, kk = i + corners[p, 0], j + corners[p, 1], k + corners[p, 2]
+                            if ii < _B and jj < _B and kk < _B:      # the brick's own edge
+                                vid[e] = loc_id[ii, jj, kk, a]
+                            else:
+                                vid[e] = _vertex_id(index, masks, prefix, base, ox + ii, oy + jj, oz + kk, a)
                             if vid[e] < 0:
                                 ok = False
                     if not ok:
