@@ -21,6 +21,7 @@ import numpy as np
 from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS, REPAIR_RETRY_SHIFT
 from curation.errors import Reject
 from curation.mesh.metrics import normal_consistency
+from curation.mesh.surface_distance import point_surface_distance
 from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities, face_areas
 from curation.mesh.voxel_crossings import count_crossings, find_crossings, lattice_coords
 from curation.mesh.watertight_field import build_field
@@ -160,7 +161,8 @@ def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
         rng = np.random.default_rng(cfg.seed)
         pa, na = sample_surface(vout, fout, cfg.metric_points, rng)
         pb, nb = sample_surface(vin, fin, cfg.metric_points, rng)
-        metrics.update(surface_chamfer(pa, pb, (vout, fout), (vin, fin), (0.005, 0.01)))
+        metrics.update(surface_chamfer(pa, pb, (vout, fout), (vin, fin), (0.005, 0.01),
+                                       cells=(4.0 / metrics["resolution"], None)))   # two voxels
         metrics.update(normal_consistency(pa, na, pb, nb))
     timer("metrics")
     metrics["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -189,16 +191,20 @@ def sample_surface(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generato
     return pts, nrm
 
 
-def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01), scenes=(None, None)) -> dict:
+def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01), scenes=(None, None),
+                    cells=(None, None)) -> dict:
     """Chamfer-L1 and F-scores from point-to-surface distances (not point-to-point).
 
     points_a: (n, 3) samples of mesh_a = (vertices, faces); points_b likewise of mesh_b; same frame.
     Distances of a's samples to b's triangles and back (exact, Open3D), so the figure does not
     depend on the sampling density. Keys as ``metrics.chamfer_fscore``. scenes: optional prebuilt
-    ``mesh_scene`` of (mesh_a, mesh_b), to share one BVH between several queries.
+    ``mesh_scene`` of (mesh_a, mesh_b), to share one BVH between several queries. cells: optional
+    triangle scale of (mesh_a, mesh_b) (the voxel of a repaired mesh): its distances then come from
+    ``surface_distance`` (the same exact distances, without building a BVH over millions of faces).
     """
-    d_ab = _point_mesh_distance(points_a, *mesh_b, scene=scenes[1])
-    d_ba = _point_mesh_distance(points_b, *mesh_a, scene=scenes[0])
+    d_ab, d_ba = (_point_mesh_distance(p, *m, scene=sc) if sc is not None or cell is None
+                  else point_surface_distance(p, *m, cell)
+                  for p, m, sc, cell in ((points_a, mesh_b, scenes[1], cells[1]), (points_b, mesh_a, scenes[0], cells[0])))
     out = {"chamfer_a_to_b": float(d_ab.mean()), "chamfer_b_to_a": float(d_ba.mean())}
     out["chamfer_l1"] = 0.5 * (out["chamfer_a_to_b"] + out["chamfer_b_to_a"])
     for tau in taus:
