@@ -50,7 +50,6 @@ REPAIR_RETRY_SHIFT = 0.37        # voxels: lattice offset of the one retry when 
 CANON_EPS = 1e-9                # normalized units: extents below this count as zero
 CANON_SAMPLE_POINTS = 4096      # surface samples for the geometric features
 CANON_NET_POINTS = 1024         # points fed to the learned model (its ONNX input accepts any count)
-CANON_NET_VIEWS = 1             # disjoint point subsets the model scores per frame; their logits are averaged
 CANON_FRAME_NORMALS = 1024     # normals used to fit the frame (a regular subsample)
 CANON_MANHATTAN_ITERS = 8       # Procrustes iterations of the Manhattan frame fit
 CANON_MANHATTAN_CONE_DEG = 25.0  # normals this close to a frame axis pull it
