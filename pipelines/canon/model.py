@@ -69,7 +69,9 @@ class CanonNet(nn.Module):
                 nn.init.zeros_(m.bias)
 
     def encode(self, points: torch.Tensor) -> torch.Tensor:
-        d2 = ((points[:, :, None, :] - self.centres[None, None]) ** 2).sum(-1)   # (B, N, C)
+        c = self.centres
+        d2 = (points * points).sum(-1, keepdim=True) - 2.0 * points @ c.T + (c * c).sum(-1)   # (B, N, C)
+        d2 = torch.clamp(d2, min=0.0)
         field = torch.exp(-d2 * self.inv_two_var).mean(1)                       # (B, C)
         field = field / (field.sum(1, keepdim=True) + 1e-12) * field.shape[1]
         return torch.sqrt(field + 1e-6)                                          # (B, C)

@@ -312,13 +312,52 @@ def helmet(rng):
     return parts
 
 
+def diorama(rng):
+    """A scene on a ground plate (a game board, a tray, a diorama): a thin slab with objects standing on it."""
+    w, d = rng.uniform(0.8, 2.0, 2)
+    t = rng.uniform(0.02, 0.15)
+    parts = [_box((w, t, d), (0, t / 2, 0)) if rng.random() < 0.7 else _cyl(min(w, d) / 2, t, (0, t / 2, 0), sections=24)]
+    for _ in range(int(rng.integers(1, 12))):
+        x, z = rng.uniform(-0.4, 0.4) * w, rng.uniform(-0.4, 0.4) * d
+        h, r = rng.uniform(0.05, 0.6), rng.uniform(0.03, 0.2)
+        kind = rng.integers(0, 4)
+        if kind == 0:
+            parts.append(_box((2 * r, h, 2 * r * rng.uniform(0.5, 2)), (x, t + h / 2, z)))
+        elif kind == 1:
+            parts.append(_cyl(r, h, (x, t + h / 2, z)))
+        elif kind == 2:                                                          # a small tree / figure
+            parts += [_cyl(r * 0.3, h, (x, t + h / 2, z)), _ell((r, r, r), (x, t + h + r * 0.7, z))]
+        else:
+            cone = trimesh.creation.cone(radius=r, height=h, sections=12)
+            cone.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, [1, 0, 0]))  # apex up
+            cone.apply_translation((x, t, z))
+            parts.append(cone)
+    return parts
+
+
+def building(rng):
+    """A flat-roofed building: stacked storeys with setbacks, a door at the front (+Z), optional roof box."""
+    w, d = rng.uniform(0.5, 1.5, 2)
+    parts, y = [], 0.0
+    for _ in range(int(rng.integers(1, 5))):
+        h = rng.uniform(0.2, 0.8)
+        parts.append(_box((w, h, d), (0, y + h / 2, 0)))
+        parts.append(_box((w * 1.04, 0.03, d * 1.04), (0, y + h, 0)))            # floor slab / cornice
+        y += h
+        w, d = w * rng.uniform(0.7, 1.0), d * rng.uniform(0.7, 1.0)
+    if rng.random() < 0.5:
+        parts.append(_box((w * 0.3, 0.15, d * 0.3), (0, y + 0.075, 0)))          # roof machinery
+    parts.append(_box((0.2, 0.3, 0.04), (0, 0.15, parts[0].extents[2] / 2 + 0.02)))
+    return parts
+
+
 CATEGORIES = {
     "chair": chair, "sofa": sofa, "table": table, "desk": desk, "shelf": shelf, "cabinet": cabinet,
     "bed": bed, "lamp": lamp, "bottle": bottle, "mug": mug, "car": car,
     "truck": lambda rng: car(rng, truck=True), "airplane": airplane, "quadruped": quadruped,
     "bird": bird, "humanoid": humanoid, "glasses": glasses, "house": house, "monitor": monitor,
     "bust": bust, "tree": tree, "rabbit": rabbit, "office_chair": office_chair, "round_table": round_table,
-    "bench": bench, "helmet": helmet,
+    "bench": bench, "helmet": helmet, "diorama": diorama, "building": building,
 }
 
 

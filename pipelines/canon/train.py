@@ -44,12 +44,30 @@ def load_data(args, seed: int, per_category: int, rotations: int) -> dict:
     return d
 
 
+def _field_cache(args, seed: int) -> Path | None:
+    if not args.cache:
+        return None
+    c = PRESETS[args.preset]
+    per, rot = (args.per_category, args.rotations) if seed == args.seed else (args.val_per_category, 1)
+    aug = "-aug" if args.augment else ""
+    return Path(args.cache) / f"fields-{Path(args.data).name}-{per}x{rot}-s{seed}-w{args.warp}{aug}-L{c.lattice}-g{c.sigma}.pt"
+
+
 @torch.no_grad()
-def encode_all(model: CanonNet, d: dict) -> torch.Tensor:
-    """Fields (E, M, C) of every candidate frame of every example (the encoder is fixed, so once)."""
+def encode_all(model: CanonNet, d: dict, cache: Path | None = None) -> torch.Tensor:
+    """Fields (E, M, C) of every real candidate frame of every example (padding: 0). The encoder is fixed, so
+    this runs once (and is read from ``cache`` when that file exists; written there otherwise)."""
+    if cache is not None and cache.is_file():
+        return torch.load(cache)
     e, m, n, _ = d["framed"].shape
-    flat = torch.from_numpy(d["framed"].reshape(e * m, n, 3))
-    return torch.cat([model.encode(flat[i:i + 256]) for i in range(0, e * m, 256)]).reshape(e, m, -1)
+    keep = torch.from_numpy(d["mask"].reshape(-1))
+    flat = torch.from_numpy(d["framed"].reshape(e * m, n, 3))[keep]
+    out = torch.zeros(e * m, model.centres.shape[0])
+    out[keep] = torch.cat([model.encode(flat[i:i + 16]) for i in range(0, len(flat), 16)])
+    out = out.reshape(e, m, -1)
+    if cache is not None:
+        torch.save(out, cache)
+    return out
 
 
 def option_logits(model: CanonNet, fields: torch.Tensor, mask: torch.Tensor, cues: torch.Tensor | None = None,
@@ -104,7 +122,7 @@ def train(args) -> tuple[CanonNet, dict]:
     tr = load_data(args, args.seed, args.per_category, args.rotations)
     va = load_data(args, args.seed + 10_000, args.val_per_category, 1)
     model = CanonNet(PRESETS[args.preset])
-    xtr, xva = encode_all(model, tr), encode_all(model, va)
+    xtr, xva = encode_all(model, tr, _field_cache(args, args.seed)), encode_all(model, va, _field_cache(args, args.seed + 10_000))
     mtr, ytr, ctr = torch.from_numpy(tr["mask"]), torch.from_numpy(tr["target"]), torch.from_numpy(tr["cues"])
     pose_tr, up_tr = positives(tr)
     log(f"data: train {len(ytr)} examples, val {len(va['target'])}, in {time.time() - t0:.0f}s")
