@@ -60,9 +60,9 @@ def _segment(px, py, pz, ax, ay, az, bx, by, bz):
 def _point_triangle(px, py, pz, tri, t):
     """Squared distance from p to face t (row of tri: a, b, c, 9 float64) and the barycentric
     weights (wa, wb, wc) of the closest point (Ericson 5.1.5)."""
-    ax, ay, az = tri[t, 0], tri[t, 1], tri[t, 2]
-    bx, by, bz = tri[t, 3], tri[t, 4], tri[t, 5]
-    cx, cy, cz = tri[t, 6], tri[t, 7], tri[t, 8]
+    ax, ay, az = np.float64(tri[t, 0]), np.float64(tri[t, 1]), np.float64(tri[t, 2])
+    bx, by, bz = np.float64(tri[t, 3]), np.float64(tri[t, 4]), np.float64(tri[t, 5])
+    cx, cy, cz = np.float64(tri[t, 6]), np.float64(tri[t, 7]), np.float64(tri[t, 8])
     abx, aby, abz = bx - ax, by - ay, bz - az
     acx, acy, acz = cx - ax, cy - ay, cz - az
     apx, apy, apz = px - ax, py - ay, pz - az
@@ -133,14 +133,16 @@ def _test_face(px, py, pz, tri, tri_box, t, best, best_t, wa, wb, wc):
     return best, best_t, wa, wb, wc
 
 
-@njit(cache=True, inline="always")
-def _test_listed(px, py, pz, tri, items, e, t, best, best_t, wa, wb, wc):
-    """The closer of the best so far and face t, listed as entry e (its box inline)."""
-    if _box2(px, py, pz, items, e) < best:
-        d, a, b, c = _point_triangle(px, py, pz, tri, t)
-        if d < best:
-            return d, t, a, b, c
-    return best, best_t, wa, wb, wc
+@njit(cache=True, fastmath=True, inline="always")
+def _list_box2(items, p0, p1, px, py, pz, out):
+    """out[j] = squared float32 distance from p to the box of list entry p0 + j (items: (6, n) rows
+    lo x, y, z, hi x, y, z; vectorizes)."""
+    zero = np.float32(0.0)
+    for e in range(p0, p1):
+        dx = max(items[0, e] - px, px - items[3, e], zero)
+        dy = max(items[1, e] - py, py - items[4, e], zero)
+        dz = max(items[2, e] - pz, pz - items[5, e], zero)
+        out[e - p0] = dx * dx + dy * dy + dz * dz
 
 
 @njit(cache=True, inline="always")
@@ -167,7 +169,7 @@ def _sign(px, py, pz, tri, t, wa, wb, wc, face_n, edge_n, vert_n, tol):
 
 
 @njit(cache=True)
-def _closest_kernel(points, index, seed, tri, tri_box, node, nodei, leaf_of, list_ptr, items, itemsi, reach,
+def _closest_kernel(points, index, seed, tri, tri_box, node, nodei, leaf_of, list_ptr, items, list_face, reach,
                     face_n, edge_n, vert_n, tol, signed):
     """Per point points[index[i]]: exact distance (float64), face in tree order, pseudo-normal sign (+-1).
 
@@ -186,6 +188,10 @@ def _closest_kernel(points, index, seed, tri, tri_box, node, nodei, leaf_of, lis
     sign = np.ones(k, np.int8)
     stack = np.empty(256, np.int64)
     stack_d = np.empty(256, np.float64)
+    longest = 0
+    for i in range(list_ptr.shape[0] - 1):
+        longest = max(longest, list_ptr[i + 1] - list_ptr[i])
+    tmp = np.empty(longest + 1, np.float32)
     for q in range(k):
         r = index[q]
         px, py, pz = np.float64(points[r, 0]), np.float64(points[r, 1]), np.float64(points[r, 2])
@@ -196,11 +202,19 @@ def _closest_kernel(points, index, seed, tri, tri_box, node, nodei, leaf_of, lis
         lo_x, lo_y, lo_z = np.float64(node[n, 0]) - reach, np.float64(node[n, 1]) - reach, np.float64(node[n, 2]) - reach
         hi_x, hi_y, hi_z = np.float64(node[n, 3]) + reach, np.float64(node[n, 4]) + reach, np.float64(node[n, 5]) + reach
         listed = lo_x <= px <= hi_x and lo_y <= py <= hi_y and lo_z <= pz <= hi_z
-        if listed:
-            for e in range(list_ptr[n], list_ptr[n + 1]):      # the leaf's candidate list
-                t = itemsi[e, 6]
-                if t != s_t:
-                    best, best_t, wa, wb, wc = _test_listed(px, py, pz, tri, items, e, t, best, best_t, wa, wb, wc)
+        if listed:                                             # the leaf's candidate list
+            p0, p1 = list_ptr[n], list_ptr[n + 1]
+            _list_box2(items, p0, p1, np.float32(px), np.float32(py), np.float32(pz), tmp)
+            slack = 1e-6 * (1.0 + abs(px) + abs(py) + abs(pz))  # float32 box distances: keep every maybe
+            lim = (np.sqrt(best) + slack) ** 2
+            for j in range(p1 - p0):
+                if tmp[j] < lim:
+                    t = list_face[p0 + j]
+                    if t != s_t:
+                        d, a, b, c = _point_triangle(px, py, pz, tri, t)
+                        if d < best:
+                            best, best_t, wa, wb, wc = d, t, a, b, c
+                            lim = (np.sqrt(best) + slack) ** 2
             rad = np.sqrt(best)
             if (px - rad >= lo_x and py - rad >= lo_y and pz - rad >= lo_z and px + rad <= hi_x and py + rad <= hi_y
                     and pz + rad <= hi_z):
@@ -260,8 +274,8 @@ def _closest_kernel(points, index, seed, tri, tri_box, node, nodei, leaf_of, lis
 
 @njit(cache=True)
 def _leaf_lists(node, nodei, tri_box, reach):
-    """Per leaf (CSR over node ids: ptr (n_nodes + 1,)), every face whose box meets the leaf's box
-    grown by ``reach``, as (n_items, 8) float32 rows: the face box, then the face id (int32 bits)."""
+    """Per leaf (CSR over node ids: ptr (n_nodes + 1,)), the faces (int64, tree order) whose box
+    meets the leaf's box grown by ``reach``."""
     n_nodes = node.shape[0]
     ptr = np.zeros(n_nodes + 1, np.int64)
     faces = np.empty(max(16 * n_nodes, 1024), np.int64)
@@ -425,7 +439,7 @@ class TriangleBVH:
                                                       int(leaf_size))        # tree order -> original
         self.rank = np.empty(len(faces), np.int64)
         self.rank[self.order] = np.arange(len(faces))                        # original -> tree order
-        self.tri = np.ascontiguousarray(corners[self.order].reshape(-1, 9))
+        self.tri = np.ascontiguousarray(corners[self.order].reshape(-1, 9), dtype=np.float64)
         self.tri_box = _outward_f32(tri_box[self.order])
         # one 32-byte record per node (box, child or -1 - face count, first face); siblings share a line
         self.node = _aligned_f32(len(box), 8)
@@ -441,9 +455,8 @@ class TriangleBVH:
         self.leaf_of = np.empty(len(faces), np.int64)                       # tree-order face -> its leaf
         self.leaf_of[np.repeat(first[leaf], count[leaf]) + _ramps(count[leaf])] = np.repeat(leaf, count[leaf])
         self.list_ptr, listed = _leaf_lists(self.node, nodei, self.tri_box, self.reach)
-        self.items = _aligned_f32(len(listed), 8)
-        self.items[:, :6] = self.tri_box[listed]
-        self.items.view(np.int32)[:, 6] = listed
+        self.items = np.ascontiguousarray(self.tri_box[listed].T)            # (6, n) face boxes, per list
+        self.list_face = listed.astype(np.int64)
         self.signed = pseudo is not None and pseudo.ok
         if self.signed:
             f = faces[self.order]
@@ -483,7 +496,7 @@ class TriangleBVH:
             return np.zeros(0), np.zeros(0, np.int64), np.ones(0, np.int8)
         dist, face, sign = _closest_kernel(points.reshape(-1, 3), index, seed, self.tri, self.tri_box, self.node,
                                            self.node.view(np.int32), self.leaf_of, self.list_ptr, self.items,
-                                           self.items.view(np.int32), self.reach, self.face_n, self.edge_n,
+                                           self.list_face, self.reach, self.face_n, self.edge_n,
                                            self.vert_n, PSEUDO_NORMAL_TOL, bool(signed and self.signed))
         return dist, self.order[face], sign
 

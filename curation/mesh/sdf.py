@@ -355,10 +355,11 @@ class MeshDistance:
         t1 = time.perf_counter()
         out = np.empty(n, np.float64)
         use_pseudo = self.bvh.signed
-        dist, _, sign = self.bvh.closest_at(points, near, seed[near], signed=use_pseudo)
+        near_points = points[near]                                  # contiguous: sequential reads in the kernel
+        dist, _, sign = self.bvh.closest_at(near_points, np.arange(len(near)), seed[near], signed=use_pseudo)
         out[near] = exact = dist * sign
         if use_pseudo:
-            use_pseudo = self._signs_agree(points[near], exact)
+            use_pseudo = self._signs_agree(near_points, exact)
         out[far] = estimate
         t2 = time.perf_counter()
         if use_pseudo:
