@@ -168,9 +168,24 @@ def _sign(px, py, pz, tri, t, wa, wb, wc, face_n, edge_n, vert_n, tol):
     return -1 if (px - qx) * nx + (py - qy) * ny + (pz - qz) * nz < 0.0 else 1
 
 
+@njit(cache=True, inline="always")
+def _finish(q, px, py, pz, best, best_t, s_t, seed_d, wa, wb, wc, tri, face_n, edge_n, vert_n, tol, signed, dist,
+            face, sign):
+    """Write point q's result; with no face under the cap (best_t < 0): the seed's distance, sign 0."""
+    if best_t < 0:
+        dist[q] = np.sqrt(seed_d)
+        face[q] = s_t
+        sign[q] = 0
+        return
+    dist[q] = np.sqrt(best)
+    face[q] = best_t
+    if signed:
+        sign[q] = _sign(px, py, pz, tri, best_t, wa, wb, wc, face_n, edge_n, vert_n, tol)
+
+
 @njit(cache=True)
-def _closest_kernel(points, index, seed, tri, tri_box, node, nodei, leaf_of, list_ptr, items, list_face, reach,
-                    face_n, edge_n, vert_n, tol, signed):
+def _closest_kernel(points, index, seed, cap2, tri, tri_box, node, nodei, leaf_of, list_ptr, items, list_face,
+                    reach, face_n, edge_n, vert_n, tol, signed):
     """Per point points[index[i]]: exact distance (float64), face in tree order, pseudo-normal sign (+-1).
 
     From the seed face's distance (an upper bound), the search walks down to the seed's leaf,
@@ -196,8 +211,9 @@ def _closest_kernel(points, index, seed, tri, tri_box, node, nodei, leaf_of, lis
         r = index[q]
         px, py, pz = np.float64(points[r, 0]), np.float64(points[r, 1]), np.float64(points[r, 2])
         s_t = seed[q]
-        best, wa, wb, wc = _point_triangle(px, py, pz, tri, s_t)
-        best_t = s_t
+        seed_d, wa, wb, wc = _point_triangle(px, py, pz, tri, s_t)
+        best = min(seed_d, cap2)                               # search only closer than the cap
+        best_t = s_t if seed_d < cap2 else -1
         n = leaf_of[s_t]
         lo_x, lo_y, lo_z = np.float64(node[n, 0]) - reach, np.float64(node[n, 1]) - reach, np.float64(node[n, 2]) - reach
         hi_x, hi_y, hi_z = np.float64(node[n, 3]) + reach, np.float64(node[n, 4]) + reach, np.float64(node[n, 5]) + reach
@@ -218,10 +234,8 @@ def _closest_kernel(points, index, seed, tri, tri_box, node, nodei, leaf_of, lis
             rad = np.sqrt(best)
             if (px - rad >= lo_x and py - rad >= lo_y and pz - rad >= lo_z and px + rad <= hi_x and py + rad <= hi_y
                     and pz + rad <= hi_z):
-                dist[q] = rad                                  # every closer face was listed: done
-                face[q] = best_t
-                if signed:
-                    sign[q] = _sign(px, py, pz, tri, best_t, wa, wb, wc, face_n, edge_n, vert_n, tol)
+                _finish(q, px, py, pz, best, best_t, s_t, seed_d, wa, wb, wc, tri, face_n, edge_n, vert_n, tol,
+                        signed, dist, face, sign)               # every closer face was listed: done
                 continue
         else:                                                  # the seed's own leaf
             start = nodei[n, 7]
@@ -265,10 +279,8 @@ def _closest_kernel(points, index, seed, tri, tri_box, node, nodei, leaf_of, lis
                 stack[sp] = near
                 stack_d[sp] = dn
                 sp += 1
-        dist[q] = np.sqrt(best)
-        face[q] = best_t
-        if signed:
-            sign[q] = _sign(px, py, pz, tri, best_t, wa, wb, wc, face_n, edge_n, vert_n, tol)
+        _finish(q, px, py, pz, best, best_t, s_t, seed_d, wa, wb, wc, tri, face_n, edge_n, vert_n, tol, signed,
+                dist, face, sign)
     return dist, face, sign
 
 
@@ -482,8 +494,12 @@ class TriangleBVH:
         return _counting_order(self.rank[np.maximum(np.asarray(seed_face, np.int64), 0)], len(self.rank))
 
     def closest_at(self, points: np.ndarray, index: np.ndarray, seed_face: np.ndarray | None = None,
-                   signed: bool = True):
-        """:meth:`closest` of points[index] (index (k,) int64), without gathering them first."""
+                   signed: bool = True, cap: float = np.inf):
+        """:meth:`closest` of points[index] (index (k,) int64), without gathering them first.
+
+        cap: search only for faces closer than this; a point with none gets its seed face's distance
+        (an upper bound, and the true distance is >= cap) and sign 0. (The cap prunes the search.)
+        """
         points = np.asarray(points)
         if points.dtype not in (np.float32, np.float64) or not points.flags.c_contiguous:
             points = np.ascontiguousarray(points, np.float64)
@@ -494,7 +510,7 @@ class TriangleBVH:
             seed = self.rank[np.maximum(np.asarray(seed_face, np.int64), 0)]
         if len(index) == 0:
             return np.zeros(0), np.zeros(0, np.int64), np.ones(0, np.int8)
-        dist, face, sign = _closest_kernel(points.reshape(-1, 3), index, seed, self.tri, self.tri_box, self.node,
+        dist, face, sign = _closest_kernel(points.reshape(-1, 3), index, seed, float(cap) ** 2, self.tri, self.tri_box, self.node,
                                            self.node.view(np.int32), self.leaf_of, self.list_ptr, self.items,
                                            self.list_face, self.reach, self.face_n, self.edge_n,
                                            self.vert_n, PSEUDO_NORMAL_TOL, bool(signed and self.signed))

@@ -346,20 +346,32 @@ class MeshDistance:
         is_far = lower > self.band
         far, far_label = rest[is_far], label[is_far]
         estimate = np.minimum(upper[is_far], bound[far])
+        near_rest = rest[~is_far]
+        g_lower, g_upper, g_label = (np.empty(n, x.dtype) for x in (lower, upper, label))
+        g_lower[near_rest], g_upper[near_rest], g_label[near_rest] = lower[~is_far], upper[~is_far], label[~is_far]
         lower = lower[is_far]
-        near_rest = ~is_far
-        seed[rest[near_rest]] = face[near_rest]                  # the grid's face: tighter than a drawn one
-        near_mask[rest[near_rest]] = True
+        seed[near_rest] = face[~is_far]                           # the grid's face: tighter than a drawn one
+        near_mask[near_rest] = True
         near = np.flatnonzero(near_mask)
         near = near[self.bvh.tree_order(seed[near])]               # coherent: queries reuse cached nodes
         t1 = time.perf_counter()
         out = np.empty(n, np.float64)
         use_pseudo = self.bvh.signed
         near_points = points[near]                                  # contiguous: sequential reads in the kernel
-        dist, _, sign = self.bvh.closest_at(near_points, np.arange(len(near)), seed[near], signed=use_pseudo)
+        # no face closer than the cap (just above the band): |d| > band, so a far point after all
+        dist, _, sign = self.bvh.closest_at(near_points, np.arange(len(near)), seed[near], signed=use_pseudo,
+                                            cap=self.band * (1.0 + 1e-9) + 1e-12)
         out[near] = exact = dist * sign
+        capped = sign == 0
         if use_pseudo:
-            use_pseudo = self._signs_agree(near_points, exact)
+            use_pseudo = self._signs_agree(near_points[~capped], exact[~capped])
+        if capped.any():                                           # only points that went through the grid
+            c = near[capped]
+            far = np.concatenate([far, c])
+            far_label = np.concatenate([far_label, g_label[c]])
+            estimate = np.concatenate([estimate, np.minimum(np.minimum(dist[capped], g_upper[c]), bound[c])])
+            lower = np.concatenate([lower, np.maximum(g_lower[c], self.band)])
+            near = near[~capped]
         out[far] = estimate
         t2 = time.perf_counter()
         if use_pseudo:
@@ -372,7 +384,7 @@ class MeshDistance:
             inside[~resolved] = self.is_inside(points[ray])
         out[signed] = np.where(inside, -np.abs(out[signed]), np.abs(out[signed]))
         width = estimate - lower
-        info = {"n_points": n, "n_exact": int(len(near)), "n_far": int(len(far)),
+        info = {"n_points": n, "n_exact": int(len(near)), "n_far": int(len(far)), "n_capped": int(capped.sum()),
                 "n_rays_cast": int(len(ray)) * self.n_rays, "n_region_sign": int(resolved.sum()), "grid_s": t1 - t0, "exact_s": t2 - t1,
                 "sign_s": time.perf_counter() - t2, "far_bound_max": float(width.max()) if len(far) else 0.0,
                 "far_bound_mean": float(width.mean()) if len(far) else 0.0, "pseudo_normal_sign": use_pseudo}
