@@ -167,22 +167,75 @@ def _grid_kernel(points, index, lo, h, shape, cell, celli, eps):
 
 
 @njit(cache=True)
-def _cell_records(index, shape, h, samples, sample_face, sample_of, cell, celli):
-    """Fill the grid records from the feature transform (index (3, nx, ny, nz): the nearest marked
-    voxel of every voxel): E (the distance to it), its kept sample and that sample's face."""
-    nx, ny, nz = shape[0], shape[1], shape[2]
-    for i in range(nx):
-        for j in range(ny):
-            for k in range(nz):
-                a, b, c = index[0, i, j, k], index[1, i, j, k], index[2, i, j, k]
-                v = (i * ny + j) * nz + k
-                s = sample_of[(a * ny + b) * nz + c]
-                cell[v, 0] = samples[s, 0]
-                cell[v, 1] = samples[s, 1]
-                cell[v, 2] = samples[s, 2]
-                cell[v, 3] = np.float32(np.sqrt(np.float32((a - i) * (a - i) + (b - j) * (b - j) + (c - k) * (c - k)))
-                                        * np.float32(h))
-                celli[v, 4] = sample_face[s]
+def _envelope_pass(g, feat, bases, length, step, g_out, feat_out):
+    """One separable pass of the squared Euclidean distance transform with features (the lower
+    envelope of parabolas, Felzenszwalb & Huttenlocher 2012): on each line (start ``bases[i]``,
+    ``length`` sites ``step`` apart of the flat arrays), g_out[q] = min over sites p of
+    g[p] + (q - p)^2 and feat_out[q] = feat[that p]. g: float32 integers, inf where there is no site
+    (the envelope's breakpoints are computed in float64)."""
+    v = np.empty(length, np.int64)
+    z = np.empty(length + 1, np.float64)
+    for base in bases:
+        k = -1
+        s = -np.inf
+        for p in range(length):
+            gp = np.float64(g[base + p * step])
+            if gp == np.inf:
+                continue
+            while k >= 0:
+                q = v[k]
+                s = ((gp + p * p) - (np.float64(g[base + q * step]) + q * q)) / (2.0 * (p - q))
+                if s > z[k]:
+                    break
+                k -= 1
+            k += 1
+            v[k] = p
+            z[k] = -np.inf if k == 0 else s
+        if k < 0:
+            for q in range(length):
+                g_out[base + q * step] = np.inf
+                feat_out[base + q * step] = -1
+            continue
+        z[k + 1] = np.inf
+        j = 0
+        for q in range(length):
+            while z[j + 1] < q:
+                j += 1
+            p = v[j]
+            g_out[base + q * step] = g[base + p * step] + np.float32((q - p) * (q - p))
+            feat_out[base + q * step] = feat[base + p * step]
+
+
+def feature_transform(marked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact squared distance (in voxels, float32: integers) from every voxel of a 3D grid to the
+    nearest marked voxel, and that voxel's flat index (int32); both flat (C order). marked: 3D bool,
+    not all False, fewer than 2^31 voxels."""
+    shape = marked.shape
+    flat = marked.ravel()
+    g = np.where(flat, np.float32(0.0), np.float32(np.inf))                # integers: exact in float32
+    feat = np.where(flat, np.arange(flat.size, dtype=np.int32), np.int32(-1))
+    g2, feat2 = np.empty_like(g), np.empty_like(feat)
+    strides = (shape[1] * shape[2], shape[2], 1)
+    for axis in (2, 1, 0):
+        others = [np.arange(n) * st for a, (n, st) in enumerate(zip(shape, strides)) if a != axis]
+        bases = (others[0][:, None] + others[1][None, :]).ravel()
+        _envelope_pass(g, feat, bases, shape[axis], strides[axis], g2, feat2)
+        g, g2, feat, feat2 = g2, g, feat2, feat
+    return g, feat
+
+
+@njit(cache=True)
+def _cell_records(sq, feat, h, samples, sample_face, sample_of, cell, celli):
+    """Fill the grid records from the feature transform (sq: squared voxel distance to the nearest
+    marked voxel, feat: its flat index): E (the distance, float32), its kept sample and its face."""
+    hf = np.float32(h)
+    for v in range(sq.shape[0]):
+        s = sample_of[feat[v]]
+        cell[v, 0] = samples[s, 0]
+        cell[v, 1] = samples[s, 1]
+        cell[v, 2] = samples[s, 2]
+        cell[v, 3] = np.sqrt(np.float32(sq[v])) * hf
+        celli[v, 4] = sample_face[s]
 
 
 class MeshDistance:
@@ -233,11 +286,10 @@ class MeshDistance:
         empty = (sample_of < 0).reshape(self.shape)
         # outside the samples' voxels the shift to the centre is at most half the diagonal
         self.eps = spacing / math.sqrt(3.0) + self.h * math.sqrt(3.0) / 2.0
-        index = ndimage.distance_transform_edt(empty, return_distances=False, return_indices=True)
+        sq, nearest = feature_transform(~empty)                             # nearest marked voxel, exact
         self.cell = _aligned_f32(int(np.prod(self.shape)), 8)          # per voxel: kept sample, E, face, region
         celli = self.cell.view(np.int32)
-        _cell_records(index, np.array(self.shape, np.int64), self.h, samples.astype(np.float32), sample_face,
-                      sample_of, self.cell, celli)
+        _cell_records(sq, nearest, self.h, samples.astype(np.float32), sample_face, sample_of, self.cell, celli)
         self.node_e = self.cell[:, 3]                                        # E(n), exact (float32)
         # voxels certified free of surface (d(centre) >= E - eps > half diagonal), 6-connected regions
         free = contained & (self.node_e > np.float32(self.eps + self.h * math.sqrt(3.0) / 2.0) * np.float32(1.0 + 1e-5))
