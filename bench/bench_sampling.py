@@ -2,21 +2,27 @@
 
 For each mesh (default: the corpus armadillo, 86K faces, and an 82K-face icosphere), normalized,
 with UltraShape's default counts (1.9 M points, 1.3 M of them SDF queries), it times, interleaved
-and repeated:
+and repeated, on the same number of threads (``--threads``, default 1, the funnel's):
 
-- ours:  ``sample_object`` end to end (draws, grid build, exact band, far field, signs);
+- ours:  ``sample_object`` end to end (draws, tree + grid build, exact band, far field, signs);
 - naive: the same draws plus ``RaycastingScene.compute_signed_distance`` on the same 1.3 M points
   (scene build included), i.e. what the step costs without curation.mesh.sdf.
 
-It prints the medians, the ratio, the phase breakdown, and the far-field error of ours against the
-exact distance on a subsample (plus the exact-band check). Run it niced on a shared machine:
+It prints the medians of CPU seconds (process time: the fair figure on a shared machine) and wall
+seconds, the ratios, the phase breakdown of ours, and the far-field error of ours against the exact
+distance on a subsample (plus the exact-band check). The timed runs follow a warm-up call, so they
+exclude numba's one-off load of its compiled kernels; ``--cold`` also times the first call in fresh
+processes, with an empty kernel cache (compile) and with the cache on disk. Run it niced:
 
-    nice -n 10 python bench/bench_sampling.py --repeats 3
+    OMP_NUM_THREADS=1 nice -n 10 python bench/bench_sampling.py --repeats 3 --cold
 """
 
 import argparse
+import os
 import statistics
+import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -72,39 +78,76 @@ def _errors(v, f, pts, ours, n_check: int, band: float, rng) -> str:
             f"min={over.min():.1e}")
 
 
+def _timed(fn):
+    c, w = time.process_time(), time.perf_counter()
+    out = fn()
+    return out, time.process_time() - c, time.perf_counter() - w
+
+
 def bench_mesh(name: str, cfg: SampleConfig, repeats: int, n_check: int, naive_sorted: bool) -> None:
     mesh = _load(name)
     if mesh is None:
         print(f"{name}: corpus not found at {CORPUS}, skipped")
         return
     v, f = mesh
-    ours_s, naive_s, naive_sdf_s = [], [], []
+    sample_object(v, f, cfg, seed=10_000)                    # warm-up: numba loads its compiled kernels
+    ours_c, ours_w, naive_c, naive_w = [], [], [], []
     for rep in range(repeats):
-        t0 = time.perf_counter()
-        samples, metrics = sample_object(v, f, cfg, seed=rep)
-        ours_s.append(time.perf_counter() - t0)
+        (samples, metrics), c, w = _timed(lambda: sample_object(v, f, cfg, seed=rep))
+        ours_c.append(c)
+        ours_w.append(w)
         pts, values = _sdf_points(samples)
-        t0 = time.perf_counter()
-        signed_distance_naive(v, f, pts, n_threads=cfg.n_threads)
-        naive_sdf_s.append(time.perf_counter() - t0)
-        naive_s.append(naive_sdf_s[-1] + metrics["draw_s"])
+        _, c, w = _timed(lambda: signed_distance_naive(v, f, pts, n_threads=cfg.n_threads))
+        naive_c.append(c + metrics["draw_s"])                 # + the same draws (their time in ours)
+        naive_w.append(w + metrics["draw_s"])
         extra = ""
         if naive_sorted:                      # how much of the gain is only the Z-order of the queries
             order = morton_order(pts)
-            t0 = time.perf_counter()
-            signed_distance_naive(v, f, pts[order], n_threads=cfg.n_threads)
-            extra = f", naive SDF on Z-ordered points {time.perf_counter() - t0:.2f} s"
-        print(f"  rep {rep}: ours {ours_s[-1]:.2f} s, naive {naive_s[-1]:.2f} s "
-              f"(its SDF {naive_sdf_s[-1]:.2f} s{extra})", flush=True)
-    o, n = statistics.median(ours_s), statistics.median(naive_s)
-    print(f"{name}: {len(f)} faces, {len(pts)} SDF points + {len(samples['surface_points'])} surface points")
-    print(f"  median ours {o:.2f} s | naive {n:.2f} s (SDF alone {statistics.median(naive_sdf_s):.2f} s) "
-          f"| speed-up {n / o:.2f}x")
-    keys = ("draw_s", "sdf_build_s", "sdf_grid_s", "sdf_exact_s", "sdf_sign_s", "sdf_n_exact", "sdf_n_far",
-            "sdf_far_bound_max", "sdf_far_bound_mean", "sdf_grid_step", "sdf_cover_samples")
-    print("  last run: " + ", ".join(f"{k}={metrics[k]:.4g}" if isinstance(metrics[k], float) else f"{k}={metrics[k]}"
-                                     for k in keys))
+            _, c, _ = _timed(lambda: signed_distance_naive(v, f, pts[order], n_threads=cfg.n_threads))
+            extra = f", naive SDF on Z-ordered points {c:.2f} CPU-s"
+        print(f"  rep {rep}: ours {ours_c[-1]:.2f} CPU-s ({ours_w[-1]:.2f} s wall), naive {naive_c[-1]:.2f} CPU-s "
+              f"({naive_w[-1]:.2f} s wall){extra}", flush=True)
+    oc, nc = statistics.median(ours_c), statistics.median(naive_c)
+    ow, nw = statistics.median(ours_w), statistics.median(naive_w)
+    print(f"{name}: {len(f)} faces, {len(pts)} SDF points + {len(samples['surface_points'])} surface points, "
+          f"{cfg.n_threads} thread(s) both sides")
+    print(f"  median of {repeats}: ours {oc:.2f} CPU-s | naive {nc:.2f} CPU-s | speed-up {nc / oc:.2f}x  "
+          f"(wall: ours {ow:.2f} s | naive {nw:.2f} s | {nw / ow:.2f}x)")
+    phases = ("draw_s", "sdf_build_s", "sdf_grid_s", "sdf_exact_s", "sdf_sign_s")
+    print("  ours, last run, wall s: " + ", ".join(f"{k}={metrics[k]:.3f}" for k in phases)
+          + f", sample_s={metrics['sample_s']:.3f}")
+    keys = ("sdf_n_exact", "sdf_n_far", "sdf_n_capped", "sdf_n_region_sign", "sdf_n_rays_cast", "sdf_far_bound_max",
+            "sdf_far_bound_mean", "sdf_grid_step", "sdf_cover_samples")
+    print("  " + ", ".join(f"{k}={metrics[k]:.4g}" if isinstance(metrics[k], float) else f"{k}={metrics[k]}"
+                           for k in keys))
     print(_errors(v, f, pts, values, n_check, cfg.sdf_band, np.random.default_rng(0)), flush=True)
+
+
+_COLD = """
+import sys, time
+c, w = time.process_time(), time.perf_counter()
+sys.path.insert(0, {root!r}); sys.path.insert(0, {bench!r})
+import bench_sampling as b
+from curation.mesh.sample import SampleConfig, sample_object
+ci, wi = time.process_time() - c, time.perf_counter() - w
+v, f = b._load({name!r})
+c, w = time.process_time(), time.perf_counter()
+sample_object(v, f, SampleConfig(n_threads={threads}), seed=0)
+print(f"{{ci:.2f}} {{wi:.2f}} {{time.process_time() - c:.2f}} {{time.perf_counter() - w:.2f}}")
+"""
+
+
+def bench_cold(name: str, threads: int) -> None:
+    """First call of sample_object in fresh processes: compile (empty numba cache) and cached."""
+    root = Path(__file__).resolve().parents[1]
+    code = _COLD.format(root=str(root), bench=str(root / "bench"), name=name, threads=threads)
+    with tempfile.TemporaryDirectory() as cache:
+        for label in ("empty kernel cache (compile)", "kernel cache on disk"):
+            env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+            out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True)
+            ci, wi, c, w = out.stdout.split()
+            print(f"  {name} cold, {label}: imports {ci} CPU-s ({wi} s), first sample_object {c} CPU-s ({w} s)",
+                  flush=True)
 
 
 def main() -> None:
@@ -112,13 +155,16 @@ def main() -> None:
     ap.add_argument("--meshes", default="armadillo,icosphere", help="comma list: armadillo, icosphere, box")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--check", type=int, default=20000, help="SDF points checked against the exact distance")
-    ap.add_argument("--threads", type=int, default=0, help="Open3D / k threads, 0 = all cores")
+    ap.add_argument("--threads", type=int, default=1, help="threads of both sides (Open3D), 0 = all cores")
     ap.add_argument("--naive-sorted", action="store_true", help="also time the naive SDF on Z-ordered points")
     ap.add_argument("--resolution", type=int, default=SampleConfig().sdf_grid_resolution)
+    ap.add_argument("--cold", action="store_true", help="also time first calls in fresh processes")
     args = ap.parse_args()
     cfg = SampleConfig(n_threads=args.threads, sdf_grid_resolution=args.resolution)
     for name in args.meshes.split(","):
         bench_mesh(name.strip(), cfg, args.repeats, args.check, args.naive_sorted)
+        if args.cold:
+            bench_cold(name.strip(), args.threads)
 
 
 if __name__ == "__main__":

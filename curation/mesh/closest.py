@@ -43,7 +43,7 @@ def morton_codes(points: np.ndarray, bits: int = 10) -> np.ndarray:
     return spread_bits(g[:, 0]) | (spread_bits(g[:, 1]) << 1) | (spread_bits(g[:, 2]) << 2)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _segment(px, py, pz, ax, ay, az, bx, by, bz):
     """Squared distance from p to segment ab and the parameter t in [0, 1] of the closest point."""
     ex, ey, ez = bx - ax, by - ay, bz - az
@@ -56,7 +56,7 @@ def _segment(px, py, pz, ax, ay, az, bx, by, bz):
     return dx * dx + dy * dy + dz * dz, t
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _point_triangle(px, py, pz, tri, t):
     """Squared distance from p to face t (row of tri: a, b, c, 9 float64) and the barycentric
     weights (wa, wb, wc) of the closest point (Ericson 5.1.5)."""
@@ -77,7 +77,7 @@ def _point_triangle(px, py, pz, tri, t):
         return bpx * bpx + bpy * bpy + bpz * bpz, 0.0, 1.0, 0.0
     vc = d1 * d4 - d3 * d2
     if vc <= 0.0 and d1 >= 0.0 and d3 <= 0.0:
-        v = d1 / (d1 - d3)
+        v = d1 / (d1 - d3) if d1 > d3 else 0.0
         wa, wb, wc = 1.0 - v, v, 0.0
     else:
         cpx, cpy, cpz = px - cx, py - cy, pz - cz
@@ -87,12 +87,13 @@ def _point_triangle(px, py, pz, tri, t):
             return cpx * cpx + cpy * cpy + cpz * cpz, 0.0, 0.0, 1.0
         vb = d5 * d2 - d1 * d6
         if vb <= 0.0 and d2 >= 0.0 and d6 <= 0.0:
-            w = d2 / (d2 - d6)
+            w = d2 / (d2 - d6) if d2 > d6 else 0.0
             wa, wb, wc = 1.0 - w, 0.0, w
         else:
             va = d3 * d6 - d5 * d4
             if va <= 0.0 and d4 - d3 >= 0.0 and d5 - d6 >= 0.0:
-                w = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+                den = (d4 - d3) + (d5 - d6)
+                w = (d4 - d3) / den if den > 0.0 else 0.0
                 wa, wb, wc = 0.0, 1.0 - w, w
             else:
                 s = va + vb + vc
@@ -114,7 +115,7 @@ def _point_triangle(px, py, pz, tri, t):
     return dx * dx + dy * dy + dz * dz, wa, wb, wc
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _box2(px, py, pz, box, i):
     """Squared distance from p to node box i (row: lo xyz, hi xyz); inf for an empty box."""
     dx = max(box[i, 0] - px, 0.0, px - box[i, 3])
@@ -123,7 +124,7 @@ def _box2(px, py, pz, box, i):
     return dx * dx + dy * dy + dz * dz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _test_face(px, py, pz, tri, tri_box, t, best, best_t, wa, wb, wc):
     """The closer of the best so far and face t (box pre-test first)."""
     if _box2(px, py, pz, tri_box, t) < best:
@@ -133,7 +134,7 @@ def _test_face(px, py, pz, tri, tri_box, t, best, best_t, wa, wb, wc):
     return best, best_t, wa, wb, wc
 
 
-@njit(cache=True, fastmath=True, inline="always")
+@njit(cache=True, error_model="numpy", fastmath=True, inline="always")
 def _list_box2(items, p0, p1, px, py, pz, out):
     """out[j] = squared float32 distance from p to the box of list entry p0 + j (items: (6, n) rows
     lo x, y, z, hi x, y, z; vectorizes)."""
@@ -145,7 +146,7 @@ def _list_box2(items, p0, p1, px, py, pz, out):
         out[e - p0] = dx * dx + dy * dy + dz * dz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _sign(px, py, pz, tri, t, wa, wb, wc, face_n, edge_n, vert_n, tol):
     """-1 if p is inside by the pseudo-normal of the feature of face t holding the closest point
     (barycentric weights wa, wb, wc: a vertex if two are below tol, an edge if one), else +1."""
@@ -168,7 +169,7 @@ def _sign(px, py, pz, tri, t, wa, wb, wc, face_n, edge_n, vert_n, tol):
     return -1 if (px - qx) * nx + (py - qy) * ny + (pz - qz) * nz < 0.0 else 1
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _finish(q, px, py, pz, best, best_t, s_t, seed_d, wa, wb, wc, tri, face_n, edge_n, vert_n, tol, signed, dist,
             face, sign):
     """Write point q's result; with no face under the cap (best_t < 0): the seed's distance, sign 0."""
@@ -183,7 +184,7 @@ def _finish(q, px, py, pz, best, best_t, s_t, seed_d, wa, wb, wc, tri, face_n, e
         sign[q] = _sign(px, py, pz, tri, best_t, wa, wb, wc, face_n, edge_n, vert_n, tol)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _closest_kernel(points, index, seed, cap2, tri, tri_box, node, nodei, leaf_of, list_ptr, items, list_face,
                     reach, face_n, edge_n, vert_n, tol, signed):
     """Per point points[index[i]]: exact distance (float64), face in tree order, pseudo-normal sign (+-1).
@@ -284,7 +285,7 @@ def _closest_kernel(points, index, seed, cap2, tri, tri_box, node, nodei, leaf_o
     return dist, face, sign
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _leaf_lists(node, nodei, tri_box, reach):
     """Per leaf (CSR over node ids: ptr (n_nodes + 1,)), the faces (int64, tree order) whose box
     meets the leaf's box grown by ``reach``."""
@@ -340,7 +341,7 @@ def _outward_f32(box: np.ndarray) -> np.ndarray:
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _select(idx, key, axis, s, e, nth):
     """Reorder idx[s:e] so that idx[nth] has the nth smallest key[:, axis] (ties by index), the ones
     before it no larger and the ones after no smaller (Hoare's selection, median-of-three pivot)."""
@@ -367,7 +368,7 @@ def _select(idx, key, axis, s, e, nth):
             return
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _build(centroid, tri_box, leaf_size):
     """Top-down tree over faces: each node's faces split at the median of their centroids along the
     longest side of the centroids' box, down to ``leaf_size`` faces. Returns the face order (tree
@@ -517,7 +518,7 @@ class TriangleBVH:
         return dist, self.order[face], sign
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _counting_order(key, n_keys):
     """Stable permutation sorting key (k,) int64 in [0, n_keys)."""
     start = np.zeros(n_keys + 1, np.int64)

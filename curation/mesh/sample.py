@@ -90,7 +90,7 @@ class _Surface:
         return (*_points_on_faces(face, r1, r2, self._a, self._e1, self._e2, self._normal), face)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _points_on_faces(face, r1, r2, a, e1, e2, normal):
     """Point i uniform on face[i] from two uniforms: a + sqrt(r1) * ((1 - r2) * e1 + r2 * e2), and its
     face normal; (n, 3) float32 each."""

@@ -110,7 +110,7 @@ def _n_cover(faces_longest: np.ndarray, n_vertices: int, spacing: float) -> int:
     return int(n_vertices + ((k + 1) * (k + 2) / 2 - 3).sum())
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _grid_kernel(points, index, lo, h, shape, cell, celli, eps):
     """Per point points[index[i]]: the certified lower bound (module doc, step 4), the upper bound
     (nearest of the 8 corners' kept samples), that sample's face, and the region label of the
@@ -166,7 +166,7 @@ def _grid_kernel(points, index, lo, h, shape, cell, celli, eps):
     return lower, upper, face, label
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _envelope_pass(g, feat, bases, length, step, g_out, feat_out):
     """One separable pass of the squared Euclidean distance transform with features (the lower
     envelope of parabolas, Felzenszwalb & Huttenlocher 2012): on each line (start ``bases[i]``,
@@ -224,7 +224,7 @@ def feature_transform(marked: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return g, feat
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cell_records(sq, feat, h, samples, sample_face, sample_of, cell, celli):
     """Fill the grid records from the feature transform (sq: squared voxel distance to the nearest
     marked voxel, feat: its flat index): E (the distance, float32), its kept sample and its face."""

@@ -158,3 +158,37 @@ def test_far_signs_come_from_surface_free_regions(rng):
     values, info = field.signed_distance(pts)
     assert info["n_region_sign"] > 0
     assert np.array_equal(values[clear] < 0, analytic[clear] < 0)
+
+
+def test_feature_transform_matches_scipy():
+    from scipy import ndimage
+    from curation.mesh.sdf import feature_transform
+    rng = np.random.default_rng(4)
+    for shape, p in (((7, 5, 9), 0.05), ((40, 33, 21), 0.01), ((48, 48, 48), 0.0005), ((12, 12, 12), 1.0)):
+        marked = rng.random(shape) < p
+        marked.flat[rng.integers(marked.size)] = True
+        sq, nearest = feature_transform(marked)
+        assert np.array_equal(sq, (ndimage.distance_transform_edt(~marked) ** 2).round().ravel())
+        here = np.stack(np.unravel_index(np.arange(marked.size), shape), 1)
+        there = np.stack(np.unravel_index(nearest, shape), 1)
+        assert marked.ravel()[nearest].all() and np.array_equal(((here - there) ** 2).sum(1), sq)
+
+
+@pytest.mark.parametrize("resolution", [24, 48, 96])
+def test_far_field_bound_holds_and_is_within_the_documented_worst_case(rng, resolution):
+    """Property: on random points around several shapes, every far value overestimates |d| by at
+    most the reported bound, which is at most 2*sqrt(3)*h + h/sqrt(3); signs and the band are exact."""
+    shapes = [meshes.box(extents=(1.6, 1.2, 1.0)), meshes.icosphere(3, radius=0.7),
+              meshes.torus(0.6, 0.25, n_major=48, n_minor=24)]
+    for v, f in shapes:
+        pts = _queries(rng, v, f, n_near=1500, n_space=1500)
+        values, info = signed_distance(v, f, pts, resolution=resolution)
+        exact = signed_distance_naive(v, f, pts)
+        near = np.abs(exact) <= BAND
+        assert np.abs(values[near] - exact[near]).max() <= 1e-5
+        over = np.abs(values[~near]) - np.abs(exact[~near])
+        assert over.min() >= -1e-5 and over.max() <= info["far_bound_max"] + 1e-5
+        h = info["grid_step"]
+        assert info["far_bound_max"] <= 2 * math.sqrt(3) * h + h / math.sqrt(3) + 1e-6
+        clear = np.abs(exact) > 1e-4
+        assert np.mean(np.sign(values[clear]) == np.sign(exact[clear])) >= 0.999
