@@ -5,15 +5,17 @@ point searches the cells in growing Chebyshev rings around its own and stops as 
 best distance is no larger than the distance any unvisited face can have (ring k leaves
 every unvisited centroid at least k cells away, and no face reaches farther than r_max from
 its centroid). Points still unresolved after a few rings, and meshes whose triangles are not
-small against the cell, go to the exact BVH of Open3D; the answer is exact either way, only
-the time differs (a BVH over millions of triangles costs seconds to build).
+small against the cell, are searched best-first over the bounding boxes of coarse cells
+(8^3 cells each), or by the exact BVH of Open3D when there are many of them; the answer is
+exact either way, only the time differs (a BVH over millions of triangles costs seconds).
 """
 
 import numba
 import numpy as np
 
 RINGS = 2                                                    # rings searched for every point
-FAR_RINGS = 24                                               # then for the unresolved ones, before the BVH
+COARSE = 8                                                   # cells per coarse box side, for the unresolved points
+MAX_FAR = 2000                                               # searched box by box when at most this many (else BVH)
 
 
 def point_surface_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray, cell: float) -> np.ndarray:
@@ -32,16 +34,20 @@ def point_surface_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray, cel
     lo = np.minimum(cen.min(axis=0), points.min(axis=0)) - cell
     dims = (np.floor((np.maximum(cen.max(axis=0), points.max(axis=0)) - lo) / cell) + 2).astype(np.int64)
     cc = np.floor((cen - lo) / cell).astype(np.int64)
-    keys = (cc[:, 0] * dims[1] + cc[:, 1]) * dims[2] + cc[:, 2]
+    del cen
+    cdims = dims // COARSE + 1
+    keys = _cell_keys(cc, cdims)                             # coarse cell major: one sort serves both searches
     order = np.argsort(keys).astype(np.int64)
     skeys = keys[order]
-    d, done = _ring_search(points, v, f, skeys, order, lo, float(cell), dims, float(r_max), RINGS)
-    if not done.all():                                       # a few far points: wider rings for those only
-        far = np.flatnonzero(~done)
-        d[far], done[far] = _ring_search(points[far], v, f, skeys, order, lo, float(cell), dims, float(r_max),
-                                         FAR_RINGS)
-    if not done.all():
-        d[~done] = _bvh_distance(points[~done], v, f)
+    d, done = _ring_search(points, v, f, skeys, order, lo, float(cell), dims, cdims, float(r_max), RINGS)
+    far = np.flatnonzero(~done)
+    if 0 < len(far) <= MAX_FAR:                              # a few far points: best-first over coarse boxes
+        sk = skeys // COARSE ** 3
+        starts = np.flatnonzero(np.r_[True, sk[1:] != sk[:-1]])
+        box = _boxes(v, f, order, starts)
+        d[far] = _best_first(points[far], v, f, order, np.r_[starts, len(sk)], box)
+    elif len(far):
+        d[far] = _bvh_distance(points[far], v, f)
     return d
 
 
@@ -115,7 +121,22 @@ def _tri_dist2(p0, p1, p2, a, b, c):
 
 
 @numba.njit(cache=True, nogil=True)
-def _ring_search(points, v, f, skeys, order, lo, cell, dims, r_max, rings):
+def _cell_keys(cc, cdims):
+    """Sort key of fine cells (m, 3): coarse cell index, then the fine cell's place inside it."""
+    out = np.empty(cc.shape[0], np.int64)
+    for i in range(cc.shape[0]):
+        out[i] = _key(cc[i, 0], cc[i, 1], cc[i, 2], cdims)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _key(x, y, z, cdims):
+    c = (x // COARSE * cdims[1] + y // COARSE) * cdims[2] + z // COARSE
+    return (c * COARSE + x % COARSE) * COARSE ** 2 + (y % COARSE) * COARSE + z % COARSE
+
+
+@numba.njit(cache=True, nogil=True)
+def _ring_search(points, v, f, skeys, order, lo, cell, dims, cdims, r_max, rings):
     n = points.shape[0]
     out = np.full(n, np.inf)
     done = np.zeros(n, np.bool_)
@@ -140,7 +161,7 @@ def _ring_search(points, v, f, skeys, order, lo, cell, dims, r_max, rings):
                     z = cz - k
                     while z <= cz + k:
                         if 0 <= z < dims[2]:
-                            key = (x * dims[1] + y) * dims[2] + z
+                            key = _key(x, y, z, cdims)
                             j = np.searchsorted(skeys, key)
                             while j < skeys.shape[0] and skeys[j] == key:
                                 t = order[j]
@@ -161,3 +182,55 @@ def _ring_search(points, v, f, skeys, order, lo, cell, dims, r_max, rings):
                 break
         out[i] = np.sqrt(best)
     return out, done
+
+
+@numba.njit(cache=True, nogil=True)
+def _boxes(v, f, order, starts):
+    """(k, 6) bounding box (min xyz, max xyz) of the faces of each coarse cell (faces order[starts[i]:...])."""
+    k = starts.shape[0]
+    box = np.empty((k, 6))
+    for i in range(k):
+        end = starts[i + 1] if i + 1 < k else order.shape[0]
+        for a in range(3):
+            box[i, a] = np.inf
+            box[i, 3 + a] = -np.inf
+        for j in range(starts[i], end):
+            t = order[j]
+            for c in range(3):
+                for a in range(3):
+                    x = v[f[t, c], a]
+                    box[i, a] = min(box[i, a], x)
+                    box[i, 3 + a] = max(box[i, 3 + a], x)
+    return box
+
+
+@numba.njit(cache=True, nogil=True)
+def _best_first(points, v, f, order, bounds, box):
+    """Exact distances: coarse cells in increasing box distance until the box distance exceeds the best."""
+    n, k = points.shape[0], box.shape[0]
+    out = np.empty(n)
+    lb = np.empty(k)
+    a = np.empty(3)
+    b = np.empty(3)
+    c = np.empty(3)
+    for i in range(n):
+        p = points[i]
+        for j in range(k):
+            s = 0.0
+            for q in range(3):
+                g = max(box[j, q] - p[q], 0.0, p[q] - box[j, 3 + q])
+                s += g * g
+            lb[j] = s
+        best = np.inf
+        for j in np.argsort(lb):
+            if lb[j] > best:
+                break
+            for r in range(bounds[j], bounds[j + 1]):
+                t = order[r]
+                for q in range(3):
+                    a[q] = v[f[t, 0], q]
+                    b[q] = v[f[t, 1], q]
+                    c[q] = v[f[t, 2], q]
+                best = min(best, _tri_dist2(p[0], p[1], p[2], a, b, c))
+        out[i] = np.sqrt(best)
+    return out
