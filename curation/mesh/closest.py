@@ -3,22 +3,29 @@
 Used by :mod:`curation.mesh.sdf` for its exact band, where Open3D's Embree closest-point query
 (``RaycastingScene.compute_closest_points``) ran ~0.5 M points/s on one thread. Here:
 
-- Tree (:class:`TriangleBVH`): faces sorted by the Morton code of their centroid, cut into leaves of
-  ``leaf_size`` consecutive faces, and a perfect binary tree over the leaves (implicit: node i has
-  children 2i+1 and 2i+2; padding leaves are empty boxes) with float64 axis-aligned node boxes.
-- Query (:meth:`TriangleBVH.closest`): the search starts from a seed face per point (a face known to
-  be near: the face a near-surface point was drawn from, or the face of a grid sample), whose exact
-  distance is an upper bound; a depth-first traversal, nearer child first, skips every node whose
-  box is not strictly closer than the best face so far. The result is the exact (float64) minimum
-  over all faces, whatever the seed; a good seed only prunes more.
+- Tree (:class:`TriangleBVH`): top-down, each node's faces split at the median of their centroids
+  along the longest side of the centroids' box (Hoare selection), down to ``leaf_size`` faces;
+  one 32-byte record per node (float32 box rounded outward, child or face count, first face),
+  siblings side by side on one cache line; faces stored in tree order.
+- Leaf lists: per leaf, every face whose box meets the leaf box grown by ``reach`` (a fraction of
+  the median leaf side), stored per axis so that the box pre-test of a whole list vectorizes.
+- Query (:meth:`TriangleBVH.closest_at`): from a seed face per point (a face known to be near: the
+  face a near-surface point was drawn from, or the face of a grid sample), whose exact distance is
+  an upper bound. If the point lies in its seed leaf's grown box, the leaf's list is scanned; if
+  then the ball through the best face lies inside the grown box, no other face can be closer.
+  Otherwise the search walks down the seed's path, stacking each sibling subtree closer than the
+  bound, and searches them depth-first (nearest first, nearer child first), skipping every node
+  whose box is not strictly closer than the best face so far. The result is the exact (float64)
+  minimum over all faces, whatever the seed; a good seed only prunes more. An optional cap stops
+  the search at a radius (a point with no face under it is reported as such, sign 0).
 - Point-triangle distance: Ericson's Voronoi-region test (Real-Time Collision Detection, 5.1.5),
-  with a fall-back to the three edges for a degenerate (zero-area) face.
+  with guarded divisions and a fall-back to the three edges for a zero-area face.
 - Sign: the angle-weighted pseudo-normal (:class:`curation.mesh.pseudo_normals.PseudoNormals`) of the
   feature (face, edge or vertex, same barycentric tolerance) holding the closest point.
 
 Everything runs on one thread in point order, so results are deterministic. Compiled functions are
-cached on disk (``cache=True``): the first process on a machine pays the compile (measured in
-bench/bench_sampling.py ``--cold``), later ones only load it.
+cached on disk (``cache=True``): the first process on a machine pays the compile (~18 CPU-s,
+bench/bench_sampling.py ``--cold``), later ones only load it (~1 s).
 """
 
 import numpy as np
@@ -216,8 +223,9 @@ def _closest_kernel(points, index, seed, cap2, tri, tri_box, node, nodei, leaf_o
         best = min(seed_d, cap2)                               # search only closer than the cap
         best_t = s_t if seed_d < cap2 else -1
         n = leaf_of[s_t]
-        lo_x, lo_y, lo_z = np.float64(node[n, 0]) - reach, np.float64(node[n, 1]) - reach, np.float64(node[n, 2]) - reach
-        hi_x, hi_y, hi_z = np.float64(node[n, 3]) + reach, np.float64(node[n, 4]) + reach, np.float64(node[n, 5]) + reach
+        lo_x, lo_y = np.float64(node[n, 0]) - reach, np.float64(node[n, 1]) - reach
+        lo_z, hi_x = np.float64(node[n, 2]) - reach, np.float64(node[n, 3]) + reach
+        hi_y, hi_z = np.float64(node[n, 4]) + reach, np.float64(node[n, 5]) + reach
         listed = lo_x <= px <= hi_x and lo_y <= py <= hi_y and lo_z <= pz <= hi_z
         if listed:                                             # the leaf's candidate list
             p0, p1 = list_ptr[n], list_ptr[n + 1]
@@ -427,7 +435,7 @@ def _ramps(counts: np.ndarray) -> np.ndarray:
     return np.arange(int(counts.sum())) - np.repeat(np.cumsum(counts) - counts, counts)
 
 
-def _aligned_f32(rows: int, cols: int) -> np.ndarray:
+def aligned_f32(rows: int, cols: int) -> np.ndarray:
     """A zeroed (rows, cols) float32 array whose data starts on a 64-byte boundary (cache lines)."""
     raw = np.zeros(rows * cols + 16, np.float32)
     skip = (-raw.ctypes.data % 64) // 4
@@ -455,7 +463,7 @@ class TriangleBVH:
         self.tri = np.ascontiguousarray(corners[self.order].reshape(-1, 9), dtype=np.float64)
         self.tri_box = _outward_f32(tri_box[self.order])
         # one 32-byte record per node (box, child or -1 - face count, first face); siblings share a line
-        self.node = _aligned_f32(len(box), 8)
+        self.node = aligned_f32(len(box), 8)
         self.node[:, :6] = _outward_f32(box)
         nodei = self.node.view(np.int32)
         nodei[:, 6] = np.where(child >= 0, child, -1 - count)
@@ -511,8 +519,8 @@ class TriangleBVH:
             seed = self.rank[np.maximum(np.asarray(seed_face, np.int64), 0)]
         if len(index) == 0:
             return np.zeros(0), np.zeros(0, np.int64), np.ones(0, np.int8)
-        dist, face, sign = _closest_kernel(points.reshape(-1, 3), index, seed, float(cap) ** 2, self.tri, self.tri_box, self.node,
-                                           self.node.view(np.int32), self.leaf_of, self.list_ptr, self.items,
+        dist, face, sign = _closest_kernel(points.reshape(-1, 3), index, seed, float(cap) ** 2, self.tri,
+                                           self.tri_box, self.node, self.node.view(np.int32), self.leaf_of, self.list_ptr, self.items,
                                            self.list_face, self.reach, self.face_n, self.edge_n,
                                            self.vert_n, PSEUDO_NORMAL_TOL, bool(signed and self.signed))
         return dist, self.order[face], sign

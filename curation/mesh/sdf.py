@@ -3,7 +3,8 @@
 Why not just ``RaycastingScene.compute_signed_distance``: Embree's closest-point query cannot prune
 far from the surface (deep inside a sphere every triangle is about equally far), so it runs at
 ~5-100 K points/s there against ~0.5 M points/s near the surface. A k-d tree over surface samples
-has the same problem (measured: 1-30 K points/s inside a sphere).
+has the same problem (measured: 1-30 K points/s inside a sphere). So: exact only in the band, where
+a closest-face search prunes well, and a certified grid bound beyond it.
 
 Algorithm (:class:`MeshDistance`), with ``h`` the grid step and ``eps_c = cover_spacing / sqrt(3)``:
 
@@ -21,22 +22,34 @@ Algorithm (:class:`MeshDistance`), with ``h`` the grid step and ``eps_c = cover_
    circumradius of an acute triangle, at most half an edge otherwise), so every surface point is
    within ``eps_c`` of a sample.
 3. Grid: the voxels (step h, over ``domain``) holding a sample are marked, one sample kept per
-   voxel; ``scipy.ndimage.distance_transform_edt`` gives every voxel centre n its exact distance
-   E(n) to the nearest marked centre and which one it is (linear time, no matter how deep).
+   voxel; a separable feature transform (:func:`feature_transform`, Felzenszwalb-Huttenlocher
+   lower envelopes, exact) gives every voxel centre n its distance E(n) to the nearest marked
+   centre and which one it is (linear time, no matter how deep).
 4. For a query x and the 8 voxel centres n_i around it: upper bound U = min_i |x - s_i| over the
    samples kept in the nearest marked voxels of the n_i (samples lie on the surface, so U >= |d|);
    lower bound L = max_i (E(n_i) - |x - n_i|) - eps_c - h*sqrt(3)/2 (1-Lipschitz; every surface point
    is within eps_c + h*sqrt(3)/2 of a marked centre), minus x's distance to the grid if outside it.
-5. Points with L <= band (which includes every point with |d| <= band) get the exact Embree
-   closest point, which is fast there. The others get U (or a caller's tighter known upper bound).
-6. The exact queries run in Z-order (Morton) of their points: Embree is ~1.8x faster on coherent
-   batches; the grid look-ups of the other points run in voxel order.
+   A caller's known upper bound (a near-surface point's offset length) <= band skips this step.
+5. Points with L <= band (which includes every point with |d| <= band) get an exact closest-face
+   query (:mod:`curation.mesh.closest`: a compiled BVH with per-leaf candidate lists), started
+   from a seed face (the face the point was drawn from, or the face of the sample that gave U) and
+   capped just above the band: a point with no face under the cap is certified |d| > band and
+   joins the far points, with its seed face's distance (<= U) as estimate and L := band. The others
+   get U (or a caller's tighter known upper bound). The exact queries run in the tree's face order
+   of their seeds (coherent: they reuse cached nodes).
 
-Guarantee: exact (float32) wherever ``|d| <= band``; elsewhere ``0 <= |d_est| - |d| <= U - L``,
-reported per call (``far_bound_max``) and never above ``2*sqrt(3)*h + eps_c`` (the worst case:
-0.073 at the default 128 cells over [-1.26, 1.26]^3; per call typically ~0.055). Measured on
-armadillo / an icosphere: mean overestimate 1.8e-3 / 0.8e-3, p99 8e-3 / 4e-3, max 0.016 / 0.011
-(bench/bench_sampling.py).
+Guarantee: exact (float64 arithmetic on the float64 mesh, stored as float32) wherever
+``|d| <= band``; elsewhere ``0 <= |d_est| - |d| <= U - L``, reported per call (``far_bound_max``)
+and never above ``2*sqrt(3)*h + eps_c`` (the worst case: 0.073 at the default 128 cells over
+[-1.26, 1.26]^3; per call typically ~0.058; tested as a property in
+tests/curation/mesh/test_sdf.py). Measured on armadillo / an icosphere (bench/bench_sampling.py,
+20000 random SDF points): max |error| in the band 6e-8 / 9e-8 against Open3D (float32); far
+points: mean overestimate 1.9e-3 / 1.0e-3, p99 8.5e-3 / 5.3e-3, max 0.014 / 0.011; sign agreement
+1.0 on both.
+
+Cost: the exact band dominates (~1 us per point on one thread, ~2-3x faster than Embree's
+closest-point query on the same points); the kernels are numba-compiled and cached on disk
+(the first process pays ~18 CPU-s of compile, later ones ~1 s of loading: bench ``--cold``).
 """
 
 import math
@@ -48,7 +61,7 @@ from scipy import ndimage
 
 from curation.constants import (SDF_BAND, SDF_COVER_FRACTION, SDF_GRID_RESOLUTION, SDF_MAX_COVER_SAMPLES,
                                 SDF_RAYS, SIGN_CHECK_CLEARANCE, SIGN_CHECK_MAX_DISAGREE, SIGN_CHECK_POINTS)
-from curation.mesh.closest import TriangleBVH, _aligned_f32, morton_codes
+from curation.mesh.closest import TriangleBVH, aligned_f32, morton_codes
 from curation.mesh.pseudo_normals import PseudoNormals
 
 
@@ -287,7 +300,7 @@ class MeshDistance:
         # outside the samples' voxels the shift to the centre is at most half the diagonal
         self.eps = spacing / math.sqrt(3.0) + self.h * math.sqrt(3.0) / 2.0
         sq, nearest = feature_transform(~empty)                             # nearest marked voxel, exact
-        self.cell = _aligned_f32(int(np.prod(self.shape)), 8)          # per voxel: kept sample, E, face, region
+        self.cell = aligned_f32(int(np.prod(self.shape)), 8)          # per voxel: kept sample, E, face, region
         celli = self.cell.view(np.int32)
         _cell_records(sq, nearest, self.h, samples.astype(np.float32), sample_face, sample_of, self.cell, celli)
         self.node_e = self.cell[:, 3]                                        # E(n), exact (float32)
