@@ -39,9 +39,7 @@ SIGN_CHECK_SLACK = 0.01     # ... plus this absolute slack on the fraction (thin
 REPAIR_BRICK = 8                 # fine voxels per brick side (sparse storage unit)
 REPAIR_PAD_BRICKS = 2            # empty bricks around [-1, 1]^3 so the grid border is always exterior
 REPAIR_INSIDE_TOL = 1e-9         # relative tolerance of the inclusive point-in-triangle test
-REPAIR_CROSSING_CHUNK = 4_000_000  # candidate (line, triangle) pairs tested per numpy batch
 REPAIR_FIELD_EPS = 0.02          # voxels: smallest |field| at a node (no node exactly on the surface)
-REPAIR_MC_CHUNK = 2048           # bricks per marching-cubes call (float32 vertex precision)
 REPAIR_PROPAGATE_STEPS = 2       # side-label propagation steps through uncrossed shell edges
 REPAIR_MAX_HOLE = 8              # voxels: largest repair.max_hole_voxels (wall radius 4 = REPAIR_BRICK / 2)
 REPAIR_RETRY_SHIFT = 0.37        # voxels: lattice offset of the one retry when the output fails the topology check
