@@ -16,6 +16,14 @@ udf256 (dense 256^3 unsigned distance, marching cubes at level 2/256: the Dora/H
 
   nice -n 10 python bench/bench_repair.py --peers ours512,mesh2sdf128 --limit 5 --time-limit 300
   python bench/bench_repair.py --table runs/bench_repair.jsonl        # print the table only
+
+Full corpus, one method per run (ours records resolution_used: lower than asked when repair.max_crossings
+caps the memory), and the peers on a subset with a per-process limit (a timeout counts as a failure):
+  nice -n 10 python bench/bench_repair.py --peers ours1024 --time-limit 300 --out runs/bench_ours1024.jsonl
+  nice -n 15 python bench/bench_repair.py --peers mesh2sdf128,pymeshlab,pcu,mesh2sdf256,udf256 \
+      --subset duck.glb,spot.obj,... --time-limit 100 --out runs/bench_peers.jsonl
+  python bench/bench_repair.py --table runs/bench_peers.jsonl runs/bench_ours1024.jsonl --subset duck.glb,... \
+      --peers ours1024,mesh2sdf128,mesh2sdf256,pcu,pymeshlab,udf256
 """
 
 import argparse
