@@ -83,7 +83,7 @@ class _Surface:
         """n points (n, 3) float32 on the surface, their (n, 3) float32 unit outward face normals and
         (n,) int64 face ids."""
         # multinomial face counts, then a uniform shuffle: the same law as n i.i.d. face draws, without
-        # a binary search per point, and the per-face gathers below run in face order
+        # a binary search per point; then one compiled pass makes the points (no temporaries)
         face = np.repeat(np.arange(len(self.area)), rng.multinomial(n, self._p[curvature]))
         r1, r2 = rng.random(n, np.float32), rng.random(n, np.float32)
         face = face[rng.permutation(n)]
