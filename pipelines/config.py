@@ -65,6 +65,7 @@ class TrainConfig:
     grad_clip: float = 1.0
     ema_decay: float = 0.999
     kl_weight: float = 1e-4
+    sample_posterior: bool = True  # VAE: decode a posterior sample in training; False: the mean (what evaluate and the ONNX filter decode)
     token_schedule: tuple[tuple[int, int], ...] = ((0, 256),)   # (from step, tokens)
     cond_drop: float = 0.1       # condition dropout for classifier-free guidance
     vae_checkpoint: str = ""     # frozen VAE for the dit / refiner stages
@@ -141,6 +142,12 @@ PRESETS: dict[str, Config] = {
     # CPU-sized: tests and the shipped default VAE of the curation VAE filter.
     "tiny-vae": Config("tiny-vae", data=_TINY_DATA,
                        train=TrainConfig(stage="vae", steps=2000, token_schedule=((0, 128), (500, 256)))),
+    # CPU overfit check on real shards (pipelines/README.md, "Overfitting real shards"): twice the width
+    # (head dim 32: five RoPE frequencies per axis instead of two), 3x the learning rate, a short EMA,
+    # and the decoder trained on the posterior mean, which is what evaluation and the filter decode.
+    "tiny-vae-overfit": Config("tiny-vae-overfit", vae=VAEConfig(width=128, rope=True), data=_TINY_DATA,
+                               train=TrainConfig(stage="vae", steps=1000, lr=3e-3, ema_decay=0.995,
+                                                 sample_posterior=False, token_schedule=((0, 256),))),
     "tiny-dit": Config("tiny-dit", data=_TINY_DATA,
                        train=TrainConfig(stage="dit", steps=300, lr=5e-4)),
     "tiny-refiner": Config("tiny-refiner", data=_TINY_DATA,

@@ -77,7 +77,8 @@ def _keep(batch: dict, p_drop: float, device) -> torch.Tensor:
 
 def vae_step(model, batch, cfg: Config, step: int, **_):
     k = tokens_at(cfg.train.token_schedule, step)
-    pred, mean, logvar = model(batch["surface"], batch["token_points"][:, :k], batch["queries"])
+    pred, mean, logvar = model(batch["surface"], batch["token_points"][:, :k], batch["queries"],
+                               sample=cfg.train.sample_posterior)
     return vae_loss(pred, batch["target"], mean, logvar, cfg.train.kl_weight)
 
 
@@ -120,8 +121,9 @@ def init_latent_std(core, vae, batch, cfg: Config) -> float:
 
 
 # ----------------------------------------------------------------------------- loop
-def train(cfg: Config, data: str, out: str, resume: bool = True) -> dict:
-    """Train ``cfg.train.stage`` for ``cfg.train.steps`` steps; returns the last logged metrics."""
+def train(cfg: Config, data: str, out: str, resume: bool = True, stop_at: int | None = None) -> dict:
+    """Train ``cfg.train.stage`` for ``cfg.train.steps`` steps (or until step ``stop_at``, keeping the
+    learning-rate schedule of ``cfg.train.steps``, so a later call resumes it); returns the last logged metrics."""
     torch.set_num_threads(cfg.train.threads)
     rank, world, device = setup_distributed()
     torch.manual_seed(cfg.train.seed + rank)
@@ -147,14 +149,15 @@ def train(cfg: Config, data: str, out: str, resume: bool = True) -> dict:
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         (out / "config.json").write_text(json.dumps(to_dict(cfg), indent=1))
-    return _loop(cfg, model, core, ema, opt, vae, step, data, out, rank, device)
+    end = cfg.train.steps if stop_at is None else min(stop_at, cfg.train.steps)
+    return _loop(cfg, model, core, ema, opt, vae, step, end, data, out, rank, device)
 
 
-def _loop(cfg, model, core, ema, opt, vae, step, data, out, rank, device) -> dict:
+def _loop(cfg, model, core, ema, opt, vae, step, end, data, out, rank, device) -> dict:
     loader = iter(make_loader(cfg, data, seed=cfg.train.seed + 1000 * step))
     fn, log, t0, n_timed = STEPS[cfg.train.stage], {}, time.perf_counter(), 0
     model.train()
-    while step < cfg.train.steps:
+    while step < end:
         batch = {k: v.to(device) if torch.is_tensor(v) else v for k, v in next(loader).items()}
         if vae is not None and step == 0:
             init_latent_std(core, vae, batch, cfg)
@@ -167,12 +170,12 @@ def _loop(cfg, model, core, ema, opt, vae, step, data, out, rank, device) -> dic
         opt.step()
         update_ema(ema, core, min(cfg.train.ema_decay, (1 + step) / (10 + step)))
         step, n_timed = step + 1, n_timed + 1
-        if rank == 0 and (step % cfg.train.log_every == 0 or step == cfg.train.steps):
+        if rank == 0 and (step % cfg.train.log_every == 0 or step == end):
             log = {"step": step, **metrics, "lr": lr_at(cfg, step - 1),
                    "s_per_step": (time.perf_counter() - t0) / n_timed}
             t0, n_timed = time.perf_counter(), 0
             _log(out, log)
-        if rank == 0 and (step % cfg.train.ckpt_every == 0 or step == cfg.train.steps):
+        if rank == 0 and (step % cfg.train.ckpt_every == 0 or step == end):
             save_checkpoint(out / "last.pt", core, ema, opt, step, cfg, {"last_log": log})
     return log
 
@@ -192,6 +195,7 @@ def parse_args(argv=None):
     ap.add_argument("--steps", type=int, help="shortcut for --set train.steps=N")
     ap.add_argument("--vae", help="shortcut for --set train.vae_checkpoint=PATH")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="dotted override, repeatable")
+    ap.add_argument("--stop-at", type=int, help="stop after this step (the schedule stays that of train.steps)")
     ap.add_argument("--no-resume", action="store_true")
     return ap.parse_args(argv)
 
@@ -204,7 +208,7 @@ def main(argv=None) -> None:
     if a.vae:
         overrides["train.vae_checkpoint"] = a.vae
     cfg = with_overrides(get_preset(a.preset), overrides)
-    train(cfg, a.data, a.out, resume=not a.no_resume)
+    train(cfg, a.data, a.out, resume=not a.no_resume, stop_at=a.stop_at)
     if dist.is_initialized():
         dist.destroy_process_group()
 

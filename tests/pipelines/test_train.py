@@ -12,7 +12,7 @@ from pipelines.config import get_preset, tokens_at, with_overrides
 from pipelines.data import ShardDataset
 from pipelines.infer import decode_grid, sample_coarse, sample_refined
 from pipelines.models.vae import vae_loss
-from pipelines.train import train
+from pipelines.train import lr_at, train
 
 SMALL = {"data.n_surface": 256, "data.n_queries": 256, "data.n_tokens_max": 64, "data.image_size": 32,
          "data.shuffle_buffer": 2, "image.size": 32, "dit.n_tokens": 32, "train.batch_size": 2,
@@ -94,3 +94,13 @@ def test_marching_cubes_gives_watertight_outward_mesh():
 
 def test_token_schedule():
     assert [tokens_at(((0, 128), (500, 256)), s) for s in (0, 499, 500, 10_000)] == [128, 128, 256, 256]
+
+
+def test_stop_at_keeps_the_schedule_and_resumes(sphere_shards, tmp_path):
+    cfg = small("tiny-vae", **{"train.steps": 6})
+    log = train(cfg, str(sphere_shards), str(tmp_path), stop_at=4)
+    assert read_checkpoint(tmp_path / "last.pt")["step"] == 4
+    four = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, steps=4))
+    assert log["step"] == 4 and log["lr"] == pytest.approx(lr_at(cfg, 3))
+    assert abs(lr_at(cfg, 3) - lr_at(four, 3)) > 0.1 * cfg.train.lr          # the 6-step schedule, not a 4-step one
+    assert train(cfg, str(sphere_shards), str(tmp_path))["step"] == 6
