@@ -24,7 +24,7 @@ Used by :mod:`curation.mesh.sdf` for its exact band, where Open3D's Embree close
   feature (face, edge or vertex, same barycentric tolerance) holding the closest point.
 
 Everything runs on one thread in point order, so results are deterministic. Compiled functions are
-cached on disk (``cache=True``): the first process on a machine pays the compile (~18 CPU-s,
+cached on disk (``cache=True``): the first process on a machine pays the compile (~20 CPU-s,
 bench/bench_sampling.py ``--cold``), later ones only load it (~1 s).
 """
 

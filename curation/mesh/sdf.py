@@ -41,7 +41,7 @@ Algorithm (:class:`MeshDistance`), with ``h`` the grid step and ``eps_c = cover_
 Guarantee: exact (float64 arithmetic on the float64 mesh, stored as float32) wherever
 ``|d| <= band``; elsewhere ``0 <= |d_est| - |d| <= U - L``, reported per call (``far_bound_max``)
 and never above ``2*sqrt(3)*h + eps_c`` (the worst case: 0.073 at the default 128 cells over
-[-1.26, 1.26]^3; per call typically ~0.058; tested as a property in
+[-1.26, 1.26]^3; per call typically 0.055-0.061; tested as a property in
 tests/curation/mesh/test_sdf.py). Measured on armadillo / an icosphere (bench/bench_sampling.py,
 20000 random SDF points): max |error| in the band 6e-8 / 9e-8 against Open3D (float32); far
 points: mean overestimate 1.9e-3 / 1.0e-3, p99 8.5e-3 / 5.3e-3, max 0.014 / 0.011; sign agreement
@@ -49,7 +49,7 @@ points: mean overestimate 1.9e-3 / 1.0e-3, p99 8.5e-3 / 5.3e-3, max 0.014 / 0.01
 
 Cost: the exact band dominates (~1 us per point on one thread, ~2-3x faster than Embree's
 closest-point query on the same points); the kernels are numba-compiled and cached on disk
-(the first process pays ~18 CPU-s of compile, later ones ~1 s of loading: bench ``--cold``).
+(the first process pays ~20 CPU-s of compile, later ones ~1 CPU-s of loading: bench ``--cold``).
 """
 
 import math
