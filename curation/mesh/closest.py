@@ -270,24 +270,24 @@ def _closest_kernel(points, index, seed, cap2, tri, tri_box, node, nodei, leaf_o
                 continue
             n = stack[sp]
             left = nodei[n, 6]
+            while left >= 0:                                   # descend nearer child first, stack the other
+                dl = _box2(px, py, pz, node, left)
+                dr = _box2(px, py, pz, node, left + 1)
+                near, far, dn, df = left, left + 1, dl, dr
+                if dr < dl:
+                    near, far, dn, df = left + 1, left, dr, dl
+                if df < best:
+                    stack[sp] = far
+                    stack_d[sp] = df
+                    sp += 1
+                if dn >= best:
+                    break
+                n = near
+                left = nodei[n, 6]
             if left < 0:                                       # leaf: faces first .. first + count
                 start = nodei[n, 7]
                 for t in range(start, start - 1 - left):
                     best, best_t, wa, wb, wc = _test_face(px, py, pz, tri, tri_box, t, best, best_t, wa, wb, wc)
-                continue
-            dl = _box2(px, py, pz, node, left)
-            dr = _box2(px, py, pz, node, left + 1)
-            near, far, dn, df = left, left + 1, dl, dr
-            if dr < dl:
-                near, far, dn, df = left + 1, left, dr, dl
-            if df < best:
-                stack[sp] = far
-                stack_d[sp] = df
-                sp += 1
-            if dn < best:
-                stack[sp] = near
-                stack_d[sp] = dn
-                sp += 1
         _finish(q, px, py, pz, best, best_t, s_t, seed_d, wa, wb, wc, tri, face_n, edge_n, vert_n, tol, signed,
                 dist, face, sign)
     return dist, face, sign

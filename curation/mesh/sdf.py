@@ -429,7 +429,7 @@ class MeshDistance:
         out[near] = exact = dist * sign
         capped = sign == 0
         if use_pseudo:
-            use_pseudo = self._signs_agree(near_points[~capped], exact[~capped])
+            use_pseudo = self._signs_agree(near_points, exact)    # capped: exact 0, never picked
         if capped.any():                                           # only points that went through the grid
             c = near[capped]
             far = np.concatenate([far, c])
