@@ -6,6 +6,19 @@ import numpy as np
 from curation.constants import PSEUDO_NORMAL_TOL
 
 
+def edge_order(key: np.ndarray) -> np.ndarray:
+    """``np.argsort(key, kind="stable")`` for (k,) int64 keys: an unstable (faster) sort, with the
+    members of each pair of equal keys put in index order; a key seen 3+ times: the stable sort."""
+    order = np.argsort(key)
+    ks = key[order]
+    if len(ks) > 2 and np.any(ks[2:] == ks[:-2]):
+        return np.argsort(key, kind="stable")
+    eq = np.flatnonzero(ks[1:] == ks[:-1])
+    first, second = order[eq], order[eq + 1]
+    order[eq], order[eq + 1] = np.minimum(first, second), np.maximum(first, second)
+    return order
+
+
 class PseudoNormals:
     """Angle-weighted pseudo-normals (Baerentzen & Aanaes 2005) of a closed, consistently wound mesh.
 
@@ -30,7 +43,7 @@ class PseudoNormals:
         directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
         self.n_vertices = np.int64(len(vertices))
         key = directed.min(1) * self.n_vertices + directed.max(1)
-        order = np.argsort(key, kind="stable")
+        order = edge_order(key)
         self.edge_key = key[order]
         forward = (directed[:, 0] < directed[:, 1])[order]
         self.ok = bool(len(key) % 2 == 0 and np.all(self.edge_key[0::2] == self.edge_key[1::2])

@@ -31,6 +31,7 @@ from numba import njit
 from curation.constants import (GRID_BOUND, SDF_BAND, SDF_GRID_RESOLUTION, SDF_RAYS, SIGN_CHECK_SIGMAS,
                                 SIGN_CHECK_SLACK, VOXEL_GRID_TOKENS)
 from curation.errors import Reject
+from curation.mesh.pseudo_normals import edge_order
 from curation.mesh.sdf import MeshDistance
 
 
@@ -112,7 +113,7 @@ def _face_curvature(vertices: np.ndarray, faces: np.ndarray, normal: np.ndarray)
     m = len(faces)
     directed = faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
     key = np.minimum(directed[:, 0], directed[:, 1]) * np.int64(len(vertices)) + directed.max(axis=1)
-    order = np.argsort(key, kind="stable")
+    order = edge_order(key)
     pair = np.flatnonzero(key[order[1:]] == key[order[:-1]])
     if len(pair) == 0:
         return np.zeros(m)
