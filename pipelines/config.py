@@ -146,7 +146,7 @@ PRESETS: dict[str, Config] = {
     # (head dim 32: five RoPE frequencies per axis instead of two), 3x the learning rate, a short EMA,
     # and the decoder trained on the posterior mean, which is what evaluation and the filter decode.
     "tiny-vae-overfit": Config("tiny-vae-overfit", vae=VAEConfig(width=128, rope=True), data=_TINY_DATA,
-                               train=TrainConfig(stage="vae", steps=1000, lr=3e-3, ema_decay=0.995,
+                               train=TrainConfig(stage="vae", steps=2000, lr=3e-3, ema_decay=0.995,
                                                  sample_posterior=False, token_schedule=((0, 256),))),
     "tiny-dit": Config("tiny-dit", data=_TINY_DATA,
                        train=TrainConfig(stage="dit", steps=300, lr=5e-4)),
