@@ -27,6 +27,8 @@ SDF_COVER_FRACTION = 1.0    # covering-sample spacing as a fraction of the grid 
 SDF_RAYS = 3                # parity rays per far point for the sign (odd: majority vote)
 PSEUDO_NORMAL_TOL = 1e-4    # barycentric weight below which a closest point is on an edge / vertex
 BVH_LEAF_SIZE = 6           # faces per leaf at most (median splits: 3-6) of the exact closest-point tree (curation.mesh.closest)
+SDF_TREE_MAX_FACES = 1_000_000  # above this the exact band uses Embree's closest point (less memory, faster on
+                                  # multi-million-face repaired meshes: see curation.mesh.sdf)
 BVH_LIST_REACH = 0.35      # per-leaf candidate lists reach this many (median) leaf sides around the leaf
 SIGN_CHECK_POINTS = 1000    # near points whose pseudo-normal sign is cross-checked by ray parity
 SIGN_CHECK_CLEARANCE = 1e-3 # ... only points at least this far from the surface

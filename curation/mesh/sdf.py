@@ -60,7 +60,7 @@ from numba import njit
 from scipy import ndimage
 
 from curation.constants import (SDF_BAND, SDF_COVER_FRACTION, SDF_GRID_RESOLUTION, SDF_MAX_COVER_SAMPLES,
-                                SDF_RAYS, SIGN_CHECK_CLEARANCE, SIGN_CHECK_MAX_DISAGREE, SIGN_CHECK_POINTS)
+                                SDF_RAYS, SDF_TREE_MAX_FACES, SIGN_CHECK_CLEARANCE, SIGN_CHECK_MAX_DISAGREE, SIGN_CHECK_POINTS)
 from curation.mesh.closest import TriangleBVH, aligned_f32, morton_codes
 from curation.mesh.pseudo_normals import PseudoNormals
 
@@ -264,14 +264,17 @@ class MeshDistance:
 
     def __init__(self, vertices: np.ndarray, faces: np.ndarray, domain: tuple | None = None,
                  band: float = SDF_BAND, resolution: int = SDF_GRID_RESOLUTION, n_rays: int = SDF_RAYS,
-                 n_threads: int = 0):
+                 n_threads: int = 0, tree_max_faces: int = SDF_TREE_MAX_FACES):
         t0 = time.perf_counter()
         vertices = np.asarray(vertices, np.float64)
         faces = np.asarray(faces, np.int64)
         self.band, self.n_rays, self.n_threads = float(band), int(n_rays), int(n_threads)
         self.scene = _scene(vertices, faces, self.n_threads)
         self.pseudo = PseudoNormals(vertices, faces)
-        self.bvh = TriangleBVH(vertices, faces, self.pseudo)
+        # The compiled tree wins on meshes up to ~1e5-1e6 faces; on multi-million-face repaired meshes its
+        # leaf lists cost more memory and time than Embree's BVH (measured 2026-12-16 on armadillo repaired at
+        # 1024, 5.1M faces: sample_object 47 vs 34 CPU-s, peak 6.5 vs 3.8 GB), so those use Embree.
+        self.bvh = TriangleBVH(vertices, faces, self.pseudo) if len(faces) <= tree_max_faces else None
         if domain is None:
             lo, hi = vertices.min(0), vertices.max(0)
             pad = 0.25 * float((hi - lo).max())
@@ -322,12 +325,29 @@ class MeshDistance:
         return occ.numpy() > 0.5
 
     def exact_distance(self, points: np.ndarray, seed_face: np.ndarray | None = None) -> np.ndarray:
-        """(k,) float64 exact unsigned distance (closest face, :mod:`curation.mesh.closest`)."""
+        """(k,) float64 exact unsigned distance (closest face, :mod:`curation.mesh.closest`, or Embree)."""
+        if self.bvh is None:
+            return np.abs(self._embree_signed(_points(points), signed=False))
         return self.bvh.closest(_points(points), seed_face, signed=False)[0]
+
+    def _embree_signed(self, points: np.ndarray, signed: bool = True) -> np.ndarray:
+        """(k,) float64 exact distance by Embree's closest point; sign from its pseudo-normal if ``signed``."""
+        if len(points) == 0:
+            return np.zeros(0)
+        p32 = np.ascontiguousarray(points, np.float32)
+        r = self.scene.compute_closest_points(_o3d().core.Tensor(p32), nthreads=self.n_threads)
+        diff = p32.astype(np.float64) - r["points"].numpy()
+        dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
+        if not signed:
+            return dist
+        normal = self.pseudo.normal(r["primitive_ids"].numpy().astype(np.int64), r["primitive_uvs"].numpy())
+        return np.where(np.einsum("ij,ij->i", diff, normal) < 0, -dist, dist)
 
     def exact_signed_distance(self, points: np.ndarray, seed_face: np.ndarray | None = None) -> np.ndarray:
         """(k,) float64 exact signed distance: closest face, sign from its pseudo-normal (needs
         ``self.pseudo.ok``). seed_face: optional (k,) face ids near the points (-1: none)."""
+        if self.bvh is None:
+            return self._embree_signed(_points(points))
         dist, _, sign = self.bvh.closest(_points(points), seed_face)
         return dist * sign
 
@@ -418,16 +438,25 @@ class MeshDistance:
         seed[near_rest] = face[~is_far]                           # the grid's face: tighter than a drawn one
         near_mask[near_rest] = True
         near = np.flatnonzero(near_mask)
-        near = near[self.bvh.tree_order(seed[near])]               # coherent: queries reuse cached nodes
+        if self.bvh is not None:
+            near = near[self.bvh.tree_order(seed[near])]           # coherent: queries reuse cached nodes
+        elif len(near):
+            near = near[np.argsort(morton_codes(points[near]), kind="stable")]
         t1 = time.perf_counter()
         out = np.empty(n, np.float64)
-        use_pseudo = self.bvh.signed
         near_points = points[near]                                  # contiguous: sequential reads in the kernel
-        # no face closer than the cap (just above the band): |d| > band, so a far point after all
-        dist, _, sign = self.bvh.closest_at(near_points, np.arange(len(near)), seed[near], signed=use_pseudo,
-                                            cap=self.band * (1.0 + 1e-9) + 1e-12)
+        if self.bvh is not None:
+            use_pseudo = self.bvh.signed
+            # no face closer than the cap (just above the band): |d| > band, so a far point after all
+            dist, _, sign = self.bvh.closest_at(near_points, np.arange(len(near)), seed[near], signed=use_pseudo,
+                                                cap=self.band * (1.0 + 1e-9) + 1e-12)
+            capped = sign == 0
+        else:
+            use_pseudo = self.pseudo.ok
+            signed_d = self._embree_signed(near_points, signed=use_pseudo)
+            dist, sign = np.abs(signed_d), np.where(signed_d < 0, -1.0, 1.0)
+            capped = np.zeros(len(near), bool)                     # exact everywhere: nothing to cap
         out[near] = exact = dist * sign
-        capped = sign == 0
         if use_pseudo:
             use_pseudo = self._signs_agree(near_points, exact)    # capped: exact 0, never picked
         if capped.any():                                           # only points that went through the grid
