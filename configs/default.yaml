@@ -20,13 +20,14 @@ repair:
   seed: 0
 canonicalize:
   enabled: false
-  method: geometric
+  method: ensemble
   model_path: ''
   min_confidence: 0.5
   on_low_confidence: flag
   snap_up: true
   rest_prior: true
   symmetry_front: true
+  ensemble_weights: []
 geometry:
   enabled: true
   score_only: false

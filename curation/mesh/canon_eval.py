@@ -19,7 +19,10 @@ re-normalized, and canonicalized. Reported per method:
   the true up to the predicted heading) (symmetric Chamfer distance below 1.5 times that
   of two independent samplings of the true canonical surface). For the funnel's output such a pose is the
   same training sample, so counting it is justified; the strict columns are reported beside it;
-- ``s/obj``: seconds per canonicalizer call (mesh load and rotation excluded).
+- ``s/obj``: seconds per canonicalizer call (mesh load, rotation and repair excluded).
+
+``--repair RES`` canonicalizes what the funnel's canonicalize stage gets: each rotated copy repaired first
+(watertight, outward normals, open bottoms closed) at resolution RES.
 
 The evaluation meshes are never used for training or fitting: the learned model and the geometric
 weights are fitted on procedural shapes (``pipelines/canon``).
@@ -122,13 +125,31 @@ def _chamfer(a, b) -> float:
     return 0.5 * (cKDTree(b).query(a)[0].mean() + cKDTree(a).query(b)[0].mean())
 
 
-def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int) -> list[dict]:
-    """Rows (one per rotation and method) for one normalized asset in its file pose."""
+def repaired(v: np.ndarray, f: np.ndarray, resolution: int) -> tuple[np.ndarray, np.ndarray]:
+    """The funnel's watertight repair of a normalized mesh at ``resolution`` (no quality metrics), normalized."""
+    from curation.mesh.watertight import RepairConfig, make_watertight
+
+    rv, rf, _ = make_watertight(v, f, RepairConfig(resolution=resolution, quality_metrics=False))
+    return normalize(rv), np.asarray(rf, np.int64)
+
+
+def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int, repair: int = 0) -> list[dict]:
+    """Rows (one per rotation and method) for one normalized asset in its file pose.
+
+    repair > 0: each rotated copy is first repaired at that resolution, as the funnel's canonicalize stage
+    sees it (after the rotation, so the voxel grid carries no trace of the true axes)."""
     rng = np.random.default_rng(seed)
     a = true_rotation(front)
     rows = []
+    f_in = f
     for i, (kind, rt) in enumerate(test_rotations(n_rot, rng)):
         vr = normalize(v @ rt.T)
+        f = f_in
+        if repair:
+            try:
+                vr, f = repaired(vr, f_in, repair)
+            except Reject:        # no surface: the funnel would not canonicalize it either
+                continue
         r_true = a @ rt.T
         for method, canon in canons.items():
             t = time.perf_counter()
@@ -208,10 +229,14 @@ def main(argv=None) -> int:
                     help="gltf: the glTF entries; all: plus the non-glTF meshes of KNOWN_POSES")
     ap.add_argument("--files", default="", help="comma-separated corpus paths (overrides --set)")
     ap.add_argument("--model-path", default="", help="ONNX model of the learned method ('' = shipped)")
+    ap.add_argument("--repair", type=int, default=0,
+                    help="repair each rotated copy at this resolution first, as the funnel does (0 = raw mesh)")
+    ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = config default)")
     ap.add_argument("--json", default="", help="write per-rotation rows and the summary here")
     a = ap.parse_args(argv)
     corpus, methods = Path(a.corpus), [m for m in a.methods.split(",") if m]
-    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path))
+    extra = {"ensemble_weights": tuple(float(x) for x in a.ensemble_weights.split(","))} if a.ensemble_weights else {}
+    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path, **extra))
               for m in methods}
     for c in canons.values():
         c.setup()
@@ -222,7 +247,7 @@ def main(argv=None) -> int:
         except Reject as e:
             skipped.append(f"{name} ({e.code})")
             continue
-        rows += evaluate_asset(name, v, f, KNOWN_POSES.get(name), canons, a.n_rot, a.seed + j)
+        rows += evaluate_asset(name, v, f, KNOWN_POSES.get(name), canons, a.n_rot, a.seed + j, a.repair)
     summary = summarize(rows, methods)
     print(format_table(summary))
     print()

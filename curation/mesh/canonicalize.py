@@ -51,13 +51,15 @@ METHODS = ("geometric", "learned", "ensemble")
 @dataclasses.dataclass(frozen=True)
 class CanonicalizeConfig:
     enabled: bool = False
-    method: str = "geometric"       # geometric | learned | ensemble
+    method: str = "ensemble"        # geometric | learned | ensemble (the best measured: see pipelines/canon/README.md)
     model_path: str = ""            # ONNX file of the learned method; "" = the shipped curation/models/canon.onnx
     min_confidence: float = 0.5     # up-axis probability below this is low confidence
     on_low_confidence: str = "flag"  # flag (keep, mark) | reject (canonicalize.low_confidence)
     snap_up: bool = True            # refine up onto a convex-hull support plane near the chosen up
     rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
+    ensemble_weights: tuple[float, ...] = ()  # ensemble: (w_geometric, w_learned) of the two log-probabilities; () = the model
+                                    # JSON's (fitted with it: pipelines.canon.fit_ensemble), else (1, 1)
 
 
 def make_canonicalizer(cfg: CanonicalizeConfig):
@@ -94,6 +96,13 @@ class Canonicalizer:
         self._meta = json.loads(meta.read_text()) if meta.is_file() else {}
 
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[np.ndarray, float, dict]:
+        terms = self.score_terms(vertices, faces, seed)
+        return _decide(self.combine(terms), terms["frames"], terms["pts"], self.cfg, terms["metrics"])
+
+    def score_terms(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
+        """The per-option terms (M, 24) the method adds up: ``geometric`` / ``learned`` log-distributions over
+        all options (those of the method), ``rest`` (the rest-pose prior / cues, with rest_prior), plus
+        ``frames`` (M, 3, 3), ``pts`` (n, 3) the surface samples and ``metrics``."""
         if self.cfg.method != "geometric" and self._session is None:
             self.setup()
             if self._session is None:
@@ -102,23 +111,43 @@ class Canonicalizer:
                                      K.CANON_SAMPLE_POINTS, seed)
         frames, finfo = cf.candidate_frames(pts, nrm)
         framed = np.stack([cf.to_frame(pts, f) for f in frames])              # (M, n, 3)
-        logp = np.zeros((len(frames), 24))
         metrics: dict = {"method": self.cfg.method, "frame": finfo["frame"], "manhattan": finfo["manhattan"],
                          "n_frames": len(frames)}
+        out = {"frames": frames, "pts": pts, "metrics": metrics}
         if self.cfg.method in ("geometric", "ensemble"):
-            logp += _log_softmax(np.stack([geometric_scores(p, nrm @ f.T) for p, f in zip(framed, frames)]))
+            out["geometric"] = _log_softmax(np.stack([geometric_scores(p, nrm @ f.T) for p, f in zip(framed, frames)]))
         if self.cfg.method in ("learned", "ensemble"):
-            logp += _log_softmax(learned_scores(self._session, framed[:, : K.CANON_NET_POINTS]))
+            x = framed[:, : K.CANON_NET_POINTS]
+            if self._meta.get("normals"):          # the model also reads the normals (sign-free), in each frame
+                x = np.concatenate([x, np.stack([nrm[: K.CANON_NET_POINTS] @ f.T for f in frames])], -1)
+            out["learned"] = _log_softmax(learned_scores(self._session, x))
         if self.cfg.rest_prior:
             down, prob, height = cs.rest_poses(pts[:: max(1, len(pts) // K.CANON_HULL_POINTS)], pts.mean(0))
             ups = option_rotations(frames)[:, :, 1]
             weights = self._meta.get("cue_weights") if self.cfg.method != "geometric" else None
             if weights is not None:        # rest-pose cues weighed as the model was trained with them
-                logp = logp + cs.rest_cues(ups, down, prob, height) @ np.asarray(weights, float)
+                out["rest"] = cs.rest_cues(ups, down, prob, height) @ np.asarray(weights, float)
             else:
-                logp = logp + cs.stable_prior(ups, down)
+                out["rest"] = cs.stable_prior(ups, down)
             metrics["rest_poses"] = len(down)
-        return _decide(logp, frames, pts, self.cfg, metrics)
+        return out
+
+    def ensemble_weights(self) -> tuple[float, float]:
+        w = self.cfg.ensemble_weights or self._meta.get("ensemble_weights") or (1.0, 1.0)
+        if len(w) != 2:
+            raise ConfigError(f"canonicalize.ensemble_weights must be two numbers, got {w!r}")
+        return float(w[0]), float(w[1])
+
+    def combine(self, terms: dict) -> np.ndarray:
+        """Total log-score (M, 24) of the options: for ``ensemble`` the two methods' log-distributions weighed
+        by ``ensemble_weights`` (a weighted product of experts), plus the rest term."""
+        wg, wl = self.ensemble_weights() if self.cfg.method == "ensemble" else (1.0, 1.0)
+        logp = np.zeros((len(terms["frames"]), 24))
+        if "geometric" in terms:
+            logp = logp + wg * terms["geometric"]
+        if "learned" in terms:
+            logp = logp + wl * terms["learned"]
+        return logp + terms.get("rest", 0.0)
 
 
 def option_rotations(frames: np.ndarray) -> np.ndarray:
@@ -196,7 +225,8 @@ def geometric_scores(p: np.ndarray, nrm: np.ndarray) -> np.ndarray:
 
 
 def learned_scores(session, framed: np.ndarray) -> np.ndarray:
-    """Logits (M, 24) of the ONNX model for framed points (M, n, 3) (``to_frame`` of each candidate frame)."""
+    """Logits (M, 24) of the ONNX model for framed points (M, n, 3) (``to_frame`` of each candidate frame;
+    (M, n, 6) with the frame normals for a model whose JSON says ``normals``)."""
     name = session.get_inputs()[0].name
     return session.run(None, {name: framed.astype(np.float32)})[0].astype(float)
 

@@ -10,6 +10,7 @@ Sources: ``procedural`` (``pipelines.canon.procedural``) or a folder of canonica
 loaded with trimesh (the funnel's accepted meshes, for instance).
 """
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
@@ -71,10 +72,18 @@ def procedural_meshes(n_per_category: int, seed: int, warp: float = 0.0, augment
             yield cat, v, f
 
 
-def folder_meshes(folder: str):
-    """Yield (name, vertices, faces) for every mesh file in a folder of canonical meshes (normalized here)."""
+def folder_split(name: str, val_every: int = 10) -> str:
+    """``"val"`` for about one file name in val_every (by a hash of the name, so stable), else ``"train"``."""
+    return "val" if int(hashlib.sha1(name.encode()).hexdigest(), 16) % val_every == 0 else "train"
+
+
+def folder_meshes(folder: str, split: str = "all"):
+    """Yield (name, vertices, faces) for every mesh file in a folder of canonical meshes (normalized here);
+    split ``train`` / ``val`` keeps only the files ``folder_split`` puts there (``all``: every file)."""
     for path in sorted(Path(folder).rglob("*")):
         if path.suffix.lower() not in K.MESH_EXTENSIONS:
+            continue
+        if split != "all" and folder_split(path.name) != split:
             continue
         m = trimesh.load(str(path), force="mesh", process=False)
         if not len(getattr(m, "faces", [])):

@@ -26,10 +26,13 @@ class CanonNetConfig:
     sigma: float = 0.8                         # kernel width in cell spacings
     widths: tuple[int, ...] = (128, 64)        # hidden widths of the scorer MLP
     dropout: float = 0.1
+    normals: bool = False                      # input (B, N, 6): points and unit normals (sign ignored)
 
 
 PRESETS = {"tiny": CanonNetConfig(lattice=6, widths=(32,)), "small": CanonNetConfig(),
-           "medium": CanonNetConfig(lattice=10, widths=(256, 64))}
+           "medium": CanonNetConfig(lattice=10, widths=(256, 64)),
+           "small-normals": CanonNetConfig(normals=True, widths=(256, 64)),
+           "medium-normals": CanonNetConfig(lattice=10, normals=True, widths=(256, 64))}
 
 
 def lattice(n: int) -> np.ndarray:
@@ -55,9 +58,17 @@ class CanonNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.register_buffer("centres", torch.tensor(lattice(cfg.lattice), dtype=torch.float32))
-        self.register_buffer("perm", torch.tensor(lattice_permutations(cfg.lattice)))
+        perm = lattice_permutations(cfg.lattice)                                 # (24, C)
+        if cfg.normals:
+            # the 24 rotations are signed axis permutations: squared normal component i of the turned field is
+            # component axis[k, i] of the original's, at the permuted cell; one index over the (4 C) field
+            cells = perm.shape[1]
+            axis = np.abs(rotations_24()).argmax(2)                              # (24, 3)
+            nrm = cells + axis[:, :, None] * cells + perm[:, None, :]            # (24, 3, C)
+            perm = np.concatenate([perm, nrm.reshape(24, -1)], 1)                # (24, 4 C)
+        self.register_buffer("perm", torch.tensor(perm))
         self.inv_two_var = float(1.0 / (2 * (cfg.sigma * 2.0 / cfg.lattice) ** 2))
-        layers, c = [], cfg.lattice ** 3
+        layers, c = [], cfg.lattice ** 3 * (4 if cfg.normals else 1)
         for w in cfg.widths:
             layers += [nn.Linear(c, w), nn.ReLU(), nn.Dropout(cfg.dropout)]
             c = w
@@ -69,16 +80,25 @@ class CanonNet(nn.Module):
                 nn.init.zeros_(m.bias)
 
     def encode(self, points: torch.Tensor) -> torch.Tensor:
+        """Field (B, C) or, with normals, (B, 4 C): sqrt occupancy, then per axis i the cell's mean squared
+        normal component n_i^2 times its sqrt occupancy (a flat base shows up as n_y^2 ~ 1 at the bottom)."""
         c = self.centres
-        d2 = (points * points).sum(-1, keepdim=True) - 2.0 * points @ c.T + (c * c).sum(-1)   # (B, N, C)
+        xyz = points[..., :3]
+        d2 = (xyz * xyz).sum(-1, keepdim=True) - 2.0 * xyz @ c.T + (c * c).sum(-1)     # (B, N, C)
         d2 = torch.clamp(d2, min=0.0)
-        field = torch.exp(-d2 * self.inv_two_var).mean(1)                       # (B, C)
+        w = torch.exp(-d2 * self.inv_two_var)                                    # (B, N, C)
+        field = w.mean(1)                                                        # (B, C)
         field = field / (field.sum(1, keepdim=True) + 1e-12) * field.shape[1]
-        return torch.sqrt(field + 1e-6)                                          # (B, C)
+        occ = torch.sqrt(field + 1e-6)                                           # (B, C)
+        if not self.cfg.normals:
+            return occ
+        n2 = points[..., 3:6] ** 2                                               # (B, N, 3)
+        mean_n2 = torch.einsum("bnc,bnd->bcd", w, n2) / (w.sum(1)[..., None] + 1e-9)   # (B, C, 3)
+        return torch.cat([occ, (mean_n2 * occ[..., None]).transpose(1, 2).flatten(1)], 1)    # no len(): the
+        # ONNX export keeps the batch dimension dynamic
 
     def score(self, field: torch.Tensor) -> torch.Tensor:
-        turned = field[:, self.perm]                                             # (B, 24, C)
-        return self.scorer(turned).squeeze(-1)                                   # (B, 24)
+        return self.scorer(field[:, self.perm]).squeeze(-1)                      # (B, 24)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
         return self.score(self.encode(points))                                   # (B, 24)

@@ -29,7 +29,7 @@ from pipelines.canon.model import PRESETS, CanonNet
 
 def load_data(args, seed: int, per_category: int, rotations: int) -> dict:
     """Built examples, read from / written to ``--cache`` (a folder) when given."""
-    aug = "-aug" if args.augment else ""
+    aug = ("-aug" if args.augment else "") + ("-nrm" if _normals(args) else "")
     cache = Path(args.cache) / f"{Path(args.data).name}-{per_category}x{rotations}-s{seed}-n{args.points}-w{args.warp}{aug}-v2.npz" \
         if args.cache else None
     if cache is not None and cache.is_file():
@@ -37,11 +37,36 @@ def load_data(args, seed: int, per_category: int, rotations: int) -> dict:
             return {k: z[k] for k in z.files}
     meshes = (dataset.procedural_meshes(per_category, seed, args.warp, args.augment) if args.data == "procedural"
               else dataset.folder_meshes(args.data))
-    d = dataset.build(meshes, rotations, seed, keep_points=args.points)
+    d = dataset.build(meshes, rotations, seed, keep_points=args.points, with_normals=_normals(args))
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
         np.savez(cache, **d)
     return d
+
+
+def _normals(args) -> bool:
+    return PRESETS[args.preset].normals
+
+
+def load_folder(args, folder: str, split: str, rotations: int, seed: int) -> dict:
+    """Built examples of a folder of canonical meshes (``--extra``; ``split``: ``dataset.folder_split``)."""
+    nrm = "-nrm" if _normals(args) else ""
+    cache = Path(args.cache) / f"folder-{Path(folder).name}-{split}-x{rotations}-s{seed}-n{args.points}{nrm}-v2.npz" \
+        if args.cache else None
+    if cache is not None and cache.is_file():
+        with np.load(cache) as z:
+            return {k: z[k] for k in z.files}
+    d = dataset.build(dataset.folder_meshes(folder, split), rotations, seed, keep_points=args.points,
+                      with_normals=_normals(args))
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(cache, **d)
+    return d
+
+
+def concat(a: dict, b: dict) -> dict:
+    """Two example sets as one (same padding)."""
+    return {k: np.concatenate([a[k], b[k]]) for k in a}
 
 
 def _field_cache(args, seed: int) -> Path | None:
@@ -50,7 +75,7 @@ def _field_cache(args, seed: int) -> Path | None:
     c = PRESETS[args.preset]
     per, rot = (args.per_category, args.rotations) if seed == args.seed else (args.val_per_category, 1)
     aug = "-aug" if args.augment else ""
-    return Path(args.cache) / f"fields-{Path(args.data).name}-{per}x{rot}-s{seed}-w{args.warp}{aug}-L{c.lattice}-g{c.sigma}.pt"
+    return Path(args.cache) / f"fields-{Path(args.data).name}-{per}x{rot}-s{seed}-w{args.warp}{aug}-L{c.lattice}-g{c.sigma}{'-nrm' if c.normals else ''}.pt"
 
 
 @torch.no_grad()
@@ -61,8 +86,9 @@ def encode_all(model: CanonNet, d: dict, cache: Path | None = None) -> torch.Ten
         return torch.load(cache)
     e, m, n, _ = d["framed"].shape
     keep = torch.from_numpy(d["mask"].reshape(-1))
-    flat = torch.from_numpy(d["framed"].reshape(e * m, n, 3))[keep]
-    out = torch.zeros(e * m, model.centres.shape[0])
+    x = np.concatenate([d["framed"], d["normals"]], -1) if model.cfg.normals else d["framed"]
+    flat = torch.from_numpy(x.reshape(e * m, n, x.shape[-1]))[keep]
+    out = torch.zeros(e * m, model.scorer[0].in_features)
     out[keep] = torch.cat([model.encode(flat[i:i + 16]) for i in range(0, len(flat), 16)])
     out = out.reshape(e, m, -1)
     if cache is not None:
@@ -123,6 +149,18 @@ def train(args) -> tuple[CanonNet, dict]:
     va = load_data(args, args.seed + 10_000, args.val_per_category, 1)
     model = CanonNet(PRESETS[args.preset])
     xtr, xva = encode_all(model, tr, _field_cache(args, args.seed)), encode_all(model, va, _field_cache(args, args.seed + 10_000))
+    vals = {"val": (va, xva)}
+    c = PRESETS[args.preset]
+    for folder in args.extra:          # real canonical meshes beside the procedural ones (held-out files: val)
+        for split, rot, seed in (("train", args.extra_rotations, args.seed), ("val", 1, args.seed + 10_000)):
+            d = load_folder(args, folder, split, rot, seed)
+            fc = (Path(args.cache) / f"fields-folder-{Path(folder).name}-{split}-x{rot}-s{seed}-L{c.lattice}-g{c.sigma}{'-nrm' if c.normals else ''}.pt"
+                  if args.cache else None)
+            x = encode_all(model, d, fc)
+            if split == "train":
+                tr, xtr = concat(tr, d), torch.cat([xtr, x])
+            else:
+                vals[f"val_{Path(folder).name}"] = (d, x)
     mtr, ytr, ctr = torch.from_numpy(tr["mask"]), torch.from_numpy(tr["target"]), torch.from_numpy(tr["cues"])
     pose_tr, up_tr = positives(tr)
     log(f"data: train {len(ytr)} examples, val {len(va['target'])}, in {time.time() - t0:.0f}s")
@@ -149,10 +187,13 @@ def train(args) -> tuple[CanonNet, dict]:
         opt.step()
         step += 1
         if step % 500 == 0:
-            log(f"step {step} loss {loss.item():.3f} val {evaluate(model, xva, va, cue_w)}")
+            log(f"step {step} loss {loss.item():.3f} " + " ".join(
+                f"{name} {evaluate(model, x, d, cue_w)}" for name, (d, x) in vals.items()))
     stats = {"steps": step, "train_examples": int(len(ytr)), "val_examples": int(len(va["target"])),
-             "train_seconds": round(time.time() - t0), "train_cpu_seconds": round(time.process_time()),
-             **{f"val_{k}": v for k, v in evaluate(model, xva, va, cue_w).items()}}
+             "train_seconds": round(time.time() - t0), "train_cpu_seconds": round(time.process_time())}
+    for name, (d, x) in vals.items():
+        stats.update({f"{name}_{k}": v for k, v in evaluate(model, x, d, cue_w).items()})
+        stats[f"{name}_examples"] = int(len(d["target"]))
     if cue_w is not None:
         stats["cue_weights"] = [round(float(w), 4) for w in cue_w.detach()]
         stats["cues"] = list(cs.REST_CUES)
@@ -162,18 +203,59 @@ def train(args) -> tuple[CanonNet, dict]:
 
 def export(model: CanonNet, out: Path, stats: dict, args) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
-    dummy = torch.zeros(2, args.points, 3)
+    ch = 6 if model.cfg.normals else 3
+    dummy = torch.zeros(2, args.points, ch)
     torch.onnx.export(model, (dummy,), str(out), input_names=["points"], output_names=["logits"],
                       dynamic_axes={"points": {0: "batch", 1: "n"}, "logits": {0: "batch"}}, dynamo=False,
                       opset_version=17)
-    meta = {"format": "canon-kpfield-equivariant-v1", "input": "points (B, N, 3) float32, frame points (to_frame)",
+    check_export(model, out, ch)
+    meta = {"format": "canon-kpfield-equivariant-v1",
+            "input": ("points (B, N, 6) float32: frame points (to_frame) and their unit normals in the frame"
+                      if model.cfg.normals else "points (B, N, 3) float32, frame points (to_frame)"),
+            "normals": bool(model.cfg.normals),
             "output": "logits (B, 24) over curation.mesh.canon_features.rotations_24()",
             "rotations": dataset.G24.astype(int).tolist(), "points": args.points, "preset": args.preset,
-            "data": args.data, "warp": args.warp, "augment": args.augment, "per_category": args.per_category,
+            "data": args.data, "extra": [Path(e).name for e in args.extra],
+            "extra_rotations": args.extra_rotations, "warp": args.warp, "augment": args.augment, "per_category": args.per_category,
             "rotations_per_mesh": args.rotations, "multi_positive": args.multi_positive, "up_loss": args.up_loss,
             "seed": args.seed, "command": "python -m pipelines.canon.train " + " ".join(sys.argv[1:]),
             "sha256": hashlib.sha256(out.read_bytes()).hexdigest(), **stats}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
+
+
+def check_export(model: CanonNet, path: Path, channels: int) -> None:
+    """The ONNX file gives the torch model's logits for other batch sizes and point counts than the dummy's
+    (a shape traced as a constant would break the funnel's variable number of candidate frames)."""
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(0).uniform(-1, 1, (5, 300, channels)).astype(np.float32)
+    if channels == 6:
+        x[..., 3:] /= np.linalg.norm(x[..., 3:], axis=-1, keepdims=True)
+    with torch.no_grad():
+        want = model(torch.from_numpy(x)).numpy()
+    got = sess.run(None, {"points": x})[0]
+    if not np.allclose(got, want, atol=1e-3):
+        raise RuntimeError(f"exported {path} disagrees with the torch model (max {np.abs(got - want).max():.3g})")
+
+
+def model_from_onnx(path: Path, preset: str) -> CanonNet:
+    """A CanonNet carrying the scorer weights of an exported model (its MatMul initializers, in order)."""
+    import onnx
+    from onnx import numpy_helper
+
+    model = CanonNet(PRESETS[preset]).eval()
+    inits = {i.name: numpy_helper.to_array(i) for i in onnx.load(str(path)).graph.initializer}
+    mats = [a for a in inits.values() if a.ndim == 2 and a.dtype == np.float32]
+    with torch.no_grad():
+        for idx, lin in enumerate(model.scorer):
+            if not isinstance(lin, torch.nn.Linear):
+                continue
+            w = next(a for a in mats if a.shape == (lin.in_features, lin.out_features))
+            mats = [a for a in mats if a is not w]
+            lin.weight.copy_(torch.from_numpy(w.T.copy()))
+            lin.bias.copy_(torch.from_numpy(inits[f"scorer.{idx}.bias"]))
+    return model
 
 
 def log(msg: str) -> None:
@@ -184,6 +266,10 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description="train the learned canonicalizer and export it to ONNX")
     ap.add_argument("--data", default="procedural", help="'procedural' or a folder of canonical meshes")
     ap.add_argument("--per-category", type=int, default=60)
+    ap.add_argument("--extra", action="append", default=[],
+                    help="a folder of canonical meshes to train on beside --data (repeatable; ~1 file in 10 is "
+                         "held out for validation), e.g. the output of pipelines.canon.sh3d")
+    ap.add_argument("--extra-rotations", type=int, default=4, help="random rotations per --extra mesh")
     ap.add_argument("--warp", type=float, default=0.0, help="bend every other procedural shape up to this much")
     ap.add_argument("--augment", action="store_true", help="scan-like nuisances (procedural.augment_mesh)")
     ap.add_argument("--cues", action=argparse.BooleanOptionalAction, default=True,
@@ -204,8 +290,22 @@ def main(argv=None) -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="curation/models/canon.onnx")
     ap.add_argument("--cache", default="", help="folder to keep built examples in (reused when present)")
+    ap.add_argument("--reexport", default="", help="export the weights of this ONNX file again (no training); "
+                    "its JSON's provenance and figures are kept")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
+    if args.reexport:
+        src = Path(args.reexport)
+        meta = json.loads(src.with_suffix(".json").read_text())
+        model = model_from_onnx(src, meta.get("preset", args.preset))
+        out = Path(args.out)
+        export(model, out, {}, argparse.Namespace(**{**vars(args), "points": meta.get("points", args.points)}))
+        new = json.loads(out.with_suffix(".json").read_text())
+        meta.update({"sha256": new["sha256"], "reexported_from": meta["sha256"], "input": new["input"],
+                     "normals": new["normals"]})
+        out.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
+        log(f"re-exported {src} -> {out}")
+        return
     model, stats = train(args)
     export(model, Path(args.out), stats, args)
     log(f"wrote {args.out}")

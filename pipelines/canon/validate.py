@@ -8,6 +8,9 @@ Shapes are drawn from ``procedural`` with a seed no training run uses (training:
 scored exactly like ``curation.mesh.canon_eval`` scores the corpus (the whole canonicalizer, rest prior,
 snapping and symmetric front included): ``--n-rot`` axis-aligned and as many uniformly random rotations
 each; up within 10 deg, pose = up and front within 15 deg, over the categories that have a front.
+
+``--folder DIR`` scores the held-out tenth of a folder of real canonical meshes instead (the files
+``dataset.folder_split`` keeps out of training, e.g. the Sweet Home 3D meshes of ``pipelines.canon.sh3d``).
 """
 
 import argparse
@@ -19,7 +22,7 @@ import numpy as np
 
 from curation.mesh import canon_eval
 from curation.mesh.canonicalize import CanonicalizeConfig, make_canonicalizer
-from pipelines.canon import procedural
+from pipelines.canon import dataset, procedural
 
 NO_FRONT = {"lamp", "bottle", "tree", "round_table", "sdf_vase"}     # turned about up they look the same
 
@@ -32,6 +35,9 @@ def main(argv=None) -> int:
     ap.add_argument("--warp", type=float, default=0.08)
     ap.add_argument("--methods", default="geometric,learned,ensemble")
     ap.add_argument("--categories", default="", help="comma-separated subset of procedural.CATEGORIES ('' = all)")
+    ap.add_argument("--folder", default="", help="score the held-out files (dataset.folder_split 'val') of this "
+                    "folder of canonical meshes instead of procedural shapes (all have a front: +Z)")
+    ap.add_argument("--max-files", type=int, default=0, help="with --folder: at most this many files (0 = all)")
     ap.add_argument("--model-path", default="")
     ap.add_argument("--json", default="")
     a = ap.parse_args(argv)
@@ -43,7 +49,12 @@ def main(argv=None) -> int:
     cats = [c for c in a.categories.split(",") if c] or list(procedural.CATEGORIES)
     rng = np.random.default_rng(a.seed)
     rows, j = [], 0
-    for i in range(a.per_category):
+    if a.folder:
+        for j, (name, v, f) in enumerate(dataset.folder_meshes(a.folder, "val")):
+            if a.max_files and j >= a.max_files:
+                break
+            rows += canon_eval.evaluate_asset(name, v, f, (0, 0, 1), canons, a.n_rot, a.seed + j)
+    for i in range(0 if a.folder else a.per_category):
         for cat in cats:
             v, f = procedural.make_object(cat, rng, warp=a.warp if i % 2 else 0.0, augment=True)
             front = None if cat in NO_FRONT else (0, 0, 1)

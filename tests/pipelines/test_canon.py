@@ -76,3 +76,55 @@ def test_validate_command_on_two_categories(tmp_path, capsys):
     assert len(res["rows"]) == 2 * 2 and all(abs(r["det"] - 1.0) < 1e-9 for r in res["rows"])
     assert [r["has_front"] for r in res["rows"]] == [True, True, False, False]
     assert "| learned | all |" in capsys.readouterr().out
+
+
+def _box_obj(w: float, h: float, d: float) -> bytes:
+    """A box OBJ of extents w, h, d along X, Y, Z, its lowest face at y = 0."""
+    m = trimesh.creation.box((w, h, d))
+    m.apply_translation((0, h / 2, 0))
+    lines = [f"v {x} {y} {z}" for x, y, z in m.vertices] + [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in m.faces]
+    return ("\n".join(lines) + "\n").encode()
+
+
+def test_sh3d_catalog_is_read_rotated_checked_and_deduplicated(tmp_path):
+    """A catalog ZIP like Sweet Home 3D's: an entry without rotation, one whose OBJ is Z-up (modelRotation takes
+    it to Y-up), one whose declared size contradicts the model (skipped) and a repeated model (skipped)."""
+    import csv
+    import zipfile
+
+    from pipelines.canon import sh3d
+
+    props = ["id=test", "license=CC0",
+             "id#1=t#1", "name#1=Tall box", "category#1=Misc", "model#1=/a/a.obj",
+             "width#1=10", "height#1=40", "depth#1=20",
+             "id#2=t#2", "name#2=Z-up box", "category#2=Misc", "model#2=/b/b.obj",
+             "modelRotation#2=1 0 0 0 0 1 0 -1 0", "width#2=10", "height#2=40", "depth#2=20",
+             "id#3=t#3", "name#3=Wrong size", "category#3=Misc", "model#3=/c/c.obj",
+             "width#3=40", "height#3=10", "depth#3=20",
+             "id#4=t#4", "name#4=Repeat", "category#4=Misc", "model#4=/d/d.obj",
+             "width#4=10", "height#4=40", "depth#4=20"]
+    cat = tmp_path / "T.sh3f"
+    with zipfile.ZipFile(cat, "w") as z:
+        z.writestr(sh3d.CATALOG, "\n".join(props) + "\n")
+        z.writestr("a/a.obj", _box_obj(10, 40, 20))
+        z.writestr("b/b.obj", _box_obj(10, 20, 40))           # Z-up file: its height lies along Z
+        z.writestr("c/c.obj", _box_obj(10, 40.5, 20))
+        z.writestr("d/d.obj", _box_obj(10, 40, 20))           # same bytes as a.obj
+    out = tmp_path / "out"
+    counts = sh3d.extract([cat], out, max_faces=1000, tol=0.05)
+    assert counts == {"entries": 4, "written": 2, "duplicate": 1, "no_triangles": 0, "too_many_faces": 0,
+                      "proportions": 1, "load_error": 0}
+    rows = list(csv.DictReader(open(out / "MANIFEST.csv")))
+    assert [r["name"] for r in rows] == ["Tall box", "Z-up box"] and rows[0]["license"] == "CC0"
+    for r in rows:
+        m = trimesh.load(out / r["file"], process=False)
+        assert np.allclose(np.ptp(m.vertices, axis=0), (10, 40, 20), atol=1e-6)     # Y is up, as declared
+        assert m.is_watertight
+
+
+def test_folder_split_is_stable_and_holds_out_about_a_tenth():
+    from pipelines.canon.dataset import folder_split
+
+    names = [f"mesh_{i}.ply" for i in range(2000)]
+    val = [n for n in names if folder_split(n) == "val"]
+    assert 150 < len(val) < 250 and val == [n for n in names if folder_split(n) == "val"]

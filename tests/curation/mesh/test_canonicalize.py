@@ -94,9 +94,14 @@ def test_shipped_model_is_small_documented_and_runs_in_onnxruntime():
     assert np.array_equal(np.array(meta["rotations"]), G24)
     sess = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"])
     assert [i.name for i in sess.get_inputs()] == ["points"]
-    p = np.random.default_rng(0).uniform(-1, 1, (2, 300, 3)).astype(np.float32)
+    p = np.random.default_rng(0).uniform(-1, 1, (2, 300, _channels())).astype(np.float32)
     logits = sess.run(None, {"points": p})[0]
     assert logits.shape == (2, 24) and np.isfinite(logits).all()
+
+
+def _channels() -> int:
+    """Input channels of the shipped model: 3 (points) or 6 (points and normals, per its JSON)."""
+    return 6 if json.loads(DEFAULT_MODEL.with_suffix(".json").read_text()).get("normals") else 3
 
 
 def test_model_logits_are_equivariant_under_the_24_turns():
@@ -104,10 +109,14 @@ def test_model_logits_are_equivariant_under_the_24_turns():
     import onnxruntime as ort
 
     sess = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"])
-    p = np.random.default_rng(1).uniform(-1, 1, (1, 256, 3))
-    base = sess.run(None, {"points": p.astype(np.float32)})[0][0]
+    rng = np.random.default_rng(1)
+    p = rng.uniform(-1, 1, (1, 256, 3))
+    n = rng.normal(size=(1, 256, 3))
+    n /= np.linalg.norm(n, axis=2, keepdims=True)
     h = G24[7]
-    turned = sess.run(None, {"points": (p @ h.T).astype(np.float32)})[0][0]
+    x, xt = (p, p @ h.T) if _channels() == 3 else (np.concatenate([p, n], 2), np.concatenate([p @ h.T, n @ h.T], 2))
+    base = sess.run(None, {"points": x.astype(np.float32)})[0][0]
+    turned = sess.run(None, {"points": xt.astype(np.float32)})[0][0]
     for k in range(24):
         j = int(np.argmax(np.einsum("kij,ij->k", G24, G24[k] @ h)))   # G_k (turned) == G_j (original)
         assert turned[k] == pytest.approx(base[j], abs=1e-4)
@@ -211,3 +220,29 @@ def test_learned_turns_a_rotated_upright_chair_back_upright():
         _assert_proper(r)
         ok += _angle(r @ r0 @ [0.0, 1.0, 0.0], np.array([0.0, 1.0, 0.0])) < 10.0   # true up lands on +Y
     assert ok >= 5
+
+
+def test_eval_on_repaired_copies_and_weighted_ensemble(tmp_path):
+    """--repair canonicalizes each rotated copy after the funnel's repair; the ensemble weights reach the combination."""
+    from curation.mesh import canon_eval
+
+    v, f = procedural.make_object("chair", np.random.default_rng(3))
+    canons = {"ensemble": _canon("ensemble", ensemble_weights=(0.5, 1.0))}
+    rows = canon_eval.evaluate_asset("chair", v, f, (0, 0, 1), canons, n_rot=1, seed=0, repair=256)
+    assert len(rows) == 2 and all(abs(r["det"] - 1.0) < 1e-9 for r in rows)
+    c = canons["ensemble"]
+    terms = c.score_terms(v, f, 0)
+    want = 0.5 * terms["geometric"] + terms["learned"] + terms["rest"]
+    assert np.allclose(c.combine(terms), want)
+
+
+def test_fit_ensemble_grid_prefers_the_expert_that_is_right():
+    from pipelines.canon.fit_ensemble import score_grid
+
+    right, wrong = np.zeros((1, 24)), np.zeros((1, 24))
+    right[0, 3], wrong[0, 7] = 2.0, 1.0
+    ok = np.zeros((1, 24), bool)
+    ok[0, 3] = True
+    rows = [({"geometric": wrong, "learned": right, "rest": 0.0}, ok, ok)] * 3
+    grid = {(g["w_geometric"], g["w_learned"]): g for g in score_grid(rows, grid=(0.0, 1.0, 3.0))}
+    assert grid[(0.0, 1.0)]["up"] == 1.0 and grid[(1.0, 0.0)]["up"] == 0.0 and grid[(3.0, 1.0)]["pose"] == 0.0

@@ -1,0 +1,94 @@
+"""Fit the ensemble's two weights (geometric, learned) on held-out real canonical meshes.
+
+    python -m pipelines.canon.fit_ensemble --folder DIR [--n-rot 2] [--seed 30000] [--model-path M.onnx]
+
+The meshes are the held-out tenth of ``DIR`` (``dataset.folder_split`` 'val', never trained on), each under
+``--n-rot`` axis-aligned and as many uniformly random rotations. For every case the canonicalizer's option
+terms are computed once (``Canonicalizer.score_terms``); each grid point (w_geometric, w_learned) is then
+scored by the accuracy of its best option (up within 10 deg; pose: and front within 15 deg), before the
+up snap and the symmetric front, which are the same for every weight. Prints the grid and the best
+weights (objective: up accuracy + pose accuracy); ``--write`` stores them in the model's JSON, where the
+canonicalizer reads them (config ``canonicalize.ensemble_weights: []``). The evaluation corpus is not used.
+"""
+
+import argparse
+import itertools
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from curation.mesh import canon_eval
+from curation.mesh.canonicalize import DEFAULT_MODEL, CanonicalizeConfig, make_canonicalizer, option_rotations
+from pipelines.canon import dataset
+
+GRID = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
+
+
+def cases(folder: str, canon, n_rot: int, seed: int, max_files: int):
+    """Yield (terms, up_ok (M, 24) bool, pose_ok (M, 24) bool) per held-out mesh and rotation."""
+    for j, (_, v, f) in enumerate(dataset.folder_meshes(folder, "val")):
+        if max_files and j >= max_files:
+            break
+        rng = np.random.default_rng(seed + j)
+        a = canon_eval.true_rotation((0, 0, 1))
+        for i, (_, rt) in enumerate(canon_eval.test_rotations(n_rot, rng)):
+            vr = canon_eval.normalize(v @ rt.T)
+            r_true = a @ rt.T
+            terms = canon.score_terms(vr, f, (seed + j) * 1000 + i)
+            opts = option_rotations(terms["frames"])
+            up_ok = opts[:, :, 1] @ r_true[1] >= np.cos(np.radians(canon_eval.UP_TOL_DEG))
+            front_ok = opts[:, :, 2] @ r_true[2] >= np.cos(np.radians(canon_eval.FRONT_TOL_DEG))
+            yield terms, up_ok, up_ok & front_ok
+
+
+def score_grid(rows, grid=GRID) -> list[dict]:
+    out = []
+    for wg, wl in itertools.product(grid, grid):
+        if wg == wl == 0.0:
+            continue
+        up = pose = 0
+        for t, up_ok, pose_ok in rows:
+            s = (wg * t["geometric"] + wl * t["learned"] + t.get("rest", 0.0)).ravel()
+            k = int(np.argmax(s))
+            up += bool(up_ok.ravel()[k])
+            pose += bool(pose_ok.ravel()[k])
+        out.append({"w_geometric": wg, "w_learned": wl, "up": up / len(rows), "pose": pose / len(rows)})
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="fit the ensemble weights on held-out real canonical meshes")
+    ap.add_argument("--folder", required=True)
+    ap.add_argument("--n-rot", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=30_000)
+    ap.add_argument("--max-files", type=int, default=0)
+    ap.add_argument("--model-path", default="")
+    ap.add_argument("--write", action="store_true", help="store the best weights in the model's JSON "
+                    "(``ensemble_weights``, read by the canonicalizer when the config leaves them empty)")
+    a = ap.parse_args(argv)
+    canon = make_canonicalizer(CanonicalizeConfig(enabled=True, method="ensemble", model_path=a.model_path,
+                                                  ensemble_weights=(1.0, 1.0)))
+    canon.setup()
+    rows = list(cases(a.folder, canon, a.n_rot, a.seed, a.max_files))
+    grid = score_grid(rows)
+    for g in sorted(grid, key=lambda g: -(g["up"] + g["pose"]))[:12]:
+        print(f"w_geometric {g['w_geometric']:.2f} w_learned {g['w_learned']:.2f}: up {g['up']:.3f} pose {g['pose']:.3f}")
+    eq = next(g for g in grid if g["w_geometric"] == g["w_learned"] == 1.0)
+    print(f"(1, 1): up {eq['up']:.3f} pose {eq['pose']:.3f}; {len(rows)} cases")
+    if a.write:
+        best = max(grid, key=lambda g: g["up"] + g["pose"])
+        path = Path(a.model_path or DEFAULT_MODEL).with_suffix(".json")
+        meta = json.loads(path.read_text())
+        meta["ensemble_weights"] = [best["w_geometric"], best["w_learned"]]
+        meta["ensemble_fit"] = {"command": "python -m pipelines.canon.fit_ensemble " + " ".join(argv or sys.argv[1:]),
+                                "cases": len(rows), "up": round(best["up"], 4), "pose": round(best["pose"], 4),
+                                "up_at_1_1": round(eq["up"], 4), "pose_at_1_1": round(eq["pose"], 4)}
+        path.write_text(json.dumps(meta, indent=1) + "\n")
+        print(f"wrote ensemble_weights {meta['ensemble_weights']} to {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
