@@ -27,6 +27,7 @@ canonicalize:
   snap_up: true
   rest_prior: true
   symmetry_front: true
+  ensemble_front: learned
   ensemble_weights: []
 geometry:
   enabled: true

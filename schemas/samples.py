@@ -35,7 +35,7 @@ FIELDS: list[tuple[pa.Field, str]] = [
     (pa.field("center", pa.list_(pa.float64(), 3), nullable=False), "(3,) source-frame bounding-box centre, source units"),
     (pa.field("scale", pa.float64(), nullable=False), "source units -> normalized units factor"),
     (pa.field("rotation", pa.list_(pa.float64(), 9), nullable=False), "(3, 3) row-major proper rotation, normalized frame (+Y up, +Z front)"),
-    (pa.field("canonical_method", pa.string()), "how the rotation was found: none, geometric, learned"),
+    (pa.field("canonical_method", pa.string()), "how the rotation was found: none, geometric, learned, ensemble"),
     (pa.field("canonical_confidence", pa.float32()), "confidence of the rotation in [0, 1] (null when none)"),
     (pa.field("n_vertices_in", pa.int64()), "vertices of the loaded mesh after merging by position"),
     (pa.field("n_faces_in", pa.int64()), "triangles of the loaded mesh"),

@@ -231,12 +231,14 @@ def main(argv=None) -> int:
     ap.add_argument("--model-path", default="", help="ONNX model of the learned method ('' = shipped)")
     ap.add_argument("--repair", type=int, default=0,
                     help="repair each rotated copy at this resolution first, as the funnel does (0 = raw mesh)")
+    ap.add_argument("--ensemble-front", default="learned", choices=("combined", "learned"))
     ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = config default)")
     ap.add_argument("--json", default="", help="write per-rotation rows and the summary here")
     a = ap.parse_args(argv)
     corpus, methods = Path(a.corpus), [m for m in a.methods.split(",") if m]
     extra = {"ensemble_weights": tuple(float(x) for x in a.ensemble_weights.split(","))} if a.ensemble_weights else {}
-    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path, **extra))
+    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path,
+                                                       ensemble_front=a.ensemble_front, **extra))
               for m in methods}
     for c in canons.values():
         c.setup()

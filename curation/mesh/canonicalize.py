@@ -58,6 +58,7 @@ class CanonicalizeConfig:
     snap_up: bool = True            # refine up onto a convex-hull support plane near the chosen up
     rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
+    ensemble_front: str = "learned"   # ensemble: the front from the learned model alone (geometric front cues are weak), or "combined"
     ensemble_weights: tuple[float, ...] = ()  # ensemble: (w_geometric, w_learned) of the two log-probabilities; () = the model
                                     # JSON's (fitted with it: pipelines.canon.fit_ensemble), else (1, 1)
 
@@ -66,6 +67,8 @@ def make_canonicalizer(cfg: CanonicalizeConfig):
     """The canonicalizer object for ``cfg.method``; call ``setup()`` once, then ``obj(v, f, seed)``."""
     if cfg.method not in METHODS:
         raise ConfigError(f"canonicalize.method must be one of {METHODS}, got {cfg.method!r}")
+    if cfg.ensemble_front not in ("combined", "learned"):
+        raise ConfigError(f"canonicalize.ensemble_front must be 'combined' or 'learned', got {cfg.ensemble_front!r}")
     if cfg.on_low_confidence not in ("flag", "reject"):
         raise ConfigError(f"canonicalize.on_low_confidence must be 'flag' or 'reject', got {cfg.on_low_confidence!r}")
     return Canonicalizer(cfg)
@@ -97,7 +100,8 @@ class Canonicalizer:
 
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[np.ndarray, float, dict]:
         terms = self.score_terms(vertices, faces, seed)
-        return _decide(self.combine(terms), terms["frames"], terms["pts"], self.cfg, terms["metrics"])
+        front = terms["learned"] if self.cfg.method == "ensemble" and self.cfg.ensemble_front == "learned" else None
+        return _decide(self.combine(terms), terms["frames"], terms["pts"], self.cfg, terms["metrics"], front)
 
     def score_terms(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
         """The per-option terms (M, 24) the method adds up: ``geometric`` / ``learned`` log-distributions over
@@ -155,11 +159,13 @@ def option_rotations(frames: np.ndarray) -> np.ndarray:
     return np.einsum("kij,mjl->mkil", cf.rotations_24(), frames)
 
 
-def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: CanonicalizeConfig, metrics: dict):
+def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: CanonicalizeConfig, metrics: dict,
+            front_logp: np.ndarray | None = None):
     """Pick the most probable option of logp (M, 24); confidence = probability mass of options with that up.
 
     Then (cfg.snap_up) snap up onto a support plane and (cfg.symmetry_front) turn the front onto the
-    bilateral-symmetry axis, keeping the sign the options' probabilities favour."""
+    bilateral-symmetry axis, keeping the sign the options' probabilities favour. With front_logp (M, 24) the
+    front (option among those sharing the chosen up, and the sign) follows it instead of logp."""
     prob = np.exp(logp - logp.max()).ravel()
     prob /= prob.sum()
     rots = option_rotations(frames).reshape(-1, 3, 3)
@@ -167,14 +173,25 @@ def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: Canonica
     rot = rots[k]
     same_up = rots[:, 1] @ rot[1] > np.cos(np.radians(K.CANON_SAME_UP_DEG))
     p_up = float(prob[same_up].sum())
+    p_front = prob
+    if front_logp is not None:
+        p_front = np.exp(front_logp - front_logp.max()).ravel()
+        p_front = p_front / p_front.sum()
+        kf = int(np.flatnonzero(same_up)[np.argmax(p_front[same_up])])
+        rot = np.stack([np.cross(rot[1], _unit(rots[kf][2] - (rots[kf][2] @ rot[1]) * rot[1])), rot[1],
+                        _unit(rots[kf][2] - (rots[kf][2] @ rot[1]) * rot[1])])
     snap_deg, sym_res = 0.0, -1.0
     if cfg.snap_up:
         rot, snap_deg = snap_up(rot, pts)
     if cfg.symmetry_front:
-        rot, sym_res = symmetric_front(rot, pts, rots[same_up], prob[same_up])
+        rot, sym_res = symmetric_front(rot, pts, rots[same_up], p_front[same_up])
     metrics.update({"up_confidence": p_up, "front_confidence": float(prob[k]) / max(p_up, 1e-12),
                     "snap_deg": snap_deg, "option": k, "symmetry_residual": sym_res})
     return rot, float(np.clip(p_up, 0.0, 1.0)), metrics
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / max(float(np.linalg.norm(v)), 1e-12)
 
 
 def _choose(prob: np.ndarray, rots: np.ndarray) -> int:

@@ -5,8 +5,9 @@
 The meshes are the held-out tenth of ``DIR`` (``dataset.folder_split`` 'val', never trained on), each under
 ``--n-rot`` axis-aligned and as many uniformly random rotations. For every case the canonicalizer's option
 terms are computed once (``Canonicalizer.score_terms``); each grid point (w_geometric, w_learned) is then
-scored by the accuracy of its best option (up within 10 deg; pose: and front within 15 deg), before the
-up snap and the symmetric front, which are the same for every weight. Prints the grid and the best
+scored by the accuracy of its best option (up within 10 deg; pose: and the front, taken as the canonicalizer
+takes it with ``ensemble_front: learned`` -- the learned term's best option sharing that up -- within 15 deg),
+before the up snap and the symmetric front, which are the same for every weight. Prints the grid and the best
 weights (objective: up accuracy + pose accuracy); ``--write`` stores them in the model's JSON, where the
 canonicalizer reads them (config ``canonicalize.ensemble_weights: []``). The evaluation corpus is not used.
 """
@@ -19,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from curation import constants as K
 from curation.mesh import canon_eval
 from curation.mesh.canonicalize import DEFAULT_MODEL, CanonicalizeConfig, make_canonicalizer, option_rotations
 from pipelines.canon import dataset
@@ -40,20 +42,29 @@ def cases(folder: str, canon, n_rot: int, seed: int, max_files: int):
             opts = option_rotations(terms["frames"])
             up_ok = opts[:, :, 1] @ r_true[1] >= np.cos(np.radians(canon_eval.UP_TOL_DEG))
             front_ok = opts[:, :, 2] @ r_true[2] >= np.cos(np.radians(canon_eval.FRONT_TOL_DEG))
-            yield terms, up_ok, up_ok & front_ok
+            terms["ups"] = opts[:, :, 1].reshape(-1, 3)
+            yield terms, up_ok, front_ok
 
 
-def score_grid(rows, grid=GRID) -> list[dict]:
+def score_grid(rows, grid=GRID, front: str = "learned") -> list[dict]:
+    """Accuracy per weight pair; rows: (terms, up_ok (M, 24), front_ok (M, 24)). The front is the best option
+    sharing the chosen up (10 deg) by the learned term (``front="learned"``, as ``ensemble_front``) or by the
+    combined score."""
     out = []
+    cos_same = np.cos(np.radians(K.CANON_SAME_UP_DEG))
     for wg, wl in itertools.product(grid, grid):
         if wg == wl == 0.0:
             continue
         up = pose = 0
-        for t, up_ok, pose_ok in rows:
+        for t, up_ok, front_ok in rows:
             s = (wg * t["geometric"] + wl * t["learned"] + t.get("rest", 0.0)).ravel()
             k = int(np.argmax(s))
-            up += bool(up_ok.ravel()[k])
-            pose += bool(pose_ok.ravel()[k])
+            ok_up = bool(up_ok.ravel()[k])
+            same = np.flatnonzero(t["ups"] @ t["ups"][k] > cos_same) if "ups" in t else np.array([k])
+            by = t["learned"].ravel() if front == "learned" else s
+            kf = int(same[np.argmax(by[same])])
+            up += ok_up
+            pose += ok_up and bool(front_ok.ravel()[kf])
         out.append({"w_geometric": wg, "w_learned": wl, "up": up / len(rows), "pose": pose / len(rows)})
     return out
 

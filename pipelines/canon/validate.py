@@ -39,10 +39,14 @@ def main(argv=None) -> int:
                     "folder of canonical meshes instead of procedural shapes (all have a front: +Z)")
     ap.add_argument("--max-files", type=int, default=0, help="with --folder: at most this many files (0 = all)")
     ap.add_argument("--model-path", default="")
+    ap.add_argument("--ensemble-front", default="learned", choices=("combined", "learned"))
+    ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned ('' = the model JSON's)")
     ap.add_argument("--json", default="")
     a = ap.parse_args(argv)
     methods = [m for m in a.methods.split(",") if m]
-    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path))
+    extra = {"ensemble_weights": tuple(float(x) for x in a.ensemble_weights.split(","))} if a.ensemble_weights else {}
+    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path,
+                                                       ensemble_front=a.ensemble_front, **extra))
               for m in methods}
     for c in canons.values():
         c.setup()

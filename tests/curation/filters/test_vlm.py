@@ -131,7 +131,9 @@ def test_score_many_bounded_concurrency(server, grids):
         time.sleep(0.05)
     server.peak_in_flight = 0
     server.latency_s = 0.1
-    judge = _judge(server, concurrency=3)
+    # a long timeout: on a loaded machine a 2 s timeout lets the client retry while the server still works on
+    # the abandoned request, which the server would count as a 4th in flight
+    judge = _judge(server, concurrency=3, timeout_s=30.0)
     out = judge.score_many([(grids[0], f"{i:064d}") for i in range(9)])
     assert all(isinstance(s, dict) for s in out)
     assert 2 <= server.peak_in_flight <= 3

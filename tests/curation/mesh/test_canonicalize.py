@@ -222,6 +222,16 @@ def test_learned_turns_a_rotated_upright_chair_back_upright():
     assert ok >= 5
 
 
+def test_ensemble_front_from_the_learned_model_keeps_the_up():
+    v, f = procedural.make_object("chair", np.random.default_rng(5))
+    vr = v @ G24[9].T
+    a, b = _canon("ensemble", ensemble_front="combined"), _canon("ensemble", ensemble_front="learned")
+    ra, _, _ = a(vr, f, seed=1)
+    rb, _, _ = b(vr, f, seed=1)
+    assert ra[1] @ rb[1] > np.cos(np.radians(1.0))                    # same up; only the front may differ
+    assert abs(np.linalg.det(rb) - 1.0) < 1e-9 and np.allclose(rb @ rb.T, np.eye(3), atol=1e-9)
+
+
 def test_eval_on_repaired_copies_and_weighted_ensemble(tmp_path):
     """--repair canonicalizes each rotated copy after the funnel's repair; the ensemble weights reach the combination."""
     from curation.mesh import canon_eval
@@ -244,5 +254,11 @@ def test_fit_ensemble_grid_prefers_the_expert_that_is_right():
     ok = np.zeros((1, 24), bool)
     ok[0, 3] = True
     rows = [({"geometric": wrong, "learned": right, "rest": 0.0}, ok, ok)] * 3
-    grid = {(g["w_geometric"], g["w_learned"]): g for g in score_grid(rows, grid=(0.0, 1.0, 3.0))}
+    grid = {(g["w_geometric"], g["w_learned"]): g for g in score_grid(rows, grid=(0.0, 1.0, 3.0), front="combined")}
     assert grid[(0.0, 1.0)]["up"] == 1.0 and grid[(1.0, 0.0)]["up"] == 0.0 and grid[(3.0, 1.0)]["pose"] == 0.0
+    # the same up in options 3 and 7 (4 fronts of one up each; here 3 and 7 both count as that up): with the
+    # front from the learned term, the pose follows the learned model even where the geometric term wins the up
+    t = {"geometric": wrong, "learned": right, "rest": 0.0, "ups": np.tile([0.0, 1.0, 0.0], (24, 1))}
+    up_all = np.ones((1, 24), bool)
+    g = {(r["w_geometric"], r["w_learned"]): r for r in score_grid([(t, up_all, ok)], grid=(1.0, 3.0))}
+    assert g[(3.0, 1.0)]["up"] == 1.0 and g[(3.0, 1.0)]["pose"] == 1.0
