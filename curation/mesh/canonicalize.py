@@ -16,10 +16,14 @@ up onto a convex-hull support plane when one is within CANON_SNAP_MAX_DEG (the r
   candidate front (bilateral symmetry of the side axis, mass offsets along the front), each scored by a
   linear model whose weights were fitted on procedural shapes (``pipelines/canon/fit_geometric.py``;
   weights in ``curation/constants.py``). Works without any model file.
-- ``learned``: an ONNX model (``pipelines/canon``: a kernel-point field of 1024 frame points, scored by an
-  MLP under each of the 24 rotations, so its logits are rotation-equivariant) gives logits (M, 24).
-- ``ensemble``: the sum of the two log-distributions over all options (a product of experts: on each
-  object the more confident method dominates).
+- ``learned``: an ONNX model (``pipelines/canon``: a kernel-point field of 1024 frame points and, when its JSON
+  says ``normals``, their squared normal components, scored by an MLP under each of the 24 rotations, so its
+  logits are rotation-equivariant) gives logits (M, 24). The shipped one was trained on procedural shapes and
+  799 real Sweet Home 3D meshes.
+- ``ensemble`` (the default): ``w_g`` x the geometric plus ``w_l`` x the learned log-distribution over all
+  options (a weighted product of experts; the weights come from the model JSON, fitted on held-out real meshes by
+  ``pipelines/canon/fit_ensemble.py``, or from ``ensemble_weights``); with ``ensemble_front: learned`` the front
+  among the options sharing the chosen up follows the learned term alone.
 
 With ``rest_prior`` (default) every method adds a physical prior from the object's gravity rest poses
 (``canon_stability.rest_poses``, a quasi-static rolling test on the convex hull): for ``geometric`` (and a
