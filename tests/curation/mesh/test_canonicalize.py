@@ -89,7 +89,7 @@ def test_v_canonical_convention():
 def test_shipped_model_is_small_documented_and_runs_in_onnxruntime():
     import onnxruntime as ort
 
-    assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 3 * 2**20
+    assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 8 * 2**20     # 5.0 MB: 4000 x 256 weights
     meta = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
     assert np.array_equal(np.array(meta["rotations"]), G24)
     sess = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"])
