@@ -219,6 +219,24 @@ def select_files(corpus: Path, which: str, files: str) -> list[str]:
     return names
 
 
+def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
+    """The options that configure the canonicalizers under test (read by ``canonicalizers``)."""
+    ap.add_argument("--model-path", default="", help="ONNX model of the learned method ('' = shipped)")
+    ap.add_argument("--ensemble-front", default="learned", choices=("combined", "learned"))
+    ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = the model JSON's)")
+
+
+def canonicalizers(methods, a: argparse.Namespace) -> dict:
+    """{method: set-up canonicalizer} for the parsed ``add_canonicalizer_args`` options ``a``."""
+    extra = {"ensemble_weights": tuple(float(x) for x in a.ensemble_weights.split(","))} if a.ensemble_weights else {}
+    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path,
+                                                       ensemble_front=a.ensemble_front, **extra))
+              for m in methods}
+    for c in canons.values():
+        c.setup()
+    return canons
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="evaluate pose canonicalization on rotated meshes of known pose")
     ap.add_argument("--corpus", required=True)
@@ -228,20 +246,13 @@ def main(argv=None) -> int:
     ap.add_argument("--set", dest="which", default="all", choices=("gltf", "all"),
                     help="gltf: the glTF entries; all: plus the non-glTF meshes of KNOWN_POSES")
     ap.add_argument("--files", default="", help="comma-separated corpus paths (overrides --set)")
-    ap.add_argument("--model-path", default="", help="ONNX model of the learned method ('' = shipped)")
+    add_canonicalizer_args(ap)
     ap.add_argument("--repair", type=int, default=0,
                     help="repair each rotated copy at this resolution first, as the funnel does (0 = raw mesh)")
-    ap.add_argument("--ensemble-front", default="learned", choices=("combined", "learned"))
-    ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = config default)")
     ap.add_argument("--json", default="", help="write per-rotation rows and the summary here")
     a = ap.parse_args(argv)
     corpus, methods = Path(a.corpus), [m for m in a.methods.split(",") if m]
-    extra = {"ensemble_weights": tuple(float(x) for x in a.ensemble_weights.split(","))} if a.ensemble_weights else {}
-    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path,
-                                                       ensemble_front=a.ensemble_front, **extra))
-              for m in methods}
-    for c in canons.values():
-        c.setup()
+    canons = canonicalizers(methods, a)
     rows, skipped = [], []
     for j, name in enumerate(select_files(corpus, a.which, a.files)):
         try:

@@ -182,8 +182,8 @@ def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: Canonica
         p_front = np.exp(front_logp - front_logp.max()).ravel()
         p_front = p_front / p_front.sum()
         kf = int(np.flatnonzero(same_up)[np.argmax(p_front[same_up])])
-        rot = np.stack([np.cross(rot[1], _unit(rots[kf][2] - (rots[kf][2] @ rot[1]) * rot[1])), rot[1],
-                        _unit(rots[kf][2] - (rots[kf][2] @ rot[1]) * rot[1])])
+        front = _unit(rots[kf][2] - (rots[kf][2] @ rot[1]) * rot[1])          # its front, made normal to up
+        rot = np.stack([np.cross(rot[1], front), rot[1], front])
     snap_deg, sym_res = 0.0, -1.0
     if cfg.snap_up:
         rot, snap_deg = snap_up(rot, pts)

@@ -28,40 +28,37 @@ from pipelines.canon import dataset
 from pipelines.canon.model import PRESETS, CanonNet
 
 def load_data(args, seed: int, per_category: int, rotations: int) -> dict:
-    """Built examples, read from / written to ``--cache`` (a folder) when given."""
-    aug = ("-aug" if args.augment else "") + ("-nrm" if _normals(args) else "")
-    cache = Path(args.cache) / f"{Path(args.data).name}-{per_category}x{rotations}-s{seed}-n{args.points}-w{args.warp}{aug}-v2.npz" \
-        if args.cache else None
-    if cache is not None and cache.is_file():
-        with np.load(cache) as z:
-            return {k: z[k] for k in z.files}
-    meshes = (dataset.procedural_meshes(per_category, seed, args.warp, args.augment) if args.data == "procedural"
-              else dataset.folder_meshes(args.data))
-    d = dataset.build(meshes, rotations, seed, keep_points=args.points, with_normals=_normals(args))
-    if cache is not None:
-        cache.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(cache, **d)
-    return d
-
-
-def _normals(args) -> bool:
-    return PRESETS[args.preset].normals
+    """Built examples of ``--data``, read from / written to ``--cache`` (a folder) when given."""
+    aug = ("-aug" if args.augment else "") + _nrm(args)
+    meshes = (lambda: dataset.procedural_meshes(per_category, seed, args.warp, args.augment)) \
+        if args.data == "procedural" else (lambda: dataset.folder_meshes(args.data))
+    return _cached_build(args, f"{Path(args.data).name}-{per_category}x{rotations}-s{seed}-n{args.points}-w{args.warp}{aug}",
+                         meshes, rotations, seed)
 
 
 def load_folder(args, folder: str, split: str, rotations: int, seed: int) -> dict:
     """Built examples of a folder of canonical meshes (``--extra``; ``split``: ``dataset.folder_split``)."""
-    nrm = "-nrm" if _normals(args) else ""
-    cache = Path(args.cache) / f"folder-{Path(folder).name}-{split}-x{rotations}-s{seed}-n{args.points}{nrm}-v2.npz" \
-        if args.cache else None
+    return _cached_build(args, f"folder-{Path(folder).name}-{split}-x{rotations}-s{seed}-n{args.points}{_nrm(args)}",
+                         lambda: dataset.folder_meshes(folder, split), rotations, seed)
+
+
+def _cached_build(args, stem: str, meshes, rotations: int, seed: int) -> dict:
+    """``dataset.build`` of ``meshes()`` (a callable, so nothing is generated on a cache hit), kept in
+    ``--cache``/``stem``-v2.npz when a cache folder is given."""
+    cache = Path(args.cache) / f"{stem}-v2.npz" if args.cache else None
     if cache is not None and cache.is_file():
         with np.load(cache) as z:
             return {k: z[k] for k in z.files}
-    d = dataset.build(dataset.folder_meshes(folder, split), rotations, seed, keep_points=args.points,
-                      with_normals=_normals(args))
+    d = dataset.build(meshes(), rotations, seed, keep_points=args.points, with_normals=PRESETS[args.preset].normals)
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
         np.savez(cache, **d)
     return d
+
+
+def _nrm(args) -> str:
+    """Cache-name tag of a preset that reads normals."""
+    return "-nrm" if PRESETS[args.preset].normals else ""
 
 
 def concat(a: dict, b: dict) -> dict:
@@ -70,12 +67,17 @@ def concat(a: dict, b: dict) -> dict:
 
 
 def _field_cache(args, seed: int) -> Path | None:
+    per, rot = (args.per_category, args.rotations) if seed == args.seed else (args.val_per_category, 1)
+    aug = "-aug" if args.augment else ""
+    return _fields_path(args, f"{Path(args.data).name}-{per}x{rot}-s{seed}-w{args.warp}{aug}")
+
+
+def _fields_path(args, stem: str) -> Path | None:
+    """``--cache`` file of the encoded fields of an example set (None without a cache folder)."""
     if not args.cache:
         return None
     c = PRESETS[args.preset]
-    per, rot = (args.per_category, args.rotations) if seed == args.seed else (args.val_per_category, 1)
-    aug = "-aug" if args.augment else ""
-    return Path(args.cache) / f"fields-{Path(args.data).name}-{per}x{rot}-s{seed}-w{args.warp}{aug}-L{c.lattice}-g{c.sigma}{'-nrm' if c.normals else ''}.pt"
+    return Path(args.cache) / f"fields-{stem}-L{c.lattice}-g{c.sigma}{_nrm(args)}.pt"
 
 
 @torch.no_grad()
@@ -150,13 +152,10 @@ def train(args) -> tuple[CanonNet, dict]:
     model = CanonNet(PRESETS[args.preset])
     xtr, xva = encode_all(model, tr, _field_cache(args, args.seed)), encode_all(model, va, _field_cache(args, args.seed + 10_000))
     vals = {"val": (va, xva)}
-    c = PRESETS[args.preset]
     for folder in args.extra:          # real canonical meshes beside the procedural ones (held-out files: val)
         for split, rot, seed in (("train", args.extra_rotations, args.seed), ("val", 1, args.seed + 10_000)):
             d = load_folder(args, folder, split, rot, seed)
-            fc = (Path(args.cache) / f"fields-folder-{Path(folder).name}-{split}-x{rot}-s{seed}-L{c.lattice}-g{c.sigma}{'-nrm' if c.normals else ''}.pt"
-                  if args.cache else None)
-            x = encode_all(model, d, fc)
+            x = encode_all(model, d, _fields_path(args, f"folder-{Path(folder).name}-{split}-x{rot}-s{seed}"))
             if split == "train":
                 tr, xtr = concat(tr, d), torch.cat([xtr, x])
             else:

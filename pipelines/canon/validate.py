@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 
 from curation.mesh import canon_eval
-from curation.mesh.canonicalize import CanonicalizeConfig, make_canonicalizer
 from pipelines.canon import dataset, procedural
 
 NO_FRONT = {"lamp", "bottle", "tree", "round_table", "sdf_vase"}     # turned about up they look the same
@@ -38,18 +37,11 @@ def main(argv=None) -> int:
     ap.add_argument("--folder", default="", help="score the held-out files (dataset.folder_split 'val') of this "
                     "folder of canonical meshes instead of procedural shapes (all have a front: +Z)")
     ap.add_argument("--max-files", type=int, default=0, help="with --folder: at most this many files (0 = all)")
-    ap.add_argument("--model-path", default="")
-    ap.add_argument("--ensemble-front", default="learned", choices=("combined", "learned"))
-    ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned ('' = the model JSON's)")
+    canon_eval.add_canonicalizer_args(ap)
     ap.add_argument("--json", default="")
     a = ap.parse_args(argv)
     methods = [m for m in a.methods.split(",") if m]
-    extra = {"ensemble_weights": tuple(float(x) for x in a.ensemble_weights.split(","))} if a.ensemble_weights else {}
-    canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path,
-                                                       ensemble_front=a.ensemble_front, **extra))
-              for m in methods}
-    for c in canons.values():
-        c.setup()
+    canons = canon_eval.canonicalizers(methods, a)
     cats = [c for c in a.categories.split(",") if c] or list(procedural.CATEGORIES)
     rng = np.random.default_rng(a.seed)
     rows, j = [], 0
@@ -58,12 +50,13 @@ def main(argv=None) -> int:
             if a.max_files and j >= a.max_files:
                 break
             rows += canon_eval.evaluate_asset(name, v, f, (0, 0, 1), canons, a.n_rot, a.seed + j)
-    for i in range(0 if a.folder else a.per_category):
-        for cat in cats:
-            v, f = procedural.make_object(cat, rng, warp=a.warp if i % 2 else 0.0, augment=True)
-            front = None if cat in NO_FRONT else (0, 0, 1)
-            rows += canon_eval.evaluate_asset(cat, v, f, front, canons, a.n_rot, a.seed + j)
-            j += 1
+    else:
+        for i in range(a.per_category):
+            for cat in cats:
+                v, f = procedural.make_object(cat, rng, warp=a.warp if i % 2 else 0.0, augment=True)
+                front = None if cat in NO_FRONT else (0, 0, 1)
+                rows += canon_eval.evaluate_asset(cat, v, f, front, canons, a.n_rot, a.seed + j)
+                j += 1
     summary = canon_eval.summarize(rows, methods)
     print(canon_eval.format_table(summary))
     print()
