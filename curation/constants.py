@@ -71,6 +71,7 @@ CANON_REST_SNAP_DEG = 6.0       # a grid minimum snaps to the lowest hull facet 
 CANON_REST_MATCH_DEG = 10.0     # a candidate up counts as a rest pose's up within this angle
 CANON_REST_FLOOR = 0.01         # prior of an up no rest pose supports (1 for a supported one)
 CANON_REST_MIN_PROB = 1e-3      # basin probabilities are floored at this before the log (rest_cues)
+CANON_FLAT_SPAN = 1e-3         # a flat point set's second extent (singular value) must be this fraction of its first
 CANON_REST_FRAMES = 5           # candidate frames added from the most probable rest poses
 CANON_SYM_FRONT_POINTS = 1024   # samples of the bilateral mirror-plane scan (front axis)
 CANON_SYM_FRONT_STEPS = 60      # yaw steps of that scan over 180 deg (3 deg)

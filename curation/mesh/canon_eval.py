@@ -224,13 +224,15 @@ def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--model-path", default="", help="ONNX model of the learned method ('' = shipped)")
     ap.add_argument("--ensemble-front", default="learned", choices=("combined", "learned"))
     ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = the model JSON's)")
+    ap.add_argument("--no-file-axes", action="store_true", help="the input's own axes are not a candidate frame")
 
 
 def canonicalizers(methods, a: argparse.Namespace) -> dict:
     """{method: set-up canonicalizer} for the parsed ``add_canonicalizer_args`` options ``a``."""
     extra = {"ensemble_weights": tuple(float(x) for x in a.ensemble_weights.split(","))} if a.ensemble_weights else {}
     canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path,
-                                                       ensemble_front=a.ensemble_front, **extra))
+                                                       ensemble_front=a.ensemble_front,
+                                                       file_axes=not a.no_file_axes, **extra))
               for m in methods}
     for c in canons.values():
         c.setup()

@@ -124,15 +124,17 @@ def find_frame(points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, dic
     return refined[best], {"manhattan": float(scores[best]), "frame": "manhattan"}
 
 
-def candidate_frames(points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, dict]:
-    """Candidate frames (M, 3, 3), M <= 2 + CANON_HULL_PLANES + CANON_REST_FRAMES: the object frame, the
-    principal frame, one frame per large convex-hull plane (axis 1 = the plane's inward normal, the resting
+def candidate_frames(points: np.ndarray, normals: np.ndarray, file_axes: bool = False) -> tuple[np.ndarray, dict]:
+    """Candidate frames (M, 3, 3), M <= 3 + CANON_HULL_PLANES + CANON_REST_FRAMES: with ``file_axes`` first the
+    input's own axes (the identity: most misposed files are off by a quarter turn, e.g. a Z-up export, so their
+    axes hold the true up even where no shape cue does; a shape frame within the duplicate tolerance of them is
+    dropped for them), the object frame, the principal frame, one frame per large convex-hull plane (axis 1 = the plane's inward normal, the resting
     up if the object stands on it; axes 0 and 2 = principal axes of the points projected on the plane) and
     one per most probable gravity rest pose (``canon_stability.rest_poses``, axis 1 = its up). Duplicates (the same
     axes up to order and sign) are dropped. points, normals (n, 3) in the input frame.
     """
     frame, info = find_frame(points, normals)
-    cands = [frame, principal_frame(points)]
+    cands = ([np.eye(3)] if file_axes else []) + [frame, principal_frame(points)]   # exact file axes win ties
     sub = points[:: max(1, len(points) // K.CANON_HULL_POINTS)]
     for n in hull_planes(sub, K.CANON_HULL_PLANES):
         cands.append(_frame_with_axis(points, -n))

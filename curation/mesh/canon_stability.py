@@ -38,12 +38,13 @@ def rest_poses(points: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndar
     """Stable rest poses of the hull of points (n, 3) with centre of mass com (3,).
 
     Returns (down (p, 3) unit directions, probability (p,) summing to 1, com height (p,) in the points'
-    units), most probable first. A degenerate hull (flat or too few points) gives empty arrays.
+    units), most probable first. A flat point set (a sheet of zero thickness) rests on either face: its two
+    normals, probability 1/2 each, height 0. Fewer than 4 points or a line: empty arrays.
     """
     try:
         hull = ConvexHull(points)
     except Exception:  # flat or degenerate point set
-        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+        return _flat_rest_poses(points)
     verts = points[hull.vertices] - com
     dirs, nb = sphere_grid(K.CANON_REST_DIRS, K.CANON_REST_NEIGHBOURS)
     h = (dirs @ verts.T).max(axis=1)
@@ -59,6 +60,20 @@ def rest_poses(points: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndar
     height = (down @ verts.T).max(axis=1) if len(down) else np.zeros(0)
     order = np.argsort(-prob)
     return down[order], prob[order], height[order]
+
+
+def _flat_rest_poses(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rest poses of a planar point set (n, 3): down along either normal of its plane, probability 1/2 each;
+    empty when the points do not span a plane (fewer than 3 or collinear)."""
+    empty = np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+    if len(points) < 3:
+        return empty
+    q = points - points.mean(0)
+    _, s, vt = np.linalg.svd(q, full_matrices=False)
+    if s[0] <= K.CANON_EPS or s[1] <= K.CANON_FLAT_SPAN * s[0]:
+        return empty
+    n = vt[2] / np.linalg.norm(vt[2])
+    return np.stack([n, -n]), np.array([0.5, 0.5]), np.zeros(2)
 
 
 def _snap_to_facets(d: np.ndarray, normals: np.ndarray, verts: np.ndarray) -> np.ndarray:

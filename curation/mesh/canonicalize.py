@@ -5,9 +5,10 @@ rotation ``R`` (3, 3) float64, det +1, with ``v_canonical = v @ R.T`` (so ``R[1]
 direction that becomes +Y up and ``R[2]`` the one that becomes +Z front), a confidence in [0, 1] and
 a metrics dict of scalars.
 
-Every method first proposes candidate frames ``F_m`` (``canon_features.candidate_frames``: the object's
-Manhattan-aligned axes for man-made shapes, its principal axes, and one frame per large convex-hull plane,
-whose inward normal is the up of the object resting on it), scores all options ``(m, k)``: the 24
+Every method first proposes candidate frames ``F_m`` (``canon_features.candidate_frames``: with ``file_axes``
+the input's own axes (most misposed files are off by a quarter turn), the object's Manhattan-aligned axes for
+man-made shapes, its principal axes, and one frame per large convex-hull plane, whose inward normal is the up of
+the object resting on it), scores all options ``(m, k)``: the 24
 axis-aligned rotations ``G_k`` of each frame, and returns ``R = G_k @ F_m`` of the best, finally snapping
 up onto a convex-hull support plane when one is within CANON_SNAP_MAX_DEG (the resting plane).
 
@@ -60,6 +61,7 @@ class CanonicalizeConfig:
     min_confidence: float = 0.5     # up-axis probability below this is low confidence
     on_low_confidence: str = "flag"  # flag (keep, mark) | reject (canonicalize.low_confidence)
     snap_up: bool = True            # refine up onto a convex-hull support plane near the chosen up
+    file_axes: bool = True          # the input's own axes are a candidate frame too (quarter-turn misposes)
     rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
     ensemble_front: str = "learned"   # ensemble: the front from the learned model alone (geometric front cues are weak), or "combined"
@@ -117,7 +119,7 @@ class Canonicalizer:
                 raise Reject("canonicalize.model_missing", str(self.cfg.model_path or DEFAULT_MODEL))
         pts, nrm = cf.sample_surface(np.asarray(vertices, float), np.asarray(faces, np.int64),
                                      K.CANON_SAMPLE_POINTS, seed)
-        frames, finfo = cf.candidate_frames(pts, nrm)
+        frames, finfo = cf.candidate_frames(pts, nrm, self.cfg.file_axes)
         framed = np.stack([cf.to_frame(pts, f) for f in frames])              # (M, n, 3)
         metrics: dict = {"method": self.cfg.method, "frame": finfo["frame"], "manhattan": finfo["manhattan"],
                          "n_frames": len(frames)}

@@ -23,7 +23,7 @@ from curation.mesh import canon_stability as cs
 from pipelines.canon import procedural
 
 G24 = cf.rotations_24()
-M_MAX = 2 + K.CANON_HULL_PLANES + K.CANON_REST_FRAMES    # candidate frames per example, at most
+M_MAX = 3 + K.CANON_HULL_PLANES + K.CANON_REST_FRAMES    # candidate frames per example, at most (file axes included)
 
 
 def nearest_rotation(g: np.ndarray) -> tuple[int, float]:
@@ -33,17 +33,25 @@ def nearest_rotation(g: np.ndarray) -> tuple[int, float]:
     return k, float(np.degrees(np.arccos(np.clip((tr[k] - 1) / 2, -1, 1))))
 
 
-def example(vertices, faces, rng, keep_points: int, with_normals: bool = False, max_error_deg: float = 20.0):
+def example(vertices, faces, rng, keep_points: int, with_normals: bool = False, max_error_deg: float = 20.0,
+            axis: bool = False):
     """One rotated example, as ``canonicalize`` sees it, or None when no candidate pose is within max_error_deg.
+
+    ``axis``: the rotation is one of the 24 axis-aligned ones (a quarter-turn mispose, as most misposed files
+    are) and the candidate frames include the input's own axes (``candidate_frames(file_axes=True)``, as the
+    canonicalizer's default ``file_axes`` has them); else a uniformly random rotation and the shape's frames.
 
     Returns a dict: framed (M, keep_points, 3) float32 points in each candidate frame, normals (same, only
     with_normals), target (int: m * 24 + k of the option nearest the truth), up_err (M, 6) and front_err
     (M, 24) degrees of each option's up / front from the true ones, cues (M, 6, len(REST_CUES)) the rest-pose
     cues of each frame's 6 ups (``canon_stability.rest_cues``, computed as ``canonicalize`` does).
     """
-    rr = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
+    if axis:
+        rr = G24[int(rng.integers(24))]
+    else:
+        rr = Rotation.random(random_state=int(rng.integers(2**31))).as_matrix()
     pts, nrm = cf.sample_surface(vertices @ rr.T, faces, K.CANON_SAMPLE_POINTS, int(rng.integers(2**31)))
-    frames, _ = cf.candidate_frames(pts, nrm)
+    frames, _ = cf.candidate_frames(pts, nrm, file_axes=axis)
     opts = np.einsum("kij,mjl->mkil", G24, frames)                     # (M, 24, 3, 3)
     r_true = rr.T
     tr = np.einsum("mkij,ij->mk", opts, r_true)
@@ -94,13 +102,14 @@ def folder_meshes(folder: str, split: str = "all"):
 
 
 def build(meshes, rotations_per_mesh: int, seed: int, keep_points: int = K.CANON_NET_POINTS,
-          with_normals: bool = False) -> dict:
-    """Padded arrays of examples (M_MAX candidate frames each; ``mask`` marks the real ones)."""
+          with_normals: bool = False, axis: bool = False) -> dict:
+    """Padded arrays of examples (M_MAX candidate frames each; ``mask`` marks the real ones); ``axis``: see
+    ``example``."""
     rng = np.random.default_rng(seed)
     rows, groups = [], []
     for name, v, f in meshes:
         for _ in range(rotations_per_mesh):
-            ex = example(v, f, rng, keep_points, with_normals)
+            ex = example(v, f, rng, keep_points, with_normals, axis=axis)
             if ex is not None:
                 rows.append(ex)
                 groups.append(name)

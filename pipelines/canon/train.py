@@ -27,29 +27,32 @@ from curation.mesh import canon_stability as cs
 from pipelines.canon import dataset
 from pipelines.canon.model import PRESETS, CanonNet
 
-def load_data(args, seed: int, per_category: int, rotations: int) -> dict:
-    """Built examples of ``--data``, read from / written to ``--cache`` (a folder) when given."""
-    aug = ("-aug" if args.augment else "") + _nrm(args)
+def load_data(args, seed: int, per_category: int, rotations: int, axis: bool = False) -> dict:
+    """Built examples of ``--data``, read from / written to ``--cache`` (a folder) when given (``axis``:
+    quarter-turn rotations seen with file-axes frames, ``dataset.example``)."""
+    aug = ("-aug" if args.augment else "") + ("-axis" if axis else "") + _nrm(args)
     meshes = (lambda: dataset.procedural_meshes(per_category, seed, args.warp, args.augment)) \
         if args.data == "procedural" else (lambda: dataset.folder_meshes(args.data))
     return _cached_build(args, f"{Path(args.data).name}-{per_category}x{rotations}-s{seed}-n{args.points}-w{args.warp}{aug}",
-                         meshes, rotations, seed)
+                         meshes, rotations, seed, axis)
 
 
-def load_folder(args, folder: str, split: str, rotations: int, seed: int) -> dict:
+def load_folder(args, folder: str, split: str, rotations: int, seed: int, axis: bool = False) -> dict:
     """Built examples of a folder of canonical meshes (``--extra``; ``split``: ``dataset.folder_split``)."""
-    return _cached_build(args, f"folder-{Path(folder).name}-{split}-x{rotations}-s{seed}-n{args.points}{_nrm(args)}",
-                         lambda: dataset.folder_meshes(folder, split), rotations, seed)
+    ax = "-axis" if axis else ""
+    return _cached_build(args, f"folder-{Path(folder).name}-{split}-x{rotations}-s{seed}-n{args.points}{ax}{_nrm(args)}",
+                         lambda: dataset.folder_meshes(folder, split), rotations, seed, axis)
 
 
-def _cached_build(args, stem: str, meshes, rotations: int, seed: int) -> dict:
+def _cached_build(args, stem: str, meshes, rotations: int, seed: int, axis: bool = False) -> dict:
     """``dataset.build`` of ``meshes()`` (a callable, so nothing is generated on a cache hit), kept in
     ``--cache``/``stem``-v2.npz when a cache folder is given."""
     cache = Path(args.cache) / f"{stem}-v2.npz" if args.cache else None
     if cache is not None and cache.is_file():
         with np.load(cache) as z:
             return {k: z[k] for k in z.files}
-    d = dataset.build(meshes(), rotations, seed, keep_points=args.points, with_normals=PRESETS[args.preset].normals)
+    d = dataset.build(meshes(), rotations, seed, keep_points=args.points, with_normals=PRESETS[args.preset].normals,
+                      axis=axis)
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
         np.savez(cache, **d)
@@ -61,15 +64,41 @@ def _nrm(args) -> str:
     return "-nrm" if PRESETS[args.preset].normals else ""
 
 
+def extra_spec(spec: str, rotations: int) -> tuple[str, int]:
+    """``DIR`` or ``DIR:ROTATIONS`` (an --extra folder with its own number of random rotations per mesh)."""
+    folder, sep, n = spec.rpartition(":")
+    return (folder, int(n)) if sep and n.isdigit() else (spec, rotations)
+
+
+def pad_frames(d: dict, m: int) -> dict:
+    """An example set padded to m candidate frames (sets cached before the file-axes frame have one fewer)."""
+    have = d["mask"].shape[1]
+    if have >= m:
+        return d
+    fill = {"framed": 0.0, "normals": 0.0, "mask": False, "up_err": 180.0, "front_err": 180.0, "cues": 0.0}
+    out = dict(d)
+    for k, v in fill.items():
+        if k in d:
+            widths = [(0, 0), (0, m - have)] + [(0, 0)] * (d[k].ndim - 2)
+            out[k] = np.pad(d[k], widths, constant_values=v)
+    return out
+
+
+def pad_fields(x: torch.Tensor, m: int) -> torch.Tensor:
+    """Fields (E, M, C) padded with zero fields to m frames."""
+    return torch.nn.functional.pad(x, (0, 0, 0, m - x.shape[1])) if x.shape[1] < m else x
+
+
 def concat(a: dict, b: dict) -> dict:
-    """Two example sets as one (same padding)."""
+    """Two example sets as one (padded to the same number of frames)."""
+    m = max(a["mask"].shape[1], b["mask"].shape[1])
+    a, b = pad_frames(a, m), pad_frames(b, m)
     return {k: np.concatenate([a[k], b[k]]) for k in a}
 
 
-def _field_cache(args, seed: int) -> Path | None:
-    per, rot = (args.per_category, args.rotations) if seed == args.seed else (args.val_per_category, 1)
+def _field_cache(args, seed: int, per: int, rot: int, axis: bool = False) -> Path | None:
     aug = "-aug" if args.augment else ""
-    return _fields_path(args, f"{Path(args.data).name}-{per}x{rot}-s{seed}-w{args.warp}{aug}")
+    return _fields_path(args, f"{Path(args.data).name}-{per}x{rot}-s{seed}-w{args.warp}{aug}" + ("-axis" if axis else ""))
 
 
 def _fields_path(args, stem: str) -> Path | None:
@@ -150,16 +179,31 @@ def train(args) -> tuple[CanonNet, dict]:
     tr = load_data(args, args.seed, args.per_category, args.rotations)
     va = load_data(args, args.seed + 10_000, args.val_per_category, 1)
     model = CanonNet(PRESETS[args.preset])
-    xtr, xva = encode_all(model, tr, _field_cache(args, args.seed)), encode_all(model, va, _field_cache(args, args.seed + 10_000))
+    xtr = encode_all(model, tr, _field_cache(args, args.seed, args.per_category, args.rotations))
+    xva = encode_all(model, va, _field_cache(args, args.seed + 10_000, args.val_per_category, 1))
     vals = {"val": (va, xva)}
-    for folder in args.extra:          # real canonical meshes beside the procedural ones (held-out files: val)
-        for split, rot, seed in (("train", args.extra_rotations, args.seed), ("val", 1, args.seed + 10_000)):
-            d = load_folder(args, folder, split, rot, seed)
-            x = encode_all(model, d, _fields_path(args, f"folder-{Path(folder).name}-{split}-x{rot}-s{seed}"))
+
+    def add(d, x):
+        nonlocal tr, xtr
+        m = max(xtr.shape[1], x.shape[1])
+        tr, xtr = concat(tr, d), torch.cat([pad_fields(xtr, m), pad_fields(x, m)])
+
+    if args.axis_per_category:          # quarter-turn misposes seen with the file-axes frame (seed + 1: other shapes)
+        d = load_data(args, args.seed + 1, args.axis_per_category, args.axis_rotations, axis=True)
+        add(d, encode_all(model, d, _field_cache(args, args.seed + 1, args.axis_per_category, args.axis_rotations, True)))
+    for spec in args.extra:          # real canonical meshes beside the procedural ones (held-out files: val)
+        folder, rotations = extra_spec(spec, args.extra_rotations)
+        sets = [("train", rotations, args.seed, False), ("val", 1, args.seed + 10_000, False)]
+        if args.extra_axis_rotations:
+            sets += [("train", args.extra_axis_rotations, args.seed + 1, True), ("val", 1, args.seed + 10_001, True)]
+        for split, rot, seed, axis in sets:
+            d = load_folder(args, folder, split, rot, seed, axis)
+            stem = f"folder-{Path(folder).name}-{split}-x{rot}-s{seed}" + ("-axis" if axis else "")
+            x = encode_all(model, d, _fields_path(args, stem))
             if split == "train":
-                tr, xtr = concat(tr, d), torch.cat([xtr, x])
+                add(d, x)
             else:
-                vals[f"val_{Path(folder).name}"] = (d, x)
+                vals[f"val_{Path(folder).name}" + ("_axis" if axis else "")] = (d, x)
     mtr, ytr, ctr = torch.from_numpy(tr["mask"]), torch.from_numpy(tr["target"]), torch.from_numpy(tr["cues"])
     pose_tr, up_tr = positives(tr)
     log(f"data: train {len(ytr)} examples, val {len(va['target'])}, in {time.time() - t0:.0f}s")
@@ -215,7 +259,8 @@ def export(model: CanonNet, out: Path, stats: dict, args) -> None:
             "output": "logits (B, 24) over curation.mesh.canon_features.rotations_24()",
             "rotations": dataset.G24.astype(int).tolist(), "points": args.points, "preset": args.preset,
             "data": args.data, "extra": [Path(e).name for e in args.extra],
-            "extra_rotations": args.extra_rotations, "warp": args.warp, "augment": args.augment, "per_category": args.per_category,
+            "extra_rotations": args.extra_rotations, "extra_axis_rotations": args.extra_axis_rotations,
+            "axis_per_category": args.axis_per_category, "axis_rotations": args.axis_rotations, "warp": args.warp, "augment": args.augment, "per_category": args.per_category,
             "rotations_per_mesh": args.rotations, "multi_positive": args.multi_positive, "up_loss": args.up_loss,
             "seed": args.seed, "command": "python -m pipelines.canon.train " + " ".join(sys.argv[1:]),
             "sha256": hashlib.sha256(out.read_bytes()).hexdigest(), **stats}
@@ -266,9 +311,15 @@ def main(argv=None) -> None:
     ap.add_argument("--data", default="procedural", help="'procedural' or a folder of canonical meshes")
     ap.add_argument("--per-category", type=int, default=60)
     ap.add_argument("--extra", action="append", default=[],
-                    help="a folder of canonical meshes to train on beside --data (repeatable; ~1 file in 10 is "
-                         "held out for validation), e.g. the output of pipelines.canon.sh3d")
+                    help="DIR[:ROTATIONS]: a folder of canonical meshes to train on beside --data (repeatable; ~1 "
+                         "file in 10 is held out for validation), e.g. the output of pipelines.canon.sh3d; ROTATIONS "
+                         "overrides --extra-rotations for it (weighs a rare kind of object up)")
     ap.add_argument("--extra-rotations", type=int, default=4, help="random rotations per --extra mesh")
+    ap.add_argument("--extra-axis-rotations", type=int, default=0,
+                    help="quarter-turn rotations per --extra mesh, seen with the file-axes frame (dataset.example axis)")
+    ap.add_argument("--axis-per-category", type=int, default=0,
+                    help="procedural shapes per category (other ones) under --axis-rotations quarter turns each")
+    ap.add_argument("--axis-rotations", type=int, default=1)
     ap.add_argument("--warp", type=float, default=0.0, help="bend every other procedural shape up to this much")
     ap.add_argument("--augment", action="store_true", help="scan-like nuisances (procedural.augment_mesh)")
     ap.add_argument("--cues", action=argparse.BooleanOptionalAction, default=True,

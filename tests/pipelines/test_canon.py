@@ -128,3 +128,21 @@ def test_folder_split_is_stable_and_holds_out_about_a_tenth():
     names = [f"mesh_{i}.ply" for i in range(2000)]
     val = [n for n in names if folder_split(n) == "val"]
     assert 150 < len(val) < 250 and val == [n for n in names if folder_split(n) == "val"]
+
+
+def test_axis_examples_use_quarter_turns_and_the_file_axes_and_pad_with_older_sets():
+    import torch
+
+    from pipelines.canon import dataset
+    from pipelines.canon.train import concat, pad_fields, pad_frames
+
+    d = dataset.build(dataset.procedural_meshes(1, 3), 1, 3, keep_points=64, axis=True)
+    e = np.arange(len(d["target"]))
+    best = d["front_err"][e, d["target"] // 24, d["target"] % 24]
+    assert np.allclose(best, 0.0, atol=1e-4)          # a quarter turn is undone exactly through the file axes
+    old = pad_frames({k: v[:, : dataset.M_MAX - 1] if v.ndim > 1 and k != "group" else v for k, v in d.items()},
+                     dataset.M_MAX - 1)
+    both = concat(old, d)
+    assert both["mask"].shape == (2 * len(e), dataset.M_MAX) and not both["mask"][: len(e), -1].any()
+    assert (both["up_err"][: len(e), -1] == 180.0).all()
+    assert pad_fields(torch.ones(2, 3, 4), 5).shape == (2, 5, 4)

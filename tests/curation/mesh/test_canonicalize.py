@@ -262,3 +262,31 @@ def test_fit_ensemble_grid_prefers_the_expert_that_is_right():
     up_all = np.ones((1, 24), bool)
     g = {(r["w_geometric"], r["w_learned"]): r for r in score_grid([(t, up_all, ok)], grid=(1.0, 3.0))}
     assert g[(3.0, 1.0)]["up"] == 1.0 and g[(3.0, 1.0)]["pose"] == 1.0
+
+
+def test_a_flat_sheet_rests_on_either_face():
+    from curation.mesh import canon_stability as cs
+
+    rng = np.random.default_rng(0)
+    pts = np.c_[rng.uniform(-1, 1, 500), np.zeros(500), rng.uniform(-1, 1, 500)]     # zero thickness: no hull
+    tilt = np.array([[1, 0, 0], [0, np.cos(0.4), -np.sin(0.4)], [0, np.sin(0.4), np.cos(0.4)]])
+    down, prob, height = cs.rest_poses(pts @ tilt.T, pts.mean(0))
+    normal = tilt @ [0.0, 1.0, 0.0]
+    assert len(down) == 2 and np.allclose(np.abs(down @ normal), 1.0) and down[0] @ down[1] == pytest.approx(-1.0)
+    assert prob == pytest.approx([0.5, 0.5]) and (height == 0).all()
+    line = np.c_[np.linspace(-1, 1, 50), np.zeros(50), np.zeros(50)]
+    assert len(cs.rest_poses(line, line.mean(0))[0]) == 0                       # a line rests on nothing
+
+
+@pytest.mark.parametrize("k", [0, 7, 19])
+def test_file_axes_are_a_candidate_frame(k):
+    """A shape with no axis-aligned cue (a tilted blob) under a quarter turn: only the file axes hold its up."""
+    rng = np.random.default_rng(k)
+    v, f = procedural.make_object("sdf_vase", rng)
+    pts, nrm = cf.sample_surface(v @ G24[k].T, f, 2048, 0)
+    with_axes, _ = cf.candidate_frames(pts, nrm, file_axes=True)
+    without, _ = cf.candidate_frames(pts, nrm)
+    eye_in = [np.allclose(np.abs(fr), np.abs(fr).round()) and np.abs(fr).round().sum() == 3 for fr in with_axes]
+    assert any(eye_in) and len(with_axes) <= len(without) + 1
+    for fr in with_axes:
+        _assert_proper(fr)
