@@ -1,6 +1,7 @@
 """Real canonical training meshes: Sweet Home 3D furniture catalogs (``.sh3f``) -> a folder of PLY files.
 
     python -m pipelines.canon.sh3d --catalogs /usr/share/sweethome3d/furniture --out DIR [--max-faces 200000]
+    python -m pipelines.canon.sh3d --characters-of DIR --out DIR_CHARACTERS    # the figures and animals, linked
 
 Where the catalogs come from (no download at run time; Debian ships them):
 
@@ -120,13 +121,40 @@ def extract(catalogs: list[Path], out: Path, max_faces: int, tol: float) -> dict
     return counts
 
 
+CHARACTER_NAMES = ("Teddy bear", "Snowman", "Rocking horse")   # figures filed outside the Characters category
+
+
+def link_subset(src: Path, out: Path, categories, names=()) -> int:
+    """Symbolic links in ``out`` to the files of an ``extract`` folder ``src`` whose catalog category is in
+    ``categories`` or whose name is in ``names`` (same file names, so ``dataset.folder_split`` holds the same
+    files out); returns how many. A subset trained with more rotations weighs a rare kind of object up
+    (``train.py --extra OUT:ROTATIONS``), e.g. the figures and animals, 40 of 799 meshes."""
+    out.mkdir(parents=True, exist_ok=True)
+    n = 0
+    with open(src / "MANIFEST.csv", newline="") as fh:
+        for row in csv.DictReader(fh):
+            if row["category"] in categories or row["name"] in names:
+                link = out / row["file"]
+                if not link.exists():
+                    link.symlink_to((src / row["file"]).resolve())
+                n += 1
+    return n
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description="Sweet Home 3D furniture catalogs -> canonical PLY meshes")
-    ap.add_argument("--catalogs", required=True, help="a .sh3f file or a folder of them")
+    ap.add_argument("--catalogs", default="", help="a .sh3f file or a folder of them")
     ap.add_argument("--out", required=True)
     ap.add_argument("--max-faces", type=int, default=200_000)
     ap.add_argument("--tol", type=float, default=0.08, help="relative tolerance of the proportion check")
+    ap.add_argument("--characters-of", default="", help="instead: link the figures and animals (category "
+                    "Characters and CHARACTER_NAMES) of this extract folder into --out")
     a = ap.parse_args(argv)
+    if a.characters_of:
+        print(f"linked {link_subset(Path(a.characters_of), Path(a.out), {'Characters'}, CHARACTER_NAMES)}")
+        return 0
+    if not a.catalogs:
+        ap.error("--catalogs is required (or --characters-of)")
     src = Path(a.catalogs)
     cats = sorted(src.glob("*.sh3f")) if src.is_dir() else [src]
     counts = extract(cats, Path(a.out), a.max_faces, a.tol)

@@ -89,11 +89,16 @@ def pad_fields(x: torch.Tensor, m: int) -> torch.Tensor:
     return torch.nn.functional.pad(x, (0, 0, 0, m - x.shape[1])) if x.shape[1] < m else x
 
 
-def concat(a: dict, b: dict) -> dict:
-    """Two example sets as one (padded to the same number of frames)."""
-    m = max(a["mask"].shape[1], b["mask"].shape[1])
-    a, b = pad_frames(a, m), pad_frames(b, m)
-    return {k: np.concatenate([a[k], b[k]]) for k in a}
+def concat(*sets: dict) -> dict:
+    """Example sets as one (padded to the same number of frames)."""
+    m = max(d["mask"].shape[1] for d in sets)
+    sets = [pad_frames(d, m) for d in sets]
+    return {k: np.concatenate([d[k] for d in sets]) for k in sets[0]}
+
+
+def labels(d: dict) -> dict:
+    """An example set without its points and normals (what training needs once the fields are encoded)."""
+    return {k: v for k, v in d.items() if k not in ("framed", "normals")}
 
 
 def _field_cache(args, seed: int, per: int, rot: int, axis: bool = False) -> Path | None:
@@ -181,16 +186,14 @@ def train(args) -> tuple[CanonNet, dict]:
     model = CanonNet(PRESETS[args.preset])
     xtr = encode_all(model, tr, _field_cache(args, args.seed, args.per_category, args.rotations))
     xva = encode_all(model, va, _field_cache(args, args.seed + 10_000, args.val_per_category, 1))
+    tr, va = labels(tr), labels(va)        # the points are encoded: keep the labels only (most of the memory)
     vals = {"val": (va, xva)}
-
-    def add(d, x):
-        nonlocal tr, xtr
-        m = max(xtr.shape[1], x.shape[1])
-        tr, xtr = concat(tr, d), torch.cat([pad_fields(xtr, m), pad_fields(x, m)])
+    parts = [(tr, xtr)]
 
     if args.axis_per_category:          # quarter-turn misposes seen with the file-axes frame (seed + 1: other shapes)
         d = load_data(args, args.seed + 1, args.axis_per_category, args.axis_rotations, axis=True)
-        add(d, encode_all(model, d, _field_cache(args, args.seed + 1, args.axis_per_category, args.axis_rotations, True)))
+        x = encode_all(model, d, _field_cache(args, args.seed + 1, args.axis_per_category, args.axis_rotations, True))
+        parts.append((labels(d), x))
     for spec in args.extra:          # real canonical meshes beside the procedural ones (held-out files: val)
         folder, rotations = extra_spec(spec, args.extra_rotations)
         sets = [("train", rotations, args.seed, False), ("val", 1, args.seed + 10_000, False)]
@@ -200,10 +203,15 @@ def train(args) -> tuple[CanonNet, dict]:
             d = load_folder(args, folder, split, rot, seed, axis)
             stem = f"folder-{Path(folder).name}-{split}-x{rot}-s{seed}" + ("-axis" if axis else "")
             x = encode_all(model, d, _fields_path(args, stem))
+            d = labels(d)
             if split == "train":
-                add(d, x)
+                parts.append((d, x))
             else:
                 vals[f"val_{Path(folder).name}" + ("_axis" if axis else "")] = (d, x)
+    m = max(x.shape[1] for _, x in parts)
+    tr = concat(*[d for d, _ in parts]) if len(parts) > 1 else tr
+    xtr = torch.cat([pad_fields(x, m) for _, x in parts]) if len(parts) > 1 else xtr
+    del parts
     mtr, ytr, ctr = torch.from_numpy(tr["mask"]), torch.from_numpy(tr["target"]), torch.from_numpy(tr["cues"])
     pose_tr, up_tr = positives(tr)
     log(f"data: train {len(ytr)} examples, val {len(va['target'])}, in {time.time() - t0:.0f}s")

@@ -120,6 +120,16 @@ def test_sh3d_catalog_is_read_rotated_checked_and_deduplicated(tmp_path):
         m = trimesh.load(out / r["file"], process=False)
         assert np.allclose(np.ptp(m.vertices, axis=0), (10, 40, 20), atol=1e-6)     # Y is up, as declared
         assert m.is_watertight
+    sub = tmp_path / "sub"
+    assert sh3d.link_subset(out, sub, {"Nothing"}, ("Z-up box",)) == 1
+    assert [p.name for p in sub.iterdir()] == [rows[1]["file"]] and (sub / rows[1]["file"]).is_symlink()
+
+
+def test_extra_spec_reads_an_optional_rotation_count():
+    from pipelines.canon.train import extra_spec
+
+    assert extra_spec("/data/sh3d", 8) == ("/data/sh3d", 8)
+    assert extra_spec("/data/sh3d_characters:24", 8) == ("/data/sh3d_characters", 24)
 
 
 def test_folder_split_is_stable_and_holds_out_about_a_tenth():
