@@ -193,8 +193,11 @@ def _drop_duplicate_meshes(out: Path, cur: pa.Table, superseded: pa.Table) -> No
 
 
 def _concat(a, b):
+    """a and b (either may be None or empty) as one table."""
     if a is None or a.num_rows == 0:
         return b
+    if b is None or b.num_rows == 0:
+        return a
     return pa.concat_tables([a, b])
 
 

@@ -223,3 +223,24 @@ def test_identical_files_keep_one_accepted_row_and_reject_the_copies(tmp_path):
     assert {k: (v["status"], v["reason"]) for k, v in _ledger(tmp_path / "out").items()} == \
         {k: (v["status"], v["reason"]) for k, v in led.items()}
     assert len(list((tmp_path / "out" / "meshes").glob("*.ply"))) == 2  # same bytes, same uid: one file, kept
+
+
+def test_reconcile_with_dedup_and_superseded_rows_but_no_duplicates(tmp_path):
+    """A ledger with a row written twice (a driver killed after writing a part, then the rerun) and no identical
+    files: dedup finds nothing, the older row goes to history, one current row per input remains."""
+    import shutil
+
+    from curation.sink import reconcile
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "sphere.obj", meshes.icosphere(2))
+    _write(src / "torus.ply", meshes.torus())
+    cfg = _cfg("engine.in_process=true", "engine.dedup=true", stages="load,normalize")
+    out = tmp_path / "out"
+    engine.run(cfg, str(src), str(out), log=lambda *_: None)
+    part = sorted((out / "ledger").glob("*.parquet"))[0]
+    shutil.copy(part, part.with_name("part-zz-again.parquet"))          # the same rows once more
+    cur = reconcile(out, (out / "fingerprint.txt").read_text().strip(), dedup=True)
+    assert sorted(Path(u).name for u in cur.column("source_uri").to_pylist()) == ["sphere.obj", "torus.ply"]
+    assert len(read_ledger(out)) == 2 and len(read_ledger(out, include_history=True)) > 2
