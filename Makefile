@@ -18,4 +18,5 @@ bench: env
 	.venv/bin/python bench/bench_sampling.py --meshes armadillo,icosphere,box --repeats 3 --naive-sorted
 	.venv/bin/python bench/bench_shard_size.py
 	.venv/bin/python bench/bench_render.py
+	.venv/bin/python bench/bench_canon.py
 	.venv/bin/python bench/bench_repair.py --limit 8 --peers ours512,ours1024,pymeshlab,pcu,mesh2sdf128

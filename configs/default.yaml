@@ -25,6 +25,7 @@ canonicalize:
   min_confidence: 0.5
   on_low_confidence: flag
   snap_up: true
+  learned_subsets: 4
   file_axes: true
   rest_prior: true
   symmetry_front: true

@@ -225,6 +225,8 @@ def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--ensemble-front", default="learned", choices=("combined", "learned"))
     ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = the model JSON's)")
     ap.add_argument("--no-file-axes", action="store_true", help="the input's own axes are not a candidate frame")
+    ap.add_argument("--learned-subsets", type=int, default=CanonicalizeConfig.learned_subsets,
+                    help="learned: mean logits over this many disjoint point subsets")
 
 
 def canonicalizers(methods, a: argparse.Namespace) -> dict:
@@ -232,7 +234,8 @@ def canonicalizers(methods, a: argparse.Namespace) -> dict:
     extra = {"ensemble_weights": tuple(float(x) for x in a.ensemble_weights.split(","))} if a.ensemble_weights else {}
     canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path,
                                                        ensemble_front=a.ensemble_front,
-                                                       file_axes=not a.no_file_axes, **extra))
+                                                       file_axes=not a.no_file_axes,
+                                                       learned_subsets=a.learned_subsets, **extra))
               for m in methods}
     for c in canons.values():
         c.setup()

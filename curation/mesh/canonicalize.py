@@ -19,7 +19,8 @@ up onto a convex-hull support plane when one is within CANON_SNAP_MAX_DEG (the r
   weights in ``curation/constants.py``). Works without any model file.
 - ``learned``: an ONNX model (``pipelines/canon``: a kernel-point field of 1024 frame points and, when its JSON
   says ``normals``, their squared normal components, scored by an MLP under each of the 24 rotations, so its
-  logits are rotation-equivariant) gives logits (M, 24). The shipped one was trained on procedural shapes and
+  logits are rotation-equivariant) gives logits (M, 24), averaged over ``learned_subsets`` disjoint point
+  subsets of the samples. The shipped one was trained on procedural shapes and
   799 real Sweet Home 3D meshes.
 - ``ensemble`` (the default): ``w_g`` x the geometric plus ``w_l`` x the learned log-distribution over all
   options (a weighted product of experts; the weights come from the model JSON, fitted on held-out real meshes by
@@ -61,6 +62,8 @@ class CanonicalizeConfig:
     min_confidence: float = 0.5     # up-axis probability below this is low confidence
     on_low_confidence: str = "flag"  # flag (keep, mark) | reject (canonicalize.low_confidence)
     snap_up: bool = True            # refine up onto a convex-hull support plane near the chosen up
+    learned_subsets: int = 4        # learned: mean logits over this many disjoint 1024-point subsets of the 4096
+                                    # samples (held-out SH3D ensemble up / pose 0.631 / 0.336 with 1, 0.653 / 0.369 with 4)
     file_axes: bool = True          # the input's own axes are a candidate frame too (quarter-turn misposes)
     rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
@@ -127,10 +130,14 @@ class Canonicalizer:
         if self.cfg.method in ("geometric", "ensemble"):
             out["geometric"] = _log_softmax(np.stack([geometric_scores(p, nrm @ f.T) for p, f in zip(framed, frames)]))
         if self.cfg.method in ("learned", "ensemble"):
-            x = framed[:, : K.CANON_NET_POINTS]
-            if self._meta.get("normals"):          # the model also reads the normals (sign-free), in each frame
-                x = np.concatenate([x, np.stack([nrm[: K.CANON_NET_POINTS] @ f.T for f in frames])], -1)
-            out["learned"] = _log_softmax(learned_scores(self._session, x))
+            logits = []
+            for j in range(max(1, min(self.cfg.learned_subsets, len(pts) // K.CANON_NET_POINTS))):
+                sl = slice(j * K.CANON_NET_POINTS, (j + 1) * K.CANON_NET_POINTS)     # disjoint sample subsets
+                x = framed[:, sl]
+                if self._meta.get("normals"):      # the model also reads the normals (sign-free), in each frame
+                    x = np.concatenate([x, np.stack([nrm[sl] @ f.T for f in frames])], -1)
+                logits.append(learned_scores(self._session, x))
+            out["learned"] = _log_softmax(np.mean(logits, axis=0))
         if self.cfg.rest_prior:
             down, prob, height = cs.rest_poses(pts[:: max(1, len(pts) // K.CANON_HULL_POINTS)], pts.mean(0))
             ups = option_rotations(frames)[:, :, 1]

@@ -290,3 +290,25 @@ def test_file_axes_are_a_candidate_frame(k):
     assert any(eye_in) and len(with_axes) <= len(without) + 1
     for fr in with_axes:
         _assert_proper(fr)
+
+
+def test_learned_term_averages_the_logits_of_disjoint_point_subsets():
+    from curation import constants as K
+    from curation.mesh.canonicalize import _log_softmax, learned_scores
+
+    v, f = procedural.make_object("chair", np.random.default_rng(3))
+    one, four = _canon("learned", learned_subsets=1), _canon("learned", learned_subsets=4)
+    t1, t4 = one.score_terms(v @ G24[9].T, f, 5), four.score_terms(v @ G24[9].T, f, 5)
+    assert np.allclose(t1["frames"], t4["frames"]) and not np.allclose(t1["learned"], t4["learned"])
+    n = K.CANON_NET_POINTS
+    pts, nrm = cf.sample_surface(v @ G24[9].T, f, K.CANON_SAMPLE_POINTS, 5)      # what score_terms sampled
+    assert np.allclose(pts, t4["pts"])
+    logits = []
+    for j in range(4):
+        x = np.stack([cf.to_frame(pts, fr)[j * n:(j + 1) * n] for fr in t4["frames"]])
+        x = np.concatenate([x, np.stack([nrm[j * n:(j + 1) * n] @ fr.T for fr in t4["frames"]])], -1)
+        logits.append(learned_scores(four._session, x))
+    assert np.allclose(t4["learned"], _log_softmax(np.mean(logits, axis=0)), atol=1e-5)
+    r, conf, _ = four(v @ G24[9].T, f, 5)
+    _assert_proper(r)
+    assert _angle(r[1], G24[9] @ [0.0, 1.0, 0.0]) < 10.0        # the chair comes back upright

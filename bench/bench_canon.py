@@ -1,0 +1,66 @@
+"""Seconds per pose-canonicalizer call, per method and point-subset count, against the geometric method.
+
+    OMP_NUM_THREADS=1 python bench/bench_canon.py [--corpus ../shared/corpus] [--repeat 3]
+
+Meshes: six corpus files of various sizes when ``--corpus`` holds them (duck, armadillo, office chair, Spot,
+milk truck, ogre), else six procedural shapes (chair, car, sdf_quadruped, lamp, sofa, sdf_biped). Each is
+canonicalized ``--repeat`` times by every variant, interleaved (so machine noise hits all alike), in one
+process on one thread. Prints the median seconds per call and the ratio to ``geometric``.
+"""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from curation.mesh.canonicalize import CanonicalizeConfig, make_canonicalizer  # noqa: E402
+
+CORPUS = ["duck.glb", "armadillo.obj", "office_chair.obj", "spot.obj", "cesium_milk_truck.glb", "ogre.obj"]
+SHAPES = ["chair", "car", "sdf_quadruped", "lamp", "sofa", "sdf_biped"]
+VARIANTS = {"geometric": ("geometric", 1), "learned x1": ("learned", 1), "learned x4": ("learned", 4),
+            "ensemble x1": ("ensemble", 1), "ensemble x4": ("ensemble", 4)}
+
+
+def meshes(corpus: str):
+    root = Path(corpus) if corpus else None
+    if root is not None and all((root / n).is_file() for n in CORPUS):
+        from curation.mesh.canon_eval import load_normalized
+        return [(n, *load_normalized(root / n)) for n in CORPUS]
+    print(f"corpus files not found under {corpus!r}: timing procedural shapes instead")
+    from pipelines.canon import procedural
+    rng = np.random.default_rng(0)
+    return [(n, *procedural.make_object(n, rng)) for n in SHAPES]
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--corpus", default=str(Path(__file__).resolve().parents[2] / "shared" / "corpus"))
+    ap.add_argument("--repeat", type=int, default=3)
+    a = ap.parse_args(argv)
+    canons = {k: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, learned_subsets=s))
+              for k, (m, s) in VARIANTS.items()}
+    for c in canons.values():
+        c.setup()
+    times = {k: [] for k in canons}
+    items = meshes(a.corpus)
+    for _, v, f in items:
+        for rep in range(a.repeat):
+            for k, c in canons.items():
+                t0 = time.perf_counter()
+                c(v, f, rep)
+                times[k].append(time.perf_counter() - t0)
+    base = float(np.median(times["geometric"]))
+    print(f"{len(items)} meshes x {a.repeat} calls per variant")
+    print("| variant | median s/call | ratio to geometric |")
+    print("| --- | --- | --- |")
+    for k, t in times.items():
+        print(f"| {k} | {np.median(t):.3f} | {np.median(t) / base:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
