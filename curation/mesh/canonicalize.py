@@ -124,20 +124,20 @@ class Canonicalizer:
                                      K.CANON_SAMPLE_POINTS, seed)
         frames, finfo = cf.candidate_frames(pts, nrm, self.cfg.file_axes)
         framed = np.stack([cf.to_frame(pts, f) for f in frames])              # (M, n, 3)
+        framed_nrm = nrm @ frames.transpose(0, 2, 1)                            # (M, n, 3) normals in each frame
         metrics: dict = {"method": self.cfg.method, "frame": finfo["frame"], "manhattan": finfo["manhattan"],
                          "n_frames": len(frames)}
         out = {"frames": frames, "pts": pts, "metrics": metrics}
         if self.cfg.method in ("geometric", "ensemble"):
-            out["geometric"] = _log_softmax(np.stack([geometric_scores(p, nrm @ f.T) for p, f in zip(framed, frames)]))
+            out["geometric"] = _log_softmax(np.stack([geometric_scores(p, n) for p, n in zip(framed, framed_nrm)]))
         if self.cfg.method in ("learned", "ensemble"):
-            logits = []
-            for j in range(max(1, min(self.cfg.learned_subsets, len(pts) // K.CANON_NET_POINTS))):
-                sl = slice(j * K.CANON_NET_POINTS, (j + 1) * K.CANON_NET_POINTS)     # disjoint sample subsets
-                x = framed[:, sl]
-                if self._meta.get("normals"):      # the model also reads the normals (sign-free), in each frame
-                    x = np.concatenate([x, np.stack([nrm[sl] @ f.T for f in frames])], -1)
-                logits.append(learned_scores(self._session, x))
-            out["learned"] = _log_softmax(np.mean(logits, axis=0))
+            # the model also reads the normals (sign-free) when its JSON says so; disjoint subsets of the samples
+            # go through it as one batch and their logits are averaged
+            x = np.concatenate([framed, framed_nrm], -1) if self._meta.get("normals") else framed
+            s, n = max(1, min(self.cfg.learned_subsets, len(pts) // K.CANON_NET_POINTS)), K.CANON_NET_POINTS
+            batch = np.concatenate([x[:, j * n:(j + 1) * n] for j in range(s)])   # (s M, n, C)
+            logits = learned_scores(self._session, batch).reshape(s, len(frames), 24)
+            out["learned"] = _log_softmax(logits.mean(0))
         if self.cfg.rest_prior:
             down, prob, height = cs.rest_poses(pts[:: max(1, len(pts) // K.CANON_HULL_POINTS)], pts.mean(0))
             ups = option_rotations(frames)[:, :, 1]
