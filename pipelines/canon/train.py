@@ -40,8 +40,26 @@ def load_data(args, seed: int, per_category: int, rotations: int, axis: bool = F
 def load_folder(args, folder: str, split: str, rotations: int, seed: int, axis: bool = False) -> dict:
     """Built examples of a folder of canonical meshes (``--extra``; ``split``: ``dataset.folder_split``)."""
     ax = "-axis" if axis else ""
-    return _cached_build(args, f"folder-{Path(folder).name}-{split}-x{rotations}-s{seed}-n{args.points}{ax}{_nrm(args)}",
+    return _cached_build(args, f"{_folder_stem(folder, split, rotations, seed)}-n{args.points}{ax}{_nrm(args)}",
                          lambda: dataset.folder_meshes(folder, split), rotations, seed, axis)
+
+
+def _folder_stem(folder: str, split: str, rotations: int, seed: int) -> str:
+    """The start of a folder set's cache names (examples and fields)."""
+    return f"folder-{Path(folder).name}-{split}-x{rotations}-s{seed}"
+
+
+def encoded_data(args, model, seed: int, per_category: int, rotations: int, axis: bool = False):
+    """(labels, fields) of a ``--data`` example set: built or read (``load_data``), encoded or read (``encode_all``)."""
+    d = load_data(args, seed, per_category, rotations, axis)
+    return labels(d), encode_all(model, d, _field_cache(args, seed, per_category, rotations, axis))
+
+
+def encoded_folder(args, model, folder: str, split: str, rotations: int, seed: int, axis: bool = False):
+    """(labels, fields) of a folder example set (``load_folder``, ``encode_all``)."""
+    d = load_folder(args, folder, split, rotations, seed, axis)
+    stem = _folder_stem(folder, split, rotations, seed) + ("-axis" if axis else "")
+    return labels(d), encode_all(model, d, _fields_path(args, stem))
 
 
 def _cached_build(args, stem: str, meshes, rotations: int, seed: int, axis: bool = False) -> dict:
@@ -181,29 +199,21 @@ def train(args) -> tuple[CanonNet, dict]:
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     t0 = time.time()
-    tr = load_data(args, args.seed, args.per_category, args.rotations)
-    va = load_data(args, args.seed + 10_000, args.val_per_category, 1)
     model = CanonNet(PRESETS[args.preset])
-    xtr = encode_all(model, tr, _field_cache(args, args.seed, args.per_category, args.rotations))
-    xva = encode_all(model, va, _field_cache(args, args.seed + 10_000, args.val_per_category, 1))
-    tr, va = labels(tr), labels(va)        # the points are encoded: keep the labels only (most of the memory)
-    vals = {"val": (va, xva)}
+    # each set keeps only its labels once encoded (the points are most of the memory)
+    tr, xtr = encoded_data(args, model, args.seed, args.per_category, args.rotations)
+    vals = {"val": encoded_data(args, model, args.seed + 10_000, args.val_per_category, 1)}
+    va = vals["val"][0]
     parts = [(tr, xtr)]
-
     if args.axis_per_category:          # quarter-turn misposes seen with the file-axes frame (seed + 1: other shapes)
-        d = load_data(args, args.seed + 1, args.axis_per_category, args.axis_rotations, axis=True)
-        x = encode_all(model, d, _field_cache(args, args.seed + 1, args.axis_per_category, args.axis_rotations, True))
-        parts.append((labels(d), x))
+        parts.append(encoded_data(args, model, args.seed + 1, args.axis_per_category, args.axis_rotations, axis=True))
     for spec in args.extra:          # real canonical meshes beside the procedural ones (held-out files: val)
         folder, rotations = extra_spec(spec, args.extra_rotations)
         sets = [("train", rotations, args.seed, False), ("val", 1, args.seed + 10_000, False)]
         if args.extra_axis_rotations:
             sets += [("train", args.extra_axis_rotations, args.seed + 1, True), ("val", 1, args.seed + 10_001, True)]
         for split, rot, seed, axis in sets:
-            d = load_folder(args, folder, split, rot, seed, axis)
-            stem = f"folder-{Path(folder).name}-{split}-x{rot}-s{seed}" + ("-axis" if axis else "")
-            x = encode_all(model, d, _fields_path(args, stem))
-            d = labels(d)
+            d, x = encoded_folder(args, model, folder, split, rot, seed, axis)
             if split == "train":
                 parts.append((d, x))
             else:
