@@ -34,17 +34,23 @@ def sphere_grid(n: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     return d, nb
 
 
-def rest_poses(points: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def rest_poses(points: np.ndarray, com: np.ndarray,
+               normals: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Stable rest poses of the hull of points (n, 3) with centre of mass com (3,).
 
     Returns (down (p, 3) unit directions, probability (p,) summing to 1, com height (p,) in the points'
-    units), most probable first. A flat point set (a sheet of zero thickness) rests on either face: its two
-    normals, probability 1/2 each, height 0. Fewer than 4 points or a line: empty arrays.
+    units), most probable first. A sheet (``sheet_normal``: a planar point set, zero thickness) rests on a face:
+    with normals (n, 3) (the points' face normals) that wind consistently, on its back (its visible side up: one
+    pose), else on either face (probability 1/2 each), height 0. Fewer than 4 points or a line: empty arrays.
     """
+    flat = sheet_normal(points, normals)
+    if flat is not None:
+        n, wound = flat
+        return (n[None] * -1.0, np.ones(1), np.zeros(1)) if wound else (np.stack([n, -n]), np.full(2, 0.5), np.zeros(2))
     try:
         hull = ConvexHull(points)
-    except Exception:  # flat or degenerate point set
-        return _flat_rest_poses(points)
+    except Exception:  # degenerate point set (a line, too few points)
+        return np.zeros((0, 3)), np.zeros(0), np.zeros(0)
     verts = points[hull.vertices] - com
     dirs, nb = sphere_grid(K.CANON_REST_DIRS, K.CANON_REST_NEIGHBOURS)
     h = (dirs @ verts.T).max(axis=1)
@@ -62,18 +68,25 @@ def rest_poses(points: np.ndarray, com: np.ndarray) -> tuple[np.ndarray, np.ndar
     return down[order], prob[order], height[order]
 
 
-def _flat_rest_poses(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rest poses of a planar point set (n, 3): down along either normal of its plane, probability 1/2 each;
-    empty when the points do not span a plane (fewer than 3 or collinear)."""
-    empty = np.zeros((0, 3)), np.zeros(0), np.zeros(0)
+def sheet_normal(points: np.ndarray, normals: np.ndarray | None = None) -> tuple[np.ndarray, bool] | None:
+    """(unit normal (3,), wound) of a sheet, else None.
+
+    A sheet: points (n, 3) spanning a plane (second singular value above CANON_FLAT_SPAN of the first) with no
+    thickness (third below CANON_SHEET_THICKNESS of the first). With face normals (n, 3) whose mean lies within
+    CANON_SHEET_WOUND (cosine) of the plane normal, the winding is consistent: ``wound`` and the normal points
+    to the side the faces face (the visible side; a ground plane, a floor, a rug or a decal lies with it up).
+    """
     if len(points) < 3:
-        return empty
+        return None
     q = points - points.mean(0)
     _, s, vt = np.linalg.svd(q, full_matrices=False)
-    if s[0] <= K.CANON_EPS or s[1] <= K.CANON_FLAT_SPAN * s[0]:
-        return empty
+    if s[0] <= K.CANON_EPS or s[1] <= K.CANON_FLAT_SPAN * s[0] or s[-1] > K.CANON_SHEET_THICKNESS * s[0]:
+        return None
     n = vt[2] / np.linalg.norm(vt[2])
-    return np.stack([n, -n]), np.array([0.5, 0.5]), np.zeros(2)
+    if normals is None or len(normals) != len(points):
+        return n, False
+    c = float(normals.mean(0) @ n)
+    return (n if c >= 0 else -n), abs(c) >= K.CANON_SHEET_WOUND
 
 
 def _snap_to_facets(d: np.ndarray, normals: np.ndarray, verts: np.ndarray) -> np.ndarray:
@@ -123,14 +136,14 @@ def bilateral_side(points: np.ndarray, up: np.ndarray, steps: int = 60) -> tuple
     return best, best_r
 
 
-def stable_prior(ups: np.ndarray, down: np.ndarray) -> np.ndarray:
+def stable_prior(ups: np.ndarray, down: np.ndarray, floor: float = K.CANON_REST_FLOOR) -> np.ndarray:
     """log-prior (...,) of candidate ups (..., 3) unit: 0 where some rest pose's up (``-down``, (p, 3)) is within
-    CANON_REST_MATCH_DEG, log CANON_REST_FLOOR elsewhere (an object should be able to stand in its upright
+    CANON_REST_MATCH_DEG, log ``floor`` (default CANON_REST_FLOOR) elsewhere (an object should be able to stand in its upright
     pose; the floor keeps objects on a stand, hanging ones and scenes possible). No rest poses: all 0."""
     if len(down) == 0:
         return np.zeros(ups.shape[:-1])
     match = (ups @ (-down).T > np.cos(np.radians(K.CANON_REST_MATCH_DEG))).any(axis=-1)
-    return np.where(match, 0.0, np.log(K.CANON_REST_FLOOR))
+    return np.where(match, 0.0, np.log(floor))
 
 
 REST_CUES = ("stable", "log_basin", "rel_height")    # columns of rest_cues

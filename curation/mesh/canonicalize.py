@@ -10,7 +10,8 @@ the input's own axes (most misposed files are off by a quarter turn), the object
 man-made shapes, its principal axes, and one frame per large convex-hull plane, whose inward normal is the up of
 the object resting on it), scores all options ``(m, k)``: the 24
 axis-aligned rotations ``G_k`` of each frame, and returns ``R = G_k @ F_m`` of the best, finally snapping
-up onto a convex-hull support plane when one is within CANON_SNAP_MAX_DEG (the resting plane).
+up onto a convex-hull support plane when one is within CANON_SNAP_MAX_DEG (the resting plane), or else onto
+a flat or shallow base modelled at the bottom (a trunk's foot, a figure's soles; ``snap_up``).
 
 - ``geometric``: hand-made features per candidate up (support polygon area, centre-of-mass margin inside it
   and height, flat area at the bottom and top, reflection symmetry of the other axes, ...) and per
@@ -32,7 +33,9 @@ With ``rest_prior`` (default) every method adds a physical prior from the object
 model JSON without ``cue_weights``) an up that is no rest pose's up gets log CANON_REST_FLOOR; ``learned`` and
 ``ensemble`` add ``canon_stability.rest_cues`` (stable, log basin probability, relative centre-of-mass height)
 weighed by the model's ``cue_weights``, which were trained with it. Candidate frames include the most
-probable rest poses.
+probable rest poses. A sheet (zero thickness: a ground plane, a decal) rests on a face, never on an edge (an up
+along the sheet gets log CANON_SHEET_FLOOR), and, when its faces wind consistently, on its back: the side its
+faces face is up.
 
 Confidence is the probability of the chosen *up* axis (front is less certain by nature: a table's
 front is ambiguous); the front's conditional probability is in ``metrics["front_confidence"]``.
@@ -61,7 +64,7 @@ class CanonicalizeConfig:
     model_path: str = ""            # ONNX file of the learned method; "" = the shipped curation/models/canon.onnx
     min_confidence: float = 0.5     # up-axis probability below this is low confidence
     on_low_confidence: str = "flag"  # flag (keep, mark) | reject (canonicalize.low_confidence)
-    snap_up: bool = True            # refine up onto a convex-hull support plane near the chosen up
+    snap_up: bool = True            # refine up onto a convex-hull support plane, or a modelled base, near the chosen up
     learned_subsets: int = 4        # learned: mean logits over this many disjoint 1024-point subsets of the 4096
                                     # samples (held-out SH3D ensemble up / pose 0.631 / 0.336 with 1, 0.653 / 0.369 with 4)
     file_axes: bool = True          # the input's own axes are a candidate frame too (quarter-turn misposes)
@@ -110,7 +113,8 @@ class Canonicalizer:
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[np.ndarray, float, dict]:
         terms = self.score_terms(vertices, faces, seed)
         front = terms["learned"] if self.cfg.method == "ensemble" and self.cfg.ensemble_front == "learned" else None
-        return _decide(self.combine(terms), terms["frames"], terms["pts"], self.cfg, terms["metrics"], front)
+        return _decide(self.combine(terms), terms["frames"], terms["pts"], self.cfg, terms["metrics"], front,
+                       terms["nrm"])
 
     def score_terms(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
         """The per-option terms (M, 24) the method adds up: ``geometric`` / ``learned`` log-distributions over
@@ -127,7 +131,7 @@ class Canonicalizer:
         framed_nrm = nrm @ frames.transpose(0, 2, 1)                            # (M, n, 3) normals in each frame
         metrics: dict = {"method": self.cfg.method, "frame": finfo["frame"], "manhattan": finfo["manhattan"],
                          "n_frames": len(frames)}
-        out = {"frames": frames, "pts": pts, "metrics": metrics}
+        out = {"frames": frames, "pts": pts, "nrm": nrm, "metrics": metrics}
         if self.cfg.method in ("geometric", "ensemble"):
             out["geometric"] = _log_softmax(np.stack([geometric_scores(p, n) for p, n in zip(framed, framed_nrm)]))
         if self.cfg.method in ("learned", "ensemble"):
@@ -139,14 +143,18 @@ class Canonicalizer:
             logits = learned_scores(self._session, batch).reshape(s, len(frames), 24)
             out["learned"] = _log_softmax(logits.mean(0))
         if self.cfg.rest_prior:
-            down, prob, height = cs.rest_poses(pts[:: max(1, len(pts) // K.CANON_HULL_POINTS)], pts.mean(0))
+            step = max(1, len(pts) // K.CANON_HULL_POINTS)
+            down, prob, height = cs.rest_poses(pts[::step], pts.mean(0), nrm[::step])
             ups = option_rotations(frames)[:, :, 1]
             weights = self._meta.get("cue_weights") if self.cfg.method != "geometric" else None
             if weights is not None:        # rest-pose cues weighed as the model was trained with them
                 out["rest"] = cs.rest_cues(ups, down, prob, height) @ np.asarray(weights, float)
             else:
                 out["rest"] = cs.stable_prior(ups, down)
-            metrics["rest_poses"] = len(down)
+            sheet = cs.sheet_normal(pts[::step]) is not None
+            if sheet:                      # a sheet of zero thickness cannot stand on an edge: only its faces
+                out["rest"] = out["rest"] + cs.stable_prior(ups, down, K.CANON_SHEET_FLOOR)
+            metrics["rest_poses"], metrics["sheet"] = len(down), sheet
         return out
 
     def ensemble_weights(self) -> tuple[float, float]:
@@ -173,10 +181,10 @@ def option_rotations(frames: np.ndarray) -> np.ndarray:
 
 
 def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: CanonicalizeConfig, metrics: dict,
-            front_logp: np.ndarray | None = None):
+            front_logp: np.ndarray | None = None, nrm: np.ndarray | None = None):
     """Pick the most probable option of logp (M, 24); confidence = probability mass of options with that up.
 
-    Then (cfg.snap_up) snap up onto a support plane and (cfg.symmetry_front) turn the front onto the
+    Then (cfg.snap_up) snap up onto a support plane or base (``snap_up``, repeated until it settles) and (cfg.symmetry_front) turn the front onto the
     bilateral-symmetry axis, keeping the sign the options' probabilities favour. With front_logp (M, 24) the
     front (option among those sharing the chosen up, and the sign) follows it instead of logp."""
     prob = np.exp(logp - logp.max()).ravel()
@@ -195,7 +203,12 @@ def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: Canonica
         rot = np.stack([np.cross(rot[1], front), rot[1], front])
     snap_deg, sym_res = 0.0, -1.0
     if cfg.snap_up:
-        rot, snap_deg = snap_up(rot, pts)
+        up0 = rot[1]
+        for _ in range(K.CANON_SNAP_ITERS):       # a base seen from a tilted up is only partly in its band: again
+            rot, moved = snap_up(rot, pts, nrm)
+            if moved < K.CANON_SNAP_DONE_DEG:
+                break
+        snap_deg = float(np.degrees(np.arccos(np.clip(up0 @ rot[1], -1.0, 1.0))))
     if cfg.symmetry_front:
         rot, sym_res = symmetric_front(rot, pts, rots[same_up], p_front[same_up])
     metrics.update({"up_confidence": p_up, "front_confidence": float(prob[k]) / max(p_up, 1e-12),
@@ -261,30 +274,56 @@ def learned_scores(session, framed: np.ndarray) -> np.ndarray:
     return session.run(None, {name: framed.astype(np.float32)})[0].astype(float)
 
 
-def snap_up(rot: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, float]:
-    """Tilt ``rot`` (3, 3) so up is normal to the largest convex-hull support plane near it; (rot, degrees moved).
+def snap_up(rot: np.ndarray, pts: np.ndarray, nrm: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+    """Tilt ``rot`` (3, 3) so up is normal to the support plane or the base near it; (rot, degrees moved).
 
-    pts (n, 3) surface samples in the input frame. No plane of at least CANON_SNAP_MIN_AREA of the hull area
-    within CANON_SNAP_MAX_DEG of the current up: ``rot`` is returned unchanged.
+    pts (n, 3) surface samples in the input frame, nrm (n, 3) their unit face normals. A support plane is a
+    plane of convex-hull facets (within CANON_SNAP_PLANE_DEG) whose outward normal is within CANON_SNAP_MAX_DEG
+    of the current down; the largest one that covers at least CANON_SNAP_MIN_AREA of the hull area wins. Failing
+    that (with nrm), the *base*: the samples of the lowest CANON_SUPPORT_BAND of the height whose normal is within
+    CANON_SNAP_BASE_DEG of down (either winding); if they are at least CANON_SNAP_MIN_BASE of the samples and flat
+    (their mean normal's length, one for a plane, at least cos CANON_SNAP_BASE_SPREAD_DEG: a flat or shallow cap
+    modelled at the bottom, such as a trunk's foot or a statue's plinth, is a base even when it is small beside
+    the hull; a rounded bottom is not), up becomes their mean normal, reversed. Neither: ``rot`` unchanged. A sheet
+    (``canon_stability.sheet_normal``) rests on its plane: up becomes the plane normal on up's side.
     """
+    sheet = cs.sheet_normal(pts)
+    if sheet is not None:
+        n = sheet[0] * (-1.0 if sheet[0] @ rot[1] > 0 else 1.0)      # the outward normal on the floor's side
+        if n @ -rot[1] > np.cos(np.radians(K.CANON_SNAP_MAX_DEG)):
+            return _snapped(rot, n)
+        return rot, 0.0
     try:
         hull = ConvexHull(pts)
-    except Exception:  # flat or degenerate point set: nothing to rest on
+    except Exception:  # degenerate point set (a line): nothing to rest on
         return rot, 0.0
     normals = hull.equations[:, :3]
     tri = pts[hull.simplices]
     area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     down = -rot[1]
     cand = normals @ down > np.cos(np.radians(K.CANON_SNAP_MAX_DEG))
-    if not cand.any():
+    n = None
+    if cand.any():
+        nc, ac = normals[cand], area[cand]
+        same = nc @ nc.T > np.cos(np.radians(K.CANON_SNAP_PLANE_DEG))
+        grouped = same @ ac
+        best = int(np.argmax(grouped))
+        if grouped[best] >= K.CANON_SNAP_MIN_AREA * area.sum():
+            n = (ac[same[best]][:, None] * nc[same[best]]).sum(0)
+    if n is None and nrm is not None:
+        h = pts @ down                                      # depth below the centre: the base is the deepest band
+        c = nrm @ down
+        base = (h >= h.max() - K.CANON_SUPPORT_BAND * np.ptp(h)) & (np.abs(c) > np.cos(np.radians(K.CANON_SNAP_BASE_DEG)))
+        m = (nrm[base] * np.sign(c[base])[:, None]).mean(0) if base.any() else np.zeros(3)
+        if base.mean() >= K.CANON_SNAP_MIN_BASE and np.linalg.norm(m) >= np.cos(np.radians(K.CANON_SNAP_BASE_SPREAD_DEG)):
+            n = m
+    if n is None or np.linalg.norm(n) < K.CANON_EPS:
         return rot, 0.0
-    nc, ac = normals[cand], area[cand]
-    same = nc @ nc.T > np.cos(np.radians(K.CANON_SNAP_PLANE_DEG))
-    grouped = same @ ac
-    best = int(np.argmax(grouped))
-    if grouped[best] < K.CANON_SNAP_MIN_AREA * area.sum():
-        return rot, 0.0
-    n = (ac[same[best]][:, None] * nc[same[best]]).sum(0)
+    return _snapped(rot, n)
+
+
+def _snapped(rot: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, float]:
+    """rot (3, 3) turned the least so that its up is -n (n (3,): the support's outward normal); (rot, degrees)."""
     a = rot @ (-n / np.linalg.norm(n))             # the new up, in canonical coordinates (near +Y)
     corr = _rotation_between(a, np.array([0.0, 1.0, 0.0]))
     return corr @ rot, float(np.degrees(np.arccos(np.clip(a[1], -1.0, 1.0))))

@@ -38,6 +38,8 @@ def main(argv=None) -> int:
                     "folder of canonical meshes instead of procedural shapes (all have a front: +Z)")
     ap.add_argument("--max-files", type=int, default=0, help="with --folder: at most this many files (0 = all)")
     canon_eval.add_canonicalizer_args(ap)
+    ap.add_argument("--repair", type=int, default=0,
+                    help="repair each rotated copy at this resolution first, as the funnel does (0 = raw mesh)")
     ap.add_argument("--json", default="")
     a = ap.parse_args(argv)
     methods = [m for m in a.methods.split(",") if m]
@@ -49,13 +51,13 @@ def main(argv=None) -> int:
         for j, (name, v, f) in enumerate(dataset.folder_meshes(a.folder, "val")):
             if a.max_files and j >= a.max_files:
                 break
-            rows += canon_eval.evaluate_asset(name, v, f, (0, 0, 1), canons, a.n_rot, a.seed + j)
+            rows += canon_eval.evaluate_asset(name, v, f, (0, 0, 1), canons, a.n_rot, a.seed + j, a.repair)
     else:
         for i in range(a.per_category):
             for cat in cats:
                 v, f = procedural.make_object(cat, rng, warp=a.warp if i % 2 else 0.0, augment=True)
                 front = None if cat in NO_FRONT else (0, 0, 1)
-                rows += canon_eval.evaluate_asset(cat, v, f, front, canons, a.n_rot, a.seed + j)
+                rows += canon_eval.evaluate_asset(cat, v, f, front, canons, a.n_rot, a.seed + j, a.repair)
                 j += 1
     summary = canon_eval.summarize(rows, methods)
     print(canon_eval.format_table(summary))

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from curation.errors import ConfigError, Reject
 from curation.mesh import canon_features as cf
@@ -274,6 +275,12 @@ def test_a_flat_sheet_rests_on_either_face():
     normal = tilt @ [0.0, 1.0, 0.0]
     assert len(down) == 2 and np.allclose(np.abs(down @ normal), 1.0) and down[0] @ down[1] == pytest.approx(-1.0)
     assert prob == pytest.approx([0.5, 0.5]) and (height == 0).all()
+    # with face normals that agree (a consistently wound sheet) it rests on its back: the faces face up
+    wound = np.tile(normal, (500, 1))
+    down, prob, _ = cs.rest_poses(pts @ tilt.T, pts.mean(0), wound)
+    assert len(down) == 1 and down[0] @ normal == pytest.approx(-1.0) and prob == pytest.approx([1.0])
+    mixed = wound * np.where(np.arange(500) % 2, 1.0, -1.0)[:, None]              # no winding to go by
+    assert len(cs.rest_poses(pts @ tilt.T, pts.mean(0), mixed)[0]) == 2
     line = np.c_[np.linspace(-1, 1, 50), np.zeros(50), np.zeros(50)]
     assert len(cs.rest_poses(line, line.mean(0))[0]) == 0                       # a line rests on nothing
 
@@ -312,3 +319,46 @@ def test_learned_term_averages_the_logits_of_disjoint_point_subsets():
     r, conf, _ = four(v @ G24[9].T, f, 5)
     _assert_proper(r)
     assert _angle(r[1], G24[9] @ [0.0, 1.0, 0.0]) < 10.0        # the chair comes back upright
+
+
+@pytest.mark.parametrize("method", ["geometric", "learned", "ensemble"])
+@pytest.mark.parametrize("flip", [False, True])
+def test_a_wound_sheet_lies_with_its_faces_up_under_random_turns(method, flip):
+    """A zero-thickness sheet (a ground plane) never stands on an edge, and its faces' side is up."""
+    v, f = meshes.open_plane()                            # in y = 0, faces wound towards +y
+    f = f[:, ::-1] if flip else f
+    c = _canon(method)
+    for i, r in enumerate(Rotation.random(4, random_state=1).as_matrix()):
+        rot, _, metrics = c(v @ r.T, f, seed=i)
+        _assert_proper(rot)
+        assert metrics["sheet"]
+        assert _angle(rot[1], r @ [0.0, -1.0 if flip else 1.0, 0.0]) < 1.0
+
+
+def test_snap_up_onto_a_small_modelled_base():
+    """A tree-like shape (a wide canopy on a thin trunk with a shallow fan at its foot): a hull plane under the
+    canopy is too small to count, the trunk's base still sets the up once the choice is within the snap cone."""
+    from curation.mesh.canonicalize import snap_up
+
+    sv, sf = meshes.icosphere(3, radius=0.6, center=(0.3, 1.1, 0.0))
+    n = 12
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    ring = np.c_[0.15 * np.cos(ang), np.zeros(n), 0.15 * np.sin(ang)]
+    trunk_v = np.vstack([ring, ring + [0.0, 0.6, 0.0], [[0.0, -0.01, 0.0]]])   # foot: a shallow fan (tip below)
+    side = [[i, (i + 1) % n, n + i] for i in range(n)] + [[(i + 1) % n, n + (i + 1) % n, n + i] for i in range(n)]
+    foot = [[2 * n, (i + 1) % n, i] for i in range(n)]
+    v = np.vstack([sv, trunk_v])
+    f = np.vstack([sf, np.asarray(side + foot) + len(sv)])
+    pts, nrm = cf.sample_surface(v, f, 8192, 0)
+    up = np.array([0.0, 1.0, 0.0])
+    for tilt in (0.0, 8.0, 15.0):
+        t = np.radians(tilt)
+        rot = np.array([[np.cos(t), -np.sin(t), 0.0], [np.sin(t), np.cos(t), 0.0], [0.0, 0.0, 1.0]])
+        snapped, moved = snap_up(rot, pts, nrm)
+        _assert_proper(snapped)
+        assert _angle(snapped[1], up) < 1.0 and moved == pytest.approx(tilt, abs=1.0)
+        assert snap_up(rot, pts)[1] == 0.0                 # without normals: no base to go by, unchanged
+    pts, nrm = cf.sample_surface(*meshes.icosphere(3), 4096, 0)   # a round bottom: its cap is centred on down
+    for r in Rotation.random(3, random_state=0).as_matrix():
+        assert snap_up(r, pts, nrm)[1] < 3.0             # (facets: the cap is not quite centred)
+
