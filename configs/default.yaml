@@ -22,6 +22,7 @@ canonicalize:
   enabled: false
   method: ensemble
   model_path: ''
+  geometry: loaded
   min_confidence: 0.5
   on_low_confidence: flag
   snap_up: true

@@ -210,7 +210,12 @@ class CanonicalizeStage(Stage):
 
     def run(self, record):
         seed = object_seed(record.uid, "", self.name)
-        rot, confidence, metrics = self._canon(record.vertices, record.faces, seed)
+        cfg = self.cfg.canonicalize
+        asset = record.asset            # the loaded mesh, in the working mesh's frame (repair keeps the frame)
+        loaded = cfg.geometry == "loaded" and asset is not None and len(asset.faces) > 0
+        v, f = (asset.vertices, asset.faces) if loaded else (record.vertices, record.faces)
+        rot, confidence, metrics = self._canon(v, f, seed)
+        metrics["geometry"] = "loaded" if loaded else "repaired"
         record.add_metrics(self.name, metrics)
         record.add_metrics(self.name, {"confidence": confidence})
         rot = np.asarray(rot, dtype=np.float64)
@@ -220,7 +225,6 @@ class CanonicalizeStage(Stage):
             record.asset.vertices = record.asset.vertices @ rot.T
         record.out["canonical_method"] = str(metrics.get("method", self.cfg.canonicalize.method))
         record.out["canonical_confidence"] = float(confidence)
-        cfg = self.cfg.canonicalize
         if confidence < getattr(cfg, "min_confidence", 0.0):
             record.info["canonicalize.low_confidence"] = True
             if getattr(cfg, "on_low_confidence", "flag") == "reject":

@@ -21,8 +21,9 @@ re-normalized, and canonicalized. Reported per method:
   same training sample, so counting it is justified; the strict columns are reported beside it;
 - ``s/obj``: seconds per canonicalizer call (mesh load, rotation and repair excluded).
 
-``--repair RES`` canonicalizes what the funnel's canonicalize stage gets: each rotated copy repaired first
-(watertight, outward normals, open bottoms closed) at resolution RES.
+``--repair RES`` canonicalizes what the funnel's canonicalize stage scores with ``canonicalize.geometry:
+repaired``: each rotated copy repaired first (watertight, outward normals, open bottoms closed) at resolution RES
+(the default, ``loaded``, scores the mesh as loaded, as without ``--repair``).
 
 The evaluation meshes are never used for training or fitting: the learned model and the geometric
 weights are fitted on procedural shapes (``pipelines/canon``).
@@ -137,7 +138,7 @@ def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int, repai
     """Rows (one per rotation and method) for one normalized asset in its file pose.
 
     repair > 0: each rotated copy is first repaired at that resolution, as the funnel's canonicalize stage
-    sees it (after the rotation, so the voxel grid carries no trace of the true axes)."""
+    sees it with ``geometry: repaired`` (after the rotation, so the voxel grid carries no trace of the true axes)."""
     rng = np.random.default_rng(seed)
     a = true_rotation(front)
     rows = []

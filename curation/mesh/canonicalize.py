@@ -62,6 +62,9 @@ class CanonicalizeConfig:
     enabled: bool = False
     method: str = "ensemble"        # geometric | learned | ensemble (the best measured: see pipelines/canon/README.md)
     model_path: str = ""            # ONNX file of the learned method; "" = the shipped curation/models/canon.onnx
+    geometry: str = "loaded"        # the funnel's stage scores the loaded mesh (before repair, same frame) or the
+                                    # "repaired" one; the rotation turns both (held-out SH3D ensemble up / pose
+                                    # 0.653 / 0.375 loaded, 0.628 / 0.339 repaired at 256)
     min_confidence: float = 0.5     # up-axis probability below this is low confidence
     on_low_confidence: str = "flag"  # flag (keep, mark) | reject (canonicalize.low_confidence)
     snap_up: bool = True            # refine up onto a convex-hull support plane, or a modelled base, near the chosen up
@@ -81,6 +84,8 @@ def make_canonicalizer(cfg: CanonicalizeConfig):
         raise ConfigError(f"canonicalize.method must be one of {METHODS}, got {cfg.method!r}")
     if cfg.ensemble_front not in ("combined", "learned"):
         raise ConfigError(f"canonicalize.ensemble_front must be 'combined' or 'learned', got {cfg.ensemble_front!r}")
+    if cfg.geometry not in ("loaded", "repaired"):
+        raise ConfigError(f"canonicalize.geometry must be 'loaded' or 'repaired', got {cfg.geometry!r}")
     if cfg.on_low_confidence not in ("flag", "reject"):
         raise ConfigError(f"canonicalize.on_low_confidence must be 'flag' or 'reject', got {cfg.on_low_confidence!r}")
     return Canonicalizer(cfg)

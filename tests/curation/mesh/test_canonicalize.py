@@ -362,3 +362,34 @@ def test_snap_up_onto_a_small_modelled_base():
     for r in Rotation.random(3, random_state=0).as_matrix():
         assert snap_up(r, pts, nrm)[1] < 3.0             # (facets: the cap is not quite centred)
 
+
+
+@pytest.mark.parametrize("geometry", ["loaded", "repaired"])
+def test_canonicalize_stage_scores_the_configured_mesh_and_turns_both(geometry):
+    """The stage scores the loaded mesh (default) or the repaired one, and turns the working mesh and the asset."""
+    import dataclasses
+    from types import SimpleNamespace
+
+    from curation.config import RunConfig
+    from curation.stages import CanonicalizeStage, Record, object_seed
+
+    r = Rotation.random(random_state=2).as_matrix()
+    sv, sf = meshes.open_plane()                            # loaded: a wound sheet, faces towards +y
+    bv, bf = meshes.box((2.0, 0.05, 2.0))                  # "repaired": the same square as a thin closed slab
+    cfg = dataclasses.replace(RunConfig(), canonicalize=CanonicalizeConfig(enabled=True, method="geometric",
+                                                                           geometry=geometry))
+    stage = CanonicalizeStage(cfg)
+    stage.setup()
+    rec = Record(source_uri="mem://sheet", uid="sheet")
+    rec.asset = SimpleNamespace(vertices=sv @ r.T, faces=sf)
+    rec.vertices, rec.faces = bv @ r.T, bf
+    out = stage(rec)
+    assert out.is_pending and out.info["canonicalize.geometry"] == geometry
+    _assert_proper(out.rotation)
+    assert np.allclose(out.vertices, bv @ r.T @ out.rotation.T)
+    assert np.allclose(out.asset.vertices, sv @ r.T @ out.rotation.T)
+    expected = stage._canon(*((sv @ r.T, sf) if geometry == "loaded" else (bv @ r.T, bf)),
+                            seed=object_seed("sheet", "", stage.name))[0]
+    assert np.allclose(out.rotation, expected)
+    if geometry == "loaded":                                # the sheet's cue: its faces' side is up
+        assert _angle(out.rotation[1], r @ [0.0, 1.0, 0.0]) < 1.0
