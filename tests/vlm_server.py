@@ -13,7 +13,8 @@ the image: the fraction of non-white pixels (coverage) and how colourful they ar
 ``"timeout"`` (sleeps ``delay_s`` before answering), ``"malformed"`` (content that is not
 JSON), ``"invalid"`` (JSON with quality 9), ``"400"``. ``fail_first`` makes the first N chat
 requests fail with 500 before ``mode`` applies. ``answer`` overrides the judge's answer.
-The server records each request body and the peak number of requests in flight.
+The server records each request body and the peak number of requests in flight (with ``count_model``, of
+the requests for that model only, so that a test's own requests are not mixed with ones abandoned earlier).
 
 Run it by hand: ``python tests/vlm_server.py --port 8000`` then point ``vlm.base_url`` at
 ``http://127.0.0.1:8000/v1``.
@@ -74,16 +75,20 @@ class _Handler(BaseHTTPRequestHandler):
         body = json.loads(self.rfile.read(int(self.headers.get("Content-Length", 0))) or b"{}")
         if not self.path.rstrip("/").endswith("/chat/completions"):
             return self._send(404, {"error": "not found"})
+        model = body.get("model")
         with srv.lock:
             srv.requests.append({"body": body, "headers": dict(self.headers)})
             srv.in_flight += 1
-            srv.peak_in_flight = max(srv.peak_in_flight, srv.in_flight)
+            srv.by_model[model] = srv.by_model.get(model, 0) + 1
+            counted = srv.by_model[model] if srv.count_model is None or model == srv.count_model else 0
+            srv.peak_in_flight = max(srv.peak_in_flight, srv.in_flight if srv.count_model is None else counted)
             n = len(srv.requests)
         try:
             self._answer(srv, body, n)
         finally:
             with srv.lock:
                 srv.in_flight -= 1
+                srv.by_model[model] -= 1
 
     def _answer(self, srv, body, n):
         time.sleep(srv.latency_s)
@@ -124,6 +129,8 @@ class FakeVlmServer:
         self.answer = None
         self.requests = []
         self.in_flight = self.peak_in_flight = 0
+        self.by_model = {}            # requests in flight per model name
+        self.count_model = None       # set: peak_in_flight counts only the requests for this model (a test's own)
         self.lock = threading.Lock()
         self._httpd = ThreadingHTTPServer(("127.0.0.1", port), _Handler)
         self._httpd.daemon_threads = True

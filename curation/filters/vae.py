@@ -115,6 +115,11 @@ class VaeFilter:
         import onnxruntime as ort
         opts = ort.SessionOptions()
         opts.intra_op_num_threads, opts.inter_op_num_threads = self.cfg.threads, 1
+        # no memory arena: it keeps the peak of a grid decode (2.9 GB with the shipped VAE) for the worker's life,
+        # and the sample stage after it in the same worker then crossed the 8 GB limit on a plain glb duck; the
+        # score is about 10% slower without it (duck repaired at 1024: 17.1 -> 19.0 s, medians of two runs; an
+        # arena shrunk after every run costs the same)
+        opts.enable_cpu_mem_arena = False
         enc = ort.InferenceSession(_model_path(self.cfg.encoder_path, "vae_encoder.onnx"), opts,
                                    providers=["CPUExecutionProvider"])
         dec = ort.InferenceSession(_model_path(self.cfg.decoder_path, "vae_decoder.onnx"), opts,

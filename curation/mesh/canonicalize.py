@@ -111,6 +111,7 @@ class Canonicalizer:
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = 1
         opts.inter_op_num_threads = 1
+        opts.enable_cpu_mem_arena = False     # the worker's later stages get the memory back (see filters.vae)
         self._session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
         meta = path.with_suffix(".json")
         self._meta = json.loads(meta.read_text()) if meta.is_file() else {}

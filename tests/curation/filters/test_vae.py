@@ -29,6 +29,14 @@ def test_sphere_reconstructs(tmp_path):
     assert f.decide(s) is None
 
 
+def test_sessions_give_their_memory_back(tmp_path):
+    """No onnxruntime memory arena: it would hold a grid decode's peak (2.9 GB with the shipped VAE) for the worker's
+    life, and the sample stage after it in the same worker crossed the 8 GB limit on a plain glb duck."""
+    f = _filter(tmp_path)
+    assert not f._enc.get_session_options().enable_cpu_mem_arena
+    assert not f._dec.get_session_options().enable_cpu_mem_arena
+
+
 def test_coarse_to_fine_matches_the_dense_grid(tmp_path):
     f = _filter(tmp_path, grid_resolution=48)
     dense = VaeFilter(dataclasses.replace(f.cfg, coarse_to_fine=False))

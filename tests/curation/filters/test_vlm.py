@@ -40,7 +40,7 @@ def grids():
 
 def _judge(server, **kw):
     kw = {"backoff_s": 0.01, "timeout_s": 2.0, "max_retries": 2, **kw}
-    cfg = VlmConfig(base_url=server.url, model=MODEL, **kw)
+    cfg = VlmConfig(base_url=server.url, **{"model": MODEL, **kw})
     judge = VlmJudge(cfg)
     judge.setup()
     return judge
@@ -131,10 +131,16 @@ def test_score_many_bounded_concurrency(server, grids):
         time.sleep(0.05)
     server.peak_in_flight = 0
     server.latency_s = 0.1
+    # only this judge's requests count (its own model name): on a loaded machine a request abandoned by an earlier
+    # test can still be in the server, or reach it late, and would be counted as a 4th in flight (seen in CI)
+    server.count_model = "concurrency-probe"
     # a long timeout: on a loaded machine a 2 s timeout lets the client retry while the server still works on
-    # the abandoned request, which the server would count as a 4th in flight
-    judge = _judge(server, concurrency=3, timeout_s=30.0)
-    out = judge.score_many([(grids[0], f"{i:064d}") for i in range(9)])
+    # the abandoned request, which would be a 4th in flight of its own
+    try:
+        judge = _judge(server, concurrency=3, timeout_s=30.0, model="concurrency-probe")
+        out = judge.score_many([(grids[0], f"{i:064d}") for i in range(9)])
+    finally:
+        server.count_model = None
     assert all(isinstance(s, dict) for s in out)
     assert 2 <= server.peak_in_flight <= 3
     server.mode = "500"
