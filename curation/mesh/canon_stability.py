@@ -46,7 +46,7 @@ def rest_poses(points: np.ndarray, com: np.ndarray,
     flat = sheet_normal(points, normals)
     if flat is not None:
         n, wound = flat
-        return (n[None] * -1.0, np.ones(1), np.zeros(1)) if wound else (np.stack([n, -n]), np.full(2, 0.5), np.zeros(2))
+        return (-n[None], np.ones(1), np.zeros(1)) if wound else (np.stack([n, -n]), np.full(2, 0.5), np.zeros(2))
     try:
         hull = ConvexHull(points)
     except Exception:  # degenerate point set (a line, too few points)

@@ -209,12 +209,7 @@ def _decide(logp: np.ndarray, frames: np.ndarray, pts: np.ndarray, cfg: Canonica
         rot = np.stack([np.cross(rot[1], front), rot[1], front])
     snap_deg, sym_res = 0.0, -1.0
     if cfg.snap_up:
-        up0 = rot[1]
-        for _ in range(K.CANON_SNAP_ITERS):       # a base seen from a tilted up is only partly in its band: again
-            rot, moved = snap_up(rot, pts, nrm)
-            if moved < K.CANON_SNAP_DONE_DEG:
-                break
-        snap_deg = float(np.degrees(np.arccos(np.clip(up0 @ rot[1], -1.0, 1.0))))
+        rot, snap_deg = snap_up(rot, pts, nrm, K.CANON_SNAP_ITERS)
     if cfg.symmetry_front:
         rot, sym_res = symmetric_front(rot, pts, rots[same_up], p_front[same_up])
     metrics.update({"up_confidence": p_up, "front_confidence": float(prob[k]) / max(p_up, 1e-12),
@@ -280,7 +275,8 @@ def learned_scores(session, framed: np.ndarray) -> np.ndarray:
     return session.run(None, {name: framed.astype(np.float32)})[0].astype(float)
 
 
-def snap_up(rot: np.ndarray, pts: np.ndarray, nrm: np.ndarray | None = None) -> tuple[np.ndarray, float]:
+def snap_up(rot: np.ndarray, pts: np.ndarray, nrm: np.ndarray | None = None,
+            iters: int = 1) -> tuple[np.ndarray, float]:
     """Tilt ``rot`` (3, 3) so up is normal to the support plane or the base near it; (rot, degrees moved).
 
     pts (n, 3) surface samples in the input frame, nrm (n, 3) their unit face normals. A support plane is a
@@ -292,40 +288,55 @@ def snap_up(rot: np.ndarray, pts: np.ndarray, nrm: np.ndarray | None = None) -> 
     modelled at the bottom, such as a trunk's foot or a statue's plinth, is a base even when it is small beside
     the hull; a rounded bottom is not), up becomes their mean normal, reversed. Neither: ``rot`` unchanged. A sheet
     (``canon_stability.sheet_normal``) rests on its plane: up becomes the plane normal on up's side.
+
+    Up to ``iters`` snaps, each from the last one's up (a base seen from a tilted up is only partly in its band),
+    until one moves less than CANON_SNAP_DONE_DEG; the degrees returned are between the first and the last up.
     """
     sheet = cs.sheet_normal(pts)
+    hull_normals = hull_area = None
+    if sheet is None:
+        try:
+            hull = ConvexHull(pts)
+        except Exception:  # degenerate point set (a line): nothing to rest on
+            return rot, 0.0
+        hull_normals = hull.equations[:, :3]
+        tri = pts[hull.simplices]
+        hull_area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    up0 = rot[1]
+    for _ in range(iters):
+        n = _support_normal(rot, pts, nrm, sheet, hull_normals, hull_area)
+        if n is None:
+            break
+        rot, moved = _snapped(rot, n)
+        if moved < K.CANON_SNAP_DONE_DEG:
+            break
+    return rot, float(np.degrees(np.arccos(np.clip(up0 @ rot[1], -1.0, 1.0))))
+
+
+def _support_normal(rot, pts, nrm, sheet, normals, area) -> np.ndarray | None:
+    """The outward normal (3,) of what ``rot``'s object rests on (see ``snap_up``), or None: the sheet's plane,
+    else the hull support plane (hull facet normals (q, 3) and areas (q,)), else the base."""
+    down = -rot[1]
     if sheet is not None:
         n = sheet[0] * (-1.0 if sheet[0] @ rot[1] > 0 else 1.0)      # the outward normal on the floor's side
-        if n @ -rot[1] > np.cos(np.radians(K.CANON_SNAP_MAX_DEG)):
-            return _snapped(rot, n)
-        return rot, 0.0
-    try:
-        hull = ConvexHull(pts)
-    except Exception:  # degenerate point set (a line): nothing to rest on
-        return rot, 0.0
-    normals = hull.equations[:, :3]
-    tri = pts[hull.simplices]
-    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
-    down = -rot[1]
+        return n if n @ down > np.cos(np.radians(K.CANON_SNAP_MAX_DEG)) else None
     cand = normals @ down > np.cos(np.radians(K.CANON_SNAP_MAX_DEG))
-    n = None
     if cand.any():
         nc, ac = normals[cand], area[cand]
         same = nc @ nc.T > np.cos(np.radians(K.CANON_SNAP_PLANE_DEG))
         grouped = same @ ac
         best = int(np.argmax(grouped))
         if grouped[best] >= K.CANON_SNAP_MIN_AREA * area.sum():
-            n = (ac[same[best]][:, None] * nc[same[best]]).sum(0)
-    if n is None and nrm is not None:
-        h = pts @ down                                      # depth below the centre: the base is the deepest band
-        c = nrm @ down
-        base = (h >= h.max() - K.CANON_SUPPORT_BAND * np.ptp(h)) & (np.abs(c) > np.cos(np.radians(K.CANON_SNAP_BASE_DEG)))
-        m = (nrm[base] * np.sign(c[base])[:, None]).mean(0) if base.any() else np.zeros(3)
-        if base.mean() >= K.CANON_SNAP_MIN_BASE and np.linalg.norm(m) >= np.cos(np.radians(K.CANON_SNAP_BASE_SPREAD_DEG)):
-            n = m
-    if n is None or np.linalg.norm(n) < K.CANON_EPS:
-        return rot, 0.0
-    return _snapped(rot, n)
+            return (ac[same[best]][:, None] * nc[same[best]]).sum(0)
+    if nrm is None:
+        return None
+    h = pts @ down                                      # depth below the centre: the base is the deepest band
+    c = nrm @ down
+    base = (h >= h.max() - K.CANON_SUPPORT_BAND * np.ptp(h)) & (np.abs(c) > np.cos(np.radians(K.CANON_SNAP_BASE_DEG)))
+    m = (nrm[base] * np.sign(c[base])[:, None]).mean(0) if base.any() else np.zeros(3)
+    if base.mean() >= K.CANON_SNAP_MIN_BASE and np.linalg.norm(m) >= np.cos(np.radians(K.CANON_SNAP_BASE_SPREAD_DEG)):
+        return m
+    return None
 
 
 def _snapped(rot: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, float]:
