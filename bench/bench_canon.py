@@ -1,11 +1,12 @@
 """Seconds per pose-canonicalizer call, per method and point-subset count, against the geometric method.
 
-    OMP_NUM_THREADS=1 python bench/bench_canon.py [--corpus ../shared/corpus] [--repeat 3]
+    OMP_NUM_THREADS=1 python bench/bench_canon.py [--corpus ../shared/corpus] [--repeat 3] [--compare-model OLD.onnx]
 
 Meshes: six corpus files of various sizes when ``--corpus`` holds them (duck, armadillo, office chair, Spot,
 milk truck, ogre), else six procedural shapes (chair, car, sdf_quadruped, lamp, sofa, sdf_biped). Each is
 canonicalized ``--repeat`` times by every variant, interleaved (so machine noise hits all alike), in one
-process on one thread. Prints the median seconds per call and the ratio to ``geometric``.
+process on one thread. Prints the median seconds per call and the ratio to ``geometric``. ``--compare-model``
+adds the learned x4 and ensemble x4 variants run with another ONNX file (a previous export, say) to the same loop.
 """
 
 import argparse
@@ -40,9 +41,14 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--corpus", default=str(Path(__file__).resolve().parents[2] / "shared" / "corpus"))
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--compare-model", default="", help="also time learned x4 / ensemble x4 with this ONNX file")
     a = ap.parse_args(argv)
     canons = {k: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, learned_subsets=s))
               for k, (m, s) in VARIANTS.items()}
+    if a.compare_model:
+        for m in ("learned", "ensemble"):
+            canons[f"{m} x4, {Path(a.compare_model).name}"] = make_canonicalizer(
+                CanonicalizeConfig(enabled=True, method=m, learned_subsets=4, model_path=a.compare_model))
     for c in canons.values():
         c.setup()
     times = {k: [] for k in canons}

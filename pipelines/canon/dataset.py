@@ -101,6 +101,24 @@ def folder_meshes(folder: str, split: str = "all"):
         yield path.stem, (v - (lo + hi) / 2) / max((hi - lo).max() / 2, K.CANON_EPS), np.asarray(m.faces, np.int64)
 
 
+def augmented(meshes, copies: int, seed: int, warp: float = 0.0):
+    """Yield (name, vertices, faces): ``copies`` differently augmented copies of each mesh (``procedural.augment_mesh``:
+    per-axis stretch, surface noise, open bottom; every other copy also bent by a smooth random warp of up to
+    ``warp`` of its half-size, applied to the vertices as they are), re-normalized; for real canonical meshes, so that
+    the scorer sees new shapes instead of memorising the few hundred it has (``train.py --extra-augment``)."""
+    rng = np.random.default_rng(seed)
+    for name, v, f in meshes:
+        for c in range(copies):
+            w = v
+            if warp > 0 and c % 2:
+                freq, phase = rng.uniform(1.0, 3.0, (3, 3)), rng.uniform(0, 2 * np.pi, (3, 3))
+                amp = rng.uniform(0, warp, 3)
+                w = v + amp * np.sin(np.einsum("ij,nj->ni", freq, v) + phase[:, 0]).reshape(-1, 3)
+            w, g = procedural.augment_mesh(w, f, rng)
+            lo, hi = w.min(0), w.max(0)
+            yield name, (w - (lo + hi) / 2) / max((hi - lo).max() / 2, K.CANON_EPS), g
+
+
 def build(meshes, rotations_per_mesh: int, seed: int, keep_points: int = K.CANON_NET_POINTS,
           with_normals: bool = False, axis: bool = False) -> dict:
     """Padded arrays of examples (M_MAX candidate frames each; ``mask`` marks the real ones); ``axis``: see

@@ -9,6 +9,8 @@ Encoder: a fixed kernel-point layer turns the points into a soft occupancy field
 field a scalar "looks canonical" score; it is applied to the field turned by each of the 24 rotations
 (exact permutations of the symmetric lattice), so the 24 logits are equivariant by construction: turning
 the input by an axis-aligned rotation permutes the logits, and every training example teaches all 24.
+The kernel is separable on the product lattice, so ``forward`` (and the exported graph) computes the field from
+three 1-D kernels per point (``encode_separable``; ``encode`` is the direct L^3 form it equals).
 """
 
 import dataclasses
@@ -97,8 +99,31 @@ class CanonNet(nn.Module):
         return torch.cat([occ, (mean_n2 * occ[..., None]).transpose(1, 2).flatten(1)], 1)    # no len(): the
         # ONNX export keeps the batch dimension dynamic
 
+    def encode_separable(self, points: torch.Tensor) -> torch.Tensor:
+        """``encode`` computed through the separable kernel: the lattice is a product grid, so a cell's Gaussian
+        weight is the product of three 1-D ones (L exponentials per point and axis instead of L^3); equal to
+        ``encode`` up to float rounding and several times faster (training encodes every example once with it;
+        the exported graph is ``encode``'s)."""
+        n = self.cfg.lattice
+        t = self.centres[:: n * n, 0]                                             # (L,) the 1-D cell centres
+        g = torch.exp(-(points[..., :3, None] - t) ** 2 * self.inv_two_var)      # (B, N, 3, L)
+        gx, gy, gz = g[:, :, 0], g[:, :, 1], g[:, :, 2]
+        gxy = (gx[..., :, None] * gy[..., None, :]).flatten(2)                   # (B, N, L^2)
+        cells = gxy.shape[-1] * n
+        w_sum = torch.einsum("bnp,bnk->bpk", gxy, gz).reshape(-1, cells)         # (B, C): sum of weights
+        field = w_sum / points.shape[1]
+        field = field / (field.sum(1, keepdim=True) + 1e-12) * cells
+        occ = torch.sqrt(field + 1e-6)
+        if not self.cfg.normals:
+            return occ
+        n2 = points[..., 3:6] ** 2                                               # (B, N, 3)
+        gzn = (gz[..., :, None] * n2[..., None, :]).flatten(2)                   # (B, N, L * 3)
+        wn2 = torch.einsum("bnp,bnq->bpq", gxy, gzn).reshape(-1, cells, 3)       # (B, C, 3)
+        mean_n2 = wn2 / (w_sum[..., None] + 1e-9)
+        return torch.cat([occ, (mean_n2 * occ[..., None]).transpose(1, 2).flatten(1)], 1)
+
     def score(self, field: torch.Tensor) -> torch.Tensor:
         return self.scorer(field[:, self.perm]).squeeze(-1)                      # (B, 24)
 
     def forward(self, points: torch.Tensor) -> torch.Tensor:
-        return self.score(self.encode(points))                                   # (B, 24)
+        return self.score(self.encode_separable(points))                       # (B, 24)

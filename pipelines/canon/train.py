@@ -38,15 +38,24 @@ def load_data(args, seed: int, per_category: int, rotations: int, axis: bool = F
 
 
 def load_folder(args, folder: str, split: str, rotations: int, seed: int, axis: bool = False) -> dict:
-    """Built examples of a folder of canonical meshes (``--extra``; ``split``: ``dataset.folder_split``)."""
+    """Built examples of a folder of canonical meshes (``--extra``; ``split``: ``dataset.folder_split``); with
+    ``--extra-augment`` each training rotation sees its own augmented copy (``dataset.augmented``)."""
     ax = "-axis" if axis else ""
-    return _cached_build(args, f"{_folder_stem(folder, split, rotations, seed)}-n{args.points}{ax}{_nrm(args)}",
-                         lambda: dataset.folder_meshes(folder, split), rotations, seed, axis)
+    stem = f"{_folder_stem(args, folder, split, rotations, seed)}-n{args.points}{ax}{_nrm(args)}"
+    if _augments(args, split):
+        return _cached_build(args, stem, lambda: dataset.augmented(dataset.folder_meshes(folder, split), rotations,
+                                                                   seed + 7, args.warp), 1, seed, axis)
+    return _cached_build(args, stem, lambda: dataset.folder_meshes(folder, split), rotations, seed, axis)
 
 
-def _folder_stem(folder: str, split: str, rotations: int, seed: int) -> str:
+def _augments(args, split: str) -> bool:
+    return bool(args.extra_augment) and split == "train"
+
+
+def _folder_stem(args, folder: str, split: str, rotations: int, seed: int) -> str:
     """The start of a folder set's cache names (examples and fields)."""
-    return f"folder-{Path(folder).name}-{split}-x{rotations}-s{seed}"
+    aug = f"-aug{args.warp}" if _augments(args, split) else ""
+    return f"folder-{Path(folder).name}-{split}-x{rotations}-s{seed}{aug}"
 
 
 def encoded_data(args, model, seed: int, per_category: int, rotations: int, axis: bool = False):
@@ -58,7 +67,7 @@ def encoded_data(args, model, seed: int, per_category: int, rotations: int, axis
 def encoded_folder(args, model, folder: str, split: str, rotations: int, seed: int, axis: bool = False):
     """(labels, fields) of a folder example set (``load_folder``, ``encode_all``)."""
     d = load_folder(args, folder, split, rotations, seed, axis)
-    stem = _folder_stem(folder, split, rotations, seed) + ("-axis" if axis else "")
+    stem = _folder_stem(args, folder, split, rotations, seed) + ("-axis" if axis else "")
     return labels(d), encode_all(model, d, _fields_path(args, stem))
 
 
@@ -143,7 +152,7 @@ def encode_all(model: CanonNet, d: dict, cache: Path | None = None) -> torch.Ten
     x = np.concatenate([d["framed"], d["normals"]], -1) if model.cfg.normals else d["framed"]
     flat = torch.from_numpy(x.reshape(e * m, n, x.shape[-1]))[keep]
     out = torch.zeros(e * m, model.scorer[0].in_features)
-    out[keep] = torch.cat([model.encode(flat[i:i + 16]) for i in range(0, len(flat), 16)])
+    out[keep] = torch.cat([model.encode_separable(flat[i:i + 16]) for i in range(0, len(flat), 16)])
     out = out.reshape(e, m, -1)
     if cache is not None:
         torch.save(out, cache)
@@ -278,6 +287,7 @@ def export(model: CanonNet, out: Path, stats: dict, args) -> None:
             "rotations": dataset.G24.astype(int).tolist(), "points": args.points, "preset": args.preset,
             "data": args.data, "extra": [Path(e).name for e in args.extra],
             "extra_rotations": args.extra_rotations, "extra_axis_rotations": args.extra_axis_rotations,
+            "extra_augment": args.extra_augment,
             "axis_per_category": args.axis_per_category, "axis_rotations": args.axis_rotations, "warp": args.warp, "augment": args.augment, "per_category": args.per_category,
             "rotations_per_mesh": args.rotations, "multi_positive": args.multi_positive, "up_loss": args.up_loss,
             "seed": args.seed, "command": "python -m pipelines.canon.train " + " ".join(sys.argv[1:]),
@@ -335,6 +345,9 @@ def main(argv=None) -> None:
     ap.add_argument("--extra-rotations", type=int, default=4, help="random rotations per --extra mesh")
     ap.add_argument("--extra-axis-rotations", type=int, default=0,
                     help="quarter-turn rotations per --extra mesh, seen with the file-axes frame (dataset.example axis)")
+    ap.add_argument("--extra-augment", action="store_true",
+                    help="each training rotation of an --extra mesh sees its own augmented copy (per-axis stretch, "
+                         "noise, open bottom, every other one bent by --warp: dataset.augmented)")
     ap.add_argument("--axis-per-category", type=int, default=0,
                     help="procedural shapes per category (other ones) under --axis-rotations quarter turns each")
     ap.add_argument("--axis-rotations", type=int, default=1)

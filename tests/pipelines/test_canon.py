@@ -156,3 +156,33 @@ def test_axis_examples_use_quarter_turns_and_the_file_axes_and_pad_with_older_se
     assert both["mask"].shape == (2 * len(e), dataset.M_MAX) and not both["mask"][: len(e), -1].any()
     assert (both["up_err"][: len(e), -1] == 180.0).all()
     assert pad_fields(torch.ones(2, 3, 4), 5).shape == (2, 5, 4)
+
+
+def test_augmented_copies_differ_keep_the_pose_and_stay_normalized():
+    from pipelines.canon import dataset
+
+    v, f = procedural.make_object("chair", np.random.default_rng(0))
+    copies = list(dataset.augmented([("chair", v, f)], 6, seed=3, warp=0.08))
+    assert [c[0] for c in copies] == ["chair"] * 6
+    for _, va, fa in copies:
+        assert np.allclose(np.abs(va).max(), 1.0) and np.allclose((va.max(0) + va.min(0)) / 2, 0.0, atol=1e-9)
+        assert len(fa) > 0.5 * len(f) and fa.max() < len(va)
+        top = va[va[:, 1] > va[:, 1].max() - 0.2 * np.ptp(va[:, 1])]
+        assert top[:, 2].mean() < va[:, 2].mean()              # the backrest stays at -Z, up stays +Y
+    assert len({tuple(np.round(np.ptp(c[1], axis=0), 6)) for c in copies}) == 6  # each copy: its own stretch
+    again = list(dataset.augmented([("chair", v, f)], 6, seed=3, warp=0.08))
+    assert all(np.array_equal(a[1], b[1]) for a, b in zip(copies, again))  # seeded
+
+
+@pytest.mark.parametrize("preset", ["small", "medium-normals"])
+def test_separable_encoding_equals_the_exported_one(preset):
+    import torch
+
+    from pipelines.canon.model import PRESETS, CanonNet
+
+    model = CanonNet(PRESETS[preset])
+    x = torch.rand(3, 200, 6) * 2 - 1
+    x[..., 3:] /= x[..., 3:].norm(dim=-1, keepdim=True)
+    x = x if model.cfg.normals else x[..., :3]
+    with torch.no_grad():
+        assert torch.allclose(model.encode_separable(x), model.encode(x), atol=1e-5)
