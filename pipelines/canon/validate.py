@@ -10,10 +10,13 @@ snapping and symmetric front included): ``--n-rot`` axis-aligned and as many uni
 each; up within 10 deg, pose = up and front within 15 deg, over the categories that have a front.
 
 ``--folder DIR`` scores the held-out tenth of a folder of real canonical meshes instead (the files
-``dataset.folder_split`` keeps out of training, e.g. the Sweet Home 3D meshes of ``pipelines.canon.sh3d``).
+``dataset.folder_split`` keeps out of training, e.g. the Sweet Home 3D meshes of ``pipelines.canon.sh3d``);
+``--split train --every 8`` scores every eighth training file instead (the gap to the held-out figure is what the
+model memorises).
 """
 
 import argparse
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -37,6 +40,9 @@ def main(argv=None) -> int:
     ap.add_argument("--folder", default="", help="score the held-out files (dataset.folder_split 'val') of this "
                     "folder of canonical meshes instead of procedural shapes (all have a front: +Z)")
     ap.add_argument("--max-files", type=int, default=0, help="with --folder: at most this many files (0 = all)")
+    ap.add_argument("--split", default="val", choices=("val", "train"),
+                    help="with --folder: the held-out files (default) or the training ones (how much a model memorises)")
+    ap.add_argument("--every", type=int, default=1, help="with --folder: every k-th file of the split")
     canon_eval.add_canonicalizer_args(ap)
     ap.add_argument("--repair", type=int, default=0,
                     help="repair each rotated copy at this resolution first, as the funnel does (0 = raw mesh)")
@@ -48,7 +54,8 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(a.seed)
     rows, j = [], 0
     if a.folder:
-        for j, (name, v, f) in enumerate(dataset.folder_meshes(a.folder, "val")):
+        files = itertools.islice(dataset.folder_meshes(a.folder, a.split), 0, None, max(1, a.every))
+        for j, (name, v, f) in enumerate(files):
             if a.max_files and j >= a.max_files:
                 break
             rows += canon_eval.evaluate_asset(name, v, f, (0, 0, 1), canons, a.n_rot, a.seed + j, a.repair)
