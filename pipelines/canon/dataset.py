@@ -96,27 +96,26 @@ def folder_meshes(folder: str, split: str = "all"):
         m = trimesh.load(str(path), force="mesh", process=False)
         if not len(getattr(m, "faces", [])):
             continue
-        v = np.asarray(m.vertices, float)
-        lo, hi = v.min(0), v.max(0)
-        yield path.stem, (v - (lo + hi) / 2) / max((hi - lo).max() / 2, K.CANON_EPS), np.asarray(m.faces, np.int64)
+        yield path.stem, normalized(np.asarray(m.vertices, float)), np.asarray(m.faces, np.int64)
 
 
 def augmented(meshes, copies: int, seed: int, warp: float = 0.0):
     """Yield (name, vertices, faces): ``copies`` differently augmented copies of each mesh (``procedural.augment_mesh``:
-    per-axis stretch, surface noise, open bottom; every other copy also bent by a smooth random warp of up to
+    per-axis stretch, surface noise, open bottom; every other copy also bent by ``procedural.smooth_warp`` of up to
     ``warp`` of its half-size, applied to the vertices as they are), re-normalized; for real canonical meshes, so that
     the scorer sees new shapes instead of memorising the few hundred it has (``train.py --extra-augment``)."""
     rng = np.random.default_rng(seed)
     for name, v, f in meshes:
         for c in range(copies):
-            w = v
-            if warp > 0 and c % 2:
-                freq, phase = rng.uniform(1.0, 3.0, (3, 3)), rng.uniform(0, 2 * np.pi, (3, 3))
-                amp = rng.uniform(0, warp, 3)
-                w = v + amp * np.sin(np.einsum("ij,nj->ni", freq, v) + phase[:, 0]).reshape(-1, 3)
+            w = procedural.smooth_warp(v, rng, warp) if warp > 0 and c % 2 else v
             w, g = procedural.augment_mesh(w, f, rng)
-            lo, hi = w.min(0), w.max(0)
-            yield name, (w - (lo + hi) / 2) / max((hi - lo).max() / 2, K.CANON_EPS), g
+            yield name, normalized(w), g
+
+
+def normalized(v: np.ndarray) -> np.ndarray:
+    """v (n, 3) with its bbox centre at the origin and its longest half-side 1."""
+    lo, hi = v.min(0), v.max(0)
+    return (v - (lo + hi) / 2) / max((hi - lo).max() / 2, K.CANON_EPS)
 
 
 def build(meshes, rotations_per_mesh: int, seed: int, keep_points: int = K.CANON_NET_POINTS,

@@ -102,8 +102,8 @@ class CanonNet(nn.Module):
     def encode_separable(self, points: torch.Tensor) -> torch.Tensor:
         """``encode`` computed through the separable kernel: the lattice is a product grid, so a cell's Gaussian
         weight is the product of three 1-D ones (L exponentials per point and axis instead of L^3); equal to
-        ``encode`` up to float rounding and several times faster (training encodes every example once with it;
-        the exported graph is ``encode``'s)."""
+        ``encode`` up to float rounding and several times faster (``forward``, hence the exported graph, and
+        training's one-time encoding of every example use it)."""
         n = self.cfg.lattice
         t = self.centres[:: n * n, 0]                                             # (L,) the 1-D cell centres
         g = torch.exp(-(points[..., :3, None] - t) ** 2 * self.inv_two_var)      # (B, N, 3, L)

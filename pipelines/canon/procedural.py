@@ -383,17 +383,23 @@ def make_object(category: str, rng: np.random.Generator, warp: float = 0.0,
         mesh = mesh.subdivide_to_size(mesh.extents.max() / 10, max_iter=8)
     v = np.asarray(mesh.vertices, float)
     if warp > 0:
-        lo, hi = v.min(0), v.max(0)
-        u = (v - (lo + hi) / 2) / ((hi - lo).max() / 2)
-        w, ph = rng.uniform(1.0, 3.0, (3, 3)), rng.uniform(0, 2 * np.pi, (3, 3))
-        amp = rng.uniform(0, warp, 3) * (hi - lo).max() / 2
-        v = v + amp * np.sin(np.einsum("ij,nj->ni", w, u) + ph[:, 0]).reshape(-1, 3)
+        v = smooth_warp(v, rng, warp)
     f = np.asarray(mesh.faces, np.int64)
     if augment:
         v, f = augment_mesh(v, f, rng)
     lo, hi = v.min(0), v.max(0)
     v = (v - (lo + hi) / 2) / ((hi - lo).max() / 2)
     return v, f
+
+
+def smooth_warp(v: np.ndarray, rng: np.random.Generator, warp: float) -> np.ndarray:
+    """v (n, 3) bent by a random smooth displacement (a sine of the normalized coordinates per axis) of up to
+    ``warp`` times the half-size; up and front are kept."""
+    lo, hi = v.min(0), v.max(0)
+    u = (v - (lo + hi) / 2) / ((hi - lo).max() / 2)
+    w, ph = rng.uniform(1.0, 3.0, (3, 3)), rng.uniform(0, 2 * np.pi, (3, 3))
+    amp = rng.uniform(0, warp, 3) * (hi - lo).max() / 2
+    return v + amp * np.sin(np.einsum("ij,nj->ni", w, u) + ph[:, 0]).reshape(-1, 3)
 
 
 def augment_mesh(v: np.ndarray, f: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
