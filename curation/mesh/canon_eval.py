@@ -134,8 +134,12 @@ def repaired(v: np.ndarray, f: np.ndarray, resolution: int) -> tuple[np.ndarray,
     return normalize(rv), np.asarray(rf, np.int64)
 
 
-def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int, repair: int = 0) -> list[dict]:
+def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int, repair: int = 0,
+                   sample_seed: int = 0) -> list[dict]:
     """Rows (one per rotation and method) for one normalized asset in its file pose.
+
+    sample_seed > 0 draws other surface samples inside the canonicalizer for the same rotations (the spread of
+    the figures over it is their sampling noise).
 
     repair > 0: each rotated copy is first repaired at that resolution, as the funnel's canonicalize stage
     sees it with ``geometry: repaired`` (after the rotation, so the voxel grid carries no trace of the true axes)."""
@@ -152,9 +156,10 @@ def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int, repai
             except Reject:        # no surface: the funnel would not canonicalize it either
                 continue
         r_true = a @ rt.T
+        cseed = seed * 1000 + i + 10_000_019 * sample_seed
         for method, canon in canons.items():
             t = time.perf_counter()
-            r, conf, _ = canon(vr, f, seed * 1000 + i)
+            r, conf, _ = canon(vr, f, cseed)
             dt = time.perf_counter() - t
             up_err, fr_err = angle(r[1], r_true[1]), angle(r[2], r_true[2])
             up_ok, pose_ok = up_err <= UP_TOL_DEG, up_err <= UP_TOL_DEG and fr_err <= FRONT_TOL_DEG
@@ -226,6 +231,8 @@ def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--ensemble-front", default=CanonicalizeConfig.ensemble_front, choices=("combined", "learned"))
     ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = the model JSON's)")
     ap.add_argument("--no-file-axes", action="store_true", help="the input's own axes are not a candidate frame")
+    ap.add_argument("--sample-seed", type=int, default=0,
+                    help="> 0: other surface samples inside the canonicalizers, same rotations (sampling noise)")
     ap.add_argument("--learned-subsets", type=int, default=CanonicalizeConfig.learned_subsets,
                     help="learned: mean logits over this many disjoint point subsets")
 
@@ -266,7 +273,7 @@ def main(argv=None) -> int:
         except Reject as e:
             skipped.append(f"{name} ({e.code})")
             continue
-        rows += evaluate_asset(name, v, f, KNOWN_POSES.get(name), canons, a.n_rot, a.seed + j, a.repair)
+        rows += evaluate_asset(name, v, f, KNOWN_POSES.get(name), canons, a.n_rot, a.seed + j, a.repair, a.sample_seed)
     summary = summarize(rows, methods)
     print(format_table(summary))
     print()

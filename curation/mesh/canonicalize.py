@@ -130,8 +130,12 @@ class Canonicalizer:
             self.setup()
             if self._session is None:
                 raise Reject("canonicalize.model_missing", str(self.cfg.model_path or DEFAULT_MODEL))
-        pts, nrm = cf.sample_surface(np.asarray(vertices, float), np.asarray(faces, np.int64),
-                                     K.CANON_SAMPLE_POINTS, seed)
+        # the learned subsets may ask for more samples than the CANON_SAMPLE_POINTS everything else reads
+        n_all = K.CANON_SAMPLE_POINTS
+        if self.cfg.method != "geometric":
+            n_all = max(n_all, self.cfg.learned_subsets * K.CANON_NET_POINTS)
+        pts_all, nrm_all = cf.sample_surface(np.asarray(vertices, float), np.asarray(faces, np.int64), n_all, seed)
+        pts, nrm = pts_all[:K.CANON_SAMPLE_POINTS], nrm_all[:K.CANON_SAMPLE_POINTS]
         frames, finfo = cf.candidate_frames(pts, nrm, self.cfg.file_axes)
         framed = np.stack([cf.to_frame(pts, f) for f in frames])              # (M, n, 3)
         framed_nrm = nrm @ frames.transpose(0, 2, 1)                            # (M, n, 3) normals in each frame
@@ -143,8 +147,11 @@ class Canonicalizer:
         if self.cfg.method in ("learned", "ensemble"):
             # the model also reads the normals (sign-free) when its JSON says so; disjoint subsets of the samples
             # go through it as one batch and their logits are averaged
+            if len(pts_all) > len(pts):
+                framed = np.stack([cf.to_frame(pts_all, f) for f in frames])
+                framed_nrm = nrm_all @ frames.transpose(0, 2, 1)
             x = np.concatenate([framed, framed_nrm], -1) if self._meta.get("normals") else framed
-            s, n = max(1, min(self.cfg.learned_subsets, len(pts) // K.CANON_NET_POINTS)), K.CANON_NET_POINTS
+            s, n = max(1, min(self.cfg.learned_subsets, len(pts_all) // K.CANON_NET_POINTS)), K.CANON_NET_POINTS
             batch = np.concatenate([x[:, j * n:(j + 1) * n] for j in range(s)])   # (s M, n, C)
             logits = learned_scores(self._session, batch).reshape(s, len(frames), 24)
             out["learned"] = _log_softmax(logits.mean(0))

@@ -58,13 +58,13 @@ def main(argv=None) -> int:
         for j, (name, v, f) in enumerate(files):
             if a.max_files and j >= a.max_files:
                 break
-            rows += canon_eval.evaluate_asset(name, v, f, (0, 0, 1), canons, a.n_rot, a.seed + j, a.repair)
+            rows += canon_eval.evaluate_asset(name, v, f, (0, 0, 1), canons, a.n_rot, a.seed + j, a.repair, a.sample_seed)
     else:
         for i in range(a.per_category):
             for cat in cats:
                 v, f = procedural.make_object(cat, rng, warp=a.warp if i % 2 else 0.0, augment=True)
                 front = None if cat in NO_FRONT else (0, 0, 1)
-                rows += canon_eval.evaluate_asset(cat, v, f, front, canons, a.n_rot, a.seed + j, a.repair)
+                rows += canon_eval.evaluate_asset(cat, v, f, front, canons, a.n_rot, a.seed + j, a.repair, a.sample_seed)
                 j += 1
     summary = canon_eval.summarize(rows, methods)
     print(canon_eval.format_table(summary))

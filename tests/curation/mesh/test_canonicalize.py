@@ -321,6 +321,36 @@ def test_learned_term_averages_the_logits_of_disjoint_point_subsets():
     assert _angle(r[1], G24[9] @ [0.0, 1.0, 0.0]) < 10.0        # the chair comes back upright
 
 
+def test_more_subsets_than_samples_draw_more_points_for_the_learned_term_only():
+    """learned_subsets x CANON_NET_POINTS > CANON_SAMPLE_POINTS: the frames, the geometric and the rest terms
+    read the first CANON_SAMPLE_POINTS of the larger draw, the learned term all of it."""
+    from curation import constants as K
+
+    v, f = procedural.make_object("chair", np.random.default_rng(3))
+    s = 2 * K.CANON_SAMPLE_POINTS // K.CANON_NET_POINTS
+    t = _canon("ensemble", learned_subsets=s).score_terms(v, f, 5)
+    pts, _ = cf.sample_surface(v, f, s * K.CANON_NET_POINTS, 5)
+    assert len(t["pts"]) == K.CANON_SAMPLE_POINTS and np.allclose(t["pts"], pts[:K.CANON_SAMPLE_POINTS])
+    assert t["learned"].shape == t["geometric"].shape == (len(t["frames"]), 24)
+
+
+def test_eval_sample_seed_keeps_the_rotations_and_draws_other_samples():
+    from curation.mesh import canon_eval
+
+    v, f = procedural.make_object("chair", np.random.default_rng(3))
+    seen = []
+
+    def spy(vr, ff, seed):
+        seen.append((vr.copy(), seed))
+        return np.eye(3), 1.0, {}
+
+    for k in (0, 1):
+        canon_eval.evaluate_asset("chair", v, f, (0, 0, 1), {"spy": spy}, n_rot=1, seed=4, sample_seed=k)
+    (a0, s0), (b0, t0), (a1, s1), (b1, t1) = seen
+    assert np.allclose(a0, a1) and np.allclose(b0, b1)                # the same rotated copies
+    assert len({s0, t0, s1, t1}) == 4                                   # other canonicalizer seeds
+
+
 @pytest.mark.parametrize("method", ["geometric", "learned", "ensemble"])
 @pytest.mark.parametrize("flip", [False, True])
 def test_a_wound_sheet_lies_with_its_faces_up_under_random_turns(method, flip):
