@@ -69,7 +69,8 @@ class CanonicalizeConfig:
     on_low_confidence: str = "flag"  # flag (keep, mark) | reject (canonicalize.low_confidence)
     snap_up: bool = True            # refine up onto a convex-hull support plane, or a modelled base, near the chosen up
     learned_subsets: int = 4        # learned: mean logits over this many disjoint 1024-point subsets of the 4096
-                                    # samples (held-out SH3D ensemble up / pose 0.631 / 0.336 with 1, 0.653 / 0.369 with 4)
+                                    # samples (held-out SH3D ensemble up / pose 0.631 / 0.336 with 1, 0.653 / 0.369 with 4;
+                                    # above 4 the learned term alone gets more samples: 8 gave no better mean)
     file_axes: bool = True          # the input's own axes are a candidate frame too (quarter-turn misposes)
     rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
