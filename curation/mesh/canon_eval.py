@@ -227,7 +227,7 @@ def select_files(corpus: Path, which: str, files: str) -> list[str]:
 
 def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
     """The options that configure the canonicalizers under test (read by ``canonicalizers``)."""
-    ap.add_argument("--model-path", default="", help="ONNX model of the learned method ('' = shipped)")
+    ap.add_argument("--model-path", default="", help="the learned method's model: an ONNX file or a model-set JSON ('' = shipped)")
     ap.add_argument("--ensemble-front", default=CanonicalizeConfig.ensemble_front, choices=("combined", "learned"))
     ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = the model JSON's)")
     ap.add_argument("--no-file-axes", action="store_true", help="the input's own axes are not a candidate frame")

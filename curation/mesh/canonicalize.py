@@ -21,8 +21,8 @@ a flat or shallow base modelled at the bottom (a trunk's foot, a figure's soles;
 - ``learned``: an ONNX model (``pipelines/canon``: a kernel-point field of 1024 frame points and, when its JSON
   says ``normals``, their squared normal components, scored by an MLP under each of the 24 rotations, so its
   logits are rotation-equivariant) gives logits (M, 24), averaged over ``learned_subsets`` disjoint point
-  subsets of the samples. The shipped one was trained on procedural shapes and
-  799 real Sweet Home 3D meshes.
+  subsets of the samples (and over the members of a model set, ``model_files``). The shipped one (model F) was
+  trained on procedural shapes and 799 real Sweet Home 3D meshes.
 - ``ensemble`` (the default): ``w_g`` x the geometric plus ``w_l`` x the learned log-distribution over all
   options (a weighted product of experts; the weights come from the model JSON, fitted on held-out real meshes by
   ``pipelines/canon/fit_ensemble.py``, or from ``ensemble_weights``); with ``ensemble_front: learned`` the front
@@ -55,13 +55,15 @@ from curation.mesh import canon_stability as cs
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "canon.onnx"
 METHODS = ("geometric", "learned", "ensemble")
+SET_FORMAT = "canon-model-set-v1"
 
 
 @dataclasses.dataclass(frozen=True)
 class CanonicalizeConfig:
     enabled: bool = False
     method: str = "ensemble"        # geometric | learned | ensemble (the best measured: see pipelines/canon/README.md)
-    model_path: str = ""            # ONNX file of the learned method; "" = the shipped curation/models/canon.onnx
+    model_path: str = ""            # the learned method's model: an ONNX file (its JSON beside it) or a model-set JSON
+                                    # (its members' logits averaged); "" = the shipped curation/models/canon.onnx
     geometry: str = "loaded"        # the funnel's stage scores the loaded mesh (before repair, same frame) or the
                                     # "repaired" one; the rotation turns both (held-out SH3D ensemble up / pose
                                     # 0.653 / 0.375 loaded, 0.628 / 0.339 repaired at 256)
@@ -97,15 +99,16 @@ class Canonicalizer:
 
     def __init__(self, cfg: CanonicalizeConfig):
         self.cfg = cfg
-        self._session = None
+        self._sessions: list = []
         self._meta: dict = {}
 
     def setup(self) -> None:
-        """Load the ONNX session for learned/ensemble (a missing file makes each call raise model_missing)."""
-        if self.cfg.method == "geometric" or self._session is not None:
+        """Load the ONNX sessions for learned/ensemble (a missing file makes each call raise model_missing)."""
+        if self.cfg.method == "geometric" or self._sessions:
             return
-        path = Path(self.cfg.model_path or DEFAULT_MODEL)
-        if not path.is_file():
+        try:
+            files, meta = model_files(self.cfg.model_path or DEFAULT_MODEL)
+        except FileNotFoundError:
             return
         import onnxruntime as ort
 
@@ -113,9 +116,8 @@ class Canonicalizer:
         opts.intra_op_num_threads = 1
         opts.inter_op_num_threads = 1
         opts.enable_cpu_mem_arena = False     # the worker's later stages get the memory back (see filters.vae)
-        self._session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        meta = path.with_suffix(".json")
-        self._meta = json.loads(meta.read_text()) if meta.is_file() else {}
+        self._sessions = [ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"]) for p in files]
+        self._meta = meta
 
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[np.ndarray, float, dict]:
         terms = self.score_terms(vertices, faces, seed)
@@ -127,9 +129,9 @@ class Canonicalizer:
         """The per-option terms (M, 24) the method adds up: ``geometric`` / ``learned`` log-distributions over
         all options (those of the method), ``rest`` (the rest-pose prior / cues, with rest_prior), plus
         ``frames`` (M, 3, 3), ``pts`` (n, 3) the surface samples and ``metrics``."""
-        if self.cfg.method != "geometric" and self._session is None:
+        if self.cfg.method != "geometric" and not self._sessions:
             self.setup()
-            if self._session is None:
+            if not self._sessions:
                 raise Reject("canonicalize.model_missing", str(self.cfg.model_path or DEFAULT_MODEL))
         # the learned subsets may ask for more samples than the CANON_SAMPLE_POINTS everything else reads
         n_all = K.CANON_SAMPLE_POINTS
@@ -147,14 +149,14 @@ class Canonicalizer:
             out["geometric"] = _log_softmax(np.stack([geometric_scores(p, n) for p, n in zip(framed, framed_nrm)]))
         if self.cfg.method in ("learned", "ensemble"):
             # the model also reads the normals (sign-free) when its JSON says so; disjoint subsets of the samples
-            # go through it as one batch and their logits are averaged
+            # go through it as one batch and their logits are averaged, and over the members of a model set
             if len(pts_all) > len(pts):
                 framed = np.stack([cf.to_frame(pts_all, f) for f in frames])
                 framed_nrm = nrm_all @ frames.transpose(0, 2, 1)
             x = np.concatenate([framed, framed_nrm], -1) if self._meta.get("normals") else framed
             s, n = max(1, min(self.cfg.learned_subsets, len(pts_all) // K.CANON_NET_POINTS)), K.CANON_NET_POINTS
             batch = np.concatenate([x[:, j * n:(j + 1) * n] for j in range(s)])   # (s M, n, C)
-            logits = learned_scores(self._session, batch).reshape(s, len(frames), 24)
+            logits = np.mean([learned_scores(m, batch) for m in self._sessions], 0).reshape(s, len(frames), 24)
             out["learned"] = _log_softmax(logits.mean(0))
         if self.cfg.rest_prior:
             step = max(1, len(pts) // K.CANON_HULL_POINTS)
@@ -274,6 +276,33 @@ def geometric_scores(p: np.ndarray, nrm: np.ndarray) -> np.ndarray:
         front_s = cf.front_features(p, up, sym) @ np.asarray(K.CANON_FRONT_WEIGHTS)
         out[4 * u: 4 * u + 4] = up_s[u] + _log_softmax(front_s)
     return out
+
+
+def model_files(path) -> tuple[list[Path], dict]:
+    """The ONNX files of a learned model and the metadata the canonicalizer reads (``normals``, ``cue_weights``,
+    ``ensemble_weights``). ``path``: an ONNX file, its JSON beside it (``x.onnx`` -> ``x.json``); or a model-set
+    JSON (``"format": "canon-model-set-v1"``, ``"members": [ONNX files relative to it]``) whose members' logits
+    are averaged: its keys over the first member's JSON (the set carries the ensemble weights fitted for it).
+    Raises FileNotFoundError for a missing file, ConfigError for members that read different inputs."""
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(str(path))
+    if path.suffix != ".json":
+        meta = path.with_suffix(".json")
+        return [path], (json.loads(meta.read_text()) if meta.is_file() else {})
+    spec = json.loads(path.read_text())
+    if spec.get("format") != SET_FORMAT or not spec.get("members"):
+        raise ConfigError(f"{path}: a model set needs format {SET_FORMAT!r} and members, got {spec.get('format')!r}")
+    files = [path.parent / m for m in spec["members"]]
+    metas = []
+    for p in files:
+        if not p.is_file():
+            raise FileNotFoundError(str(p))
+        meta = p.with_suffix(".json")
+        metas.append(json.loads(meta.read_text()) if meta.is_file() else {})
+    if len({bool(m.get("normals")) for m in metas}) > 1:
+        raise ConfigError(f"{path}: members disagree on 'normals' (their inputs differ)")
+    return files, {**metas[0], **{k: v for k, v in spec.items() if k not in ("format", "members")}}
 
 
 def learned_scores(session, framed: np.ndarray) -> np.ndarray:

@@ -1,6 +1,6 @@
 """Fit the ensemble's two weights (geometric, learned) on held-out real canonical meshes.
 
-    python -m pipelines.canon.fit_ensemble --folder DIR [--n-rot 2] [--seed 30000] [--model-path M.onnx]
+    python -m pipelines.canon.fit_ensemble --folder DIR [--n-rot 2] [--seed 30000] [--model-path M.onnx|SET.json]
 
 The meshes are the held-out tenth of ``DIR`` (``dataset.folder_split`` 'val', never trained on), each under
 ``--n-rot`` axis-aligned and as many uniformly random rotations. For every case the canonicalizer's option
@@ -8,8 +8,8 @@ terms are computed once (``Canonicalizer.score_terms``); each grid point (w_geom
 scored by the accuracy of its best option (up within 10 deg; pose: and the front, taken as the canonicalizer
 takes it with ``ensemble_front: learned`` -- the learned term's best option sharing that up -- within 15 deg),
 before the up snap and the symmetric front, which are the same for every weight. Prints the grid and the best
-weights (objective: up accuracy + pose accuracy); ``--write`` stores them in the model's JSON, where the
-canonicalizer reads them (config ``canonicalize.ensemble_weights: []``). The evaluation corpus is not used.
+weights (objective: up accuracy + pose accuracy); ``--write`` stores them in the model's JSON (a model set's
+own JSON for a set), where the canonicalizer reads them (config ``canonicalize.ensemble_weights: []``). The evaluation corpus is not used.
 """
 
 import argparse
@@ -76,7 +76,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=30_000)
     ap.add_argument("--max-files", type=int, default=0)
     ap.add_argument("--model-path", default="")
-    ap.add_argument("--write", action="store_true", help="store the best weights in the model's JSON "
+    ap.add_argument("--write", action="store_true", help="store the best weights in the model's (or model set's) JSON "
                     "(``ensemble_weights``, read by the canonicalizer when the config leaves them empty)")
     a = ap.parse_args(argv)
     canon = make_canonicalizer(CanonicalizeConfig(enabled=True, method="ensemble", model_path=a.model_path,

@@ -1,7 +1,7 @@
 """Procedural validation of the canonicalizers: the corpus evaluation's metrics on held-out procedural shapes.
 
     python -m pipelines.canon.validate --per-category 2 --n-rot 2 --seed 20000 \
-        --methods geometric,learned,ensemble [--model-path M.onnx] [--json OUT]
+        --methods geometric,learned,ensemble [--model-path M.onnx|SET.json] [--json OUT]
 
 Shapes are drawn from ``procedural`` with a seed no training run uses (training: 0, validation inside
 ``train.py``: seed + 10000; here 20000 by default), warped and augmented like the training data, then

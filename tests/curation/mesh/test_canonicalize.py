@@ -8,7 +8,7 @@ from scipy.spatial.transform import Rotation
 
 from curation.errors import ConfigError, Reject
 from curation.mesh import canon_features as cf
-from curation.mesh.canonicalize import DEFAULT_MODEL, CanonicalizeConfig, make_canonicalizer
+from curation.mesh.canonicalize import DEFAULT_MODEL, CanonicalizeConfig, make_canonicalizer, model_files
 from pipelines.canon import procedural
 from tests import meshes
 
@@ -93,6 +93,7 @@ def test_shipped_model_is_small_documented_and_runs_in_onnxruntime():
     assert DEFAULT_MODEL.is_file() and DEFAULT_MODEL.stat().st_size < 8 * 2**20     # 5.0 MB: 4000 x 256 weights
     meta = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
     assert np.array_equal(np.array(meta["rotations"]), G24)
+    assert meta["command"] and "seed" in meta and meta["sha256"]     # how it was made
     sess = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"])
     assert [i.name for i in sess.get_inputs()] == ["points"]
     p = np.random.default_rng(0).uniform(-1, 1, (2, 300, _channels())).astype(np.float32)
@@ -102,7 +103,73 @@ def test_shipped_model_is_small_documented_and_runs_in_onnxruntime():
 
 def _channels() -> int:
     """Input channels of the shipped model: 3 (points) or 6 (points and normals, per its JSON)."""
-    return 6 if json.loads(DEFAULT_MODEL.with_suffix(".json").read_text()).get("normals") else 3
+    return 6 if model_files(DEFAULT_MODEL)[1].get("normals") else 3
+
+
+def _model_set(tmp_path) -> list:
+    """A two-member set in tmp_path: the shipped model and a copy with its initializers scaled (other logits);
+    the set's own ensemble weights and the first member's JSON."""
+    import shutil
+
+    import onnx
+    from onnx import numpy_helper
+
+    shutil.copy(DEFAULT_MODEL, tmp_path / "a.onnx")
+    shutil.copy(DEFAULT_MODEL.with_suffix(".json"), tmp_path / "a.json")
+    m = onnx.load(str(DEFAULT_MODEL))
+    for init in m.graph.initializer:
+        w = numpy_helper.to_array(init)
+        if w.dtype == np.float32 and w.ndim == 2:
+            init.CopyFrom(numpy_helper.from_array((w * np.float32(0.7)).astype(np.float32), init.name))
+    onnx.save(m, str(tmp_path / "b.onnx"))
+    shutil.copy(DEFAULT_MODEL.with_suffix(".json"), tmp_path / "b.json")
+    (tmp_path / "set.json").write_text(json.dumps({"format": "canon-model-set-v1", "members": ["a.onnx", "b.onnx"],
+                                                   "ensemble_weights": [0.5, 2.0]}))
+    return [tmp_path / "a.onnx", tmp_path / "b.onnx"]
+
+
+def test_a_model_set_averages_its_members_logits(tmp_path):
+    """A model set's learned term is the log-softmax of the mean of its members' logits; its metadata is the
+    first member's JSON under the set's own keys."""
+    from curation.mesh.canonicalize import _log_softmax, learned_scores
+
+    members = _model_set(tmp_path)
+    files, meta = model_files(tmp_path / "set.json")
+    assert files == members and meta["ensemble_weights"] == [0.5, 2.0]
+    assert meta["cue_weights"] == json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())["cue_weights"]
+    v, f = procedural.make_object("chair", np.random.default_rng(3))
+    vr = v @ G24[9].T
+    both = _canon("ensemble", learned_subsets=1, model_path=str(tmp_path / "set.json"))
+    assert both.ensemble_weights() == (0.5, 2.0)
+    t = both.score_terms(vr, f, 5)
+    singles = [_canon("learned", learned_subsets=1, model_path=str(p)).score_terms(vr, f, 5) for p in members]
+    assert all(np.allclose(x["frames"], t["frames"]) for x in singles)
+    assert not np.allclose(singles[0]["learned"], singles[1]["learned"])      # two different models
+    n = 1024
+    x = np.stack([cf.to_frame(t["pts"], fr)[:n] for fr in t["frames"]])
+    x = np.concatenate([x, np.stack([t["nrm"][:n] @ fr.T for fr in t["frames"]])], -1)
+    assert len(both._sessions) == 2
+    mean = np.mean([learned_scores(s, x) for s in both._sessions], 0)
+    assert np.allclose(t["learned"], _log_softmax(mean), atol=1e-5)
+    assert not np.allclose(t["learned"], singles[0]["learned"])
+    r, _, _ = both(vr, f, 5)
+    _assert_proper(r)
+
+
+def test_a_bad_model_set_is_a_config_error_and_a_missing_member_a_reject(tmp_path):
+    _model_set(tmp_path)
+    (tmp_path / "b.json").write_text(json.dumps({"normals": False}))      # members reading different inputs
+    with pytest.raises(ConfigError):
+        _canon("learned", model_path=str(tmp_path / "set.json"))
+    (tmp_path / "bad.json").write_text(json.dumps({"members": ["a.onnx"]}))
+    with pytest.raises(ConfigError):
+        _canon("learned", model_path=str(tmp_path / "bad.json"))
+    (tmp_path / "set.json").write_text(json.dumps({"format": "canon-model-set-v1", "members": ["gone.onnx"]}))
+    c = _canon("learned", model_path=str(tmp_path / "set.json"))
+    v, f = meshes.box()
+    with pytest.raises(Reject) as e:
+        c(v, f, seed=0)
+    assert e.value.code == "canonicalize.model_missing"
 
 
 def test_model_logits_are_equivariant_under_the_24_turns():
@@ -314,7 +381,7 @@ def test_learned_term_averages_the_logits_of_disjoint_point_subsets():
     for j in range(4):
         x = np.stack([cf.to_frame(pts, fr)[j * n:(j + 1) * n] for fr in t4["frames"]])
         x = np.concatenate([x, np.stack([nrm[j * n:(j + 1) * n] @ fr.T for fr in t4["frames"]])], -1)
-        logits.append(learned_scores(four._session, x))
+        logits.append(learned_scores(four._sessions[0], x))
     assert np.allclose(t4["learned"], _log_softmax(np.mean(logits, axis=0)), atol=1e-5)
     r, conf, _ = four(v @ G24[9].T, f, 5)
     _assert_proper(r)
