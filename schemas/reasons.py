@@ -34,7 +34,7 @@ REASONS: dict[str, str] = {
     "repair.not_watertight": "the repaired mesh is still not watertight or not manifold",
     # --- canonicalize -------------------------------------------------------
     "canonicalize.low_confidence": "pose confidence below canonicalize.min_confidence (reject mode)",
-    "canonicalize.model_missing": "the configured ONNX canonicalizer file does not exist",
+    "canonicalize.model_missing": "the configured canonicalizer model (an ONNX file or a model-set member) is missing",
     # --- filters ------------------------------------------------------------
     "filter.geometry.too_many_parts": "more disconnected parts than filter.geometry.max_parts",
     "filter.geometry.scene_like": "many well-separated objects: a scene, not an object",

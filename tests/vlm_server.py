@@ -58,6 +58,9 @@ class _Handler(BaseHTTPRequestHandler):
 
     def _send(self, code: int, obj) -> None:
         data = (obj if isinstance(obj, str) else json.dumps(obj)).encode()
+        # a request stops being in flight before its answer goes out: once the client has read it, it may send
+        # the next one at once, and a handler thread descheduled between the write and the count would see 4
+        getattr(self, "_land", lambda: None)()
         self.send_response(code)
         self.send_header("Content-Type", "application/json")
         self.send_header("Content-Length", str(len(data)))
@@ -83,12 +86,19 @@ class _Handler(BaseHTTPRequestHandler):
             counted = srv.by_model[model] if srv.count_model is None or model == srv.count_model else 0
             srv.peak_in_flight = max(srv.peak_in_flight, srv.in_flight if srv.count_model is None else counted)
             n = len(srv.requests)
+        landed = []
+
+        def land():
+            with srv.lock:
+                if not landed:
+                    landed.append(True)
+                    srv.in_flight -= 1
+                    srv.by_model[model] -= 1
+        self._land = land
         try:
             self._answer(srv, body, n)
         finally:
-            with srv.lock:
-                srv.in_flight -= 1
-                srv.by_model[model] -= 1
+            land()
 
     def _answer(self, srv, body, n):
         time.sleep(srv.latency_s)
