@@ -12,7 +12,9 @@ each; up within 10 deg, pose = up and front within 15 deg, over the categories t
 ``--folder DIR`` scores the held-out tenth of a folder of real canonical meshes instead (the files
 ``dataset.folder_split`` keeps out of training, e.g. the Sweet Home 3D meshes of ``pipelines.canon.sh3d``);
 ``--split train --every 8`` scores every eighth training file instead (the gap to the held-out figure is what the
-model memorises).
+model memorises); ``--split all`` every file, for a folder that is held out as a whole (the CGAL figures and
+animals of ``pipelines.canon.cgal``). A folder's ``poses.json`` may list files with no front (``"no_front"``):
+they count for up only.
 """
 
 import argparse
@@ -38,10 +40,11 @@ def main(argv=None) -> int:
     ap.add_argument("--methods", default="geometric,learned,ensemble")
     ap.add_argument("--categories", default="", help="comma-separated subset of procedural.CATEGORIES ('' = all)")
     ap.add_argument("--folder", default="", help="score the held-out files (dataset.folder_split 'val') of this "
-                    "folder of canonical meshes instead of procedural shapes (all have a front: +Z)")
+                    "folder of canonical meshes instead of procedural shapes (front +Z, except the no_front of its poses.json)")
     ap.add_argument("--max-files", type=int, default=0, help="with --folder: at most this many files (0 = all)")
-    ap.add_argument("--split", default="val", choices=("val", "train"),
-                    help="with --folder: the held-out files (default) or the training ones (how much a model memorises)")
+    ap.add_argument("--split", default="val", choices=("val", "train", "all"),
+                    help="with --folder: the held-out files (default), the training ones (how much a model memorises) "
+                    "or all (a folder held out as a whole)")
     ap.add_argument("--every", type=int, default=1, help="with --folder: every k-th file of the split")
     canon_eval.add_canonicalizer_args(ap)
     ap.add_argument("--repair", type=int, default=0,
@@ -54,11 +57,14 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(a.seed)
     rows, j = [], 0
     if a.folder:
+        poses = Path(a.folder) / "poses.json"
+        no_front = set(json.loads(poses.read_text()).get("no_front", ())) if poses.is_file() else set()
         files = itertools.islice(dataset.folder_meshes(a.folder, a.split), 0, None, max(1, a.every))
         for j, (name, v, f) in enumerate(files):
             if a.max_files and j >= a.max_files:
                 break
-            rows += canon_eval.evaluate_asset(name, v, f, (0, 0, 1), canons, a.n_rot, a.seed + j, a.repair, a.sample_seed)
+            front = None if name in no_front else (0, 0, 1)
+            rows += canon_eval.evaluate_asset(name, v, f, front, canons, a.n_rot, a.seed + j, a.repair, a.sample_seed)
     else:
         for i in range(a.per_category):
             for cat in cats:

@@ -186,3 +186,65 @@ def test_separable_encoding_equals_the_exported_one(preset):
     x = x if model.cfg.normals else x[..., :3]
     with torch.no_grad():
         assert torch.allclose(model.encode_separable(x), model.encode(x), atol=1e-5)
+
+
+def test_cgal_figures_are_turned_to_y_up_z_front_and_validated_with_their_fronts(tmp_path, monkeypatch, capsys):
+    """A data tar like libcgal-demo's: a lying box (its up along +Z, its front along -Y in the file) comes out
+    +Y up and +Z front; a front-less one is listed in poses.json, and ``validate --split all`` scores it for
+    up only."""
+    import io
+    import tarfile
+
+    from pipelines.canon import cgal, validate
+
+    X, Y, Z = np.eye(3)
+    for up, front in list(cgal.POSES.values()) + [(Z, -Y)]:
+        r = cgal.canonical_rotation(up, front)
+        assert np.allclose(r @ r.T, np.eye(3)) and np.linalg.det(r) == pytest.approx(1.0)
+        assert np.allclose(r @ up, Y) and (front is None or np.allclose(r @ front, Z))
+    monkeypatch.setattr(cgal, "POSES", {"lying": (Z, -Y), "round": (Y, None)})
+    tar = tmp_path / "data.tar.gz"
+    with tarfile.open(tar, "w:gz") as tf:
+        for name, ext in (("lying", (10.0, 30.0, 40.0)), ("round", (10.0, 40.0, 20.0))):
+            m = trimesh.creation.box(ext)
+            buf = io.BytesIO()
+            m.export(buf, file_type="off")
+            info = tarfile.TarInfo(f"data/meshes/{name}.off")
+            info.size = len(buf.getvalue())
+            tf.addfile(info, io.BytesIO(buf.getvalue()))
+    out = tmp_path / "figs"
+    assert cgal.extract(tar, out) == 2
+    lying = trimesh.load(out / "lying.ply", process=False)
+    assert np.allclose(np.ptp(lying.vertices, axis=0), (10, 40, 30), atol=1e-6)     # file Z -> Y, file -Y -> Z
+    assert json.loads((out / "poses.json").read_text())["no_front"] == ["round"]
+    res = tmp_path / "val.json"
+    assert validate.main(["--folder", str(out), "--split", "all", "--n-rot", "1", "--methods", "geometric",
+                          "--json", str(res)]) == 0
+    rows = json.loads(res.read_text())["rows"]
+    assert {(r["asset"], r["has_front"]) for r in rows} == {("lying", True), ("round", False)} and len(rows) == 4
+
+
+def test_fit_ensemble_pools_folders_with_equal_weight_and_writes_the_fit(tmp_path, capsys):
+    """Two folders (here the same two canonical boxes, one with no front): the objective is their mean, printed
+    per folder, and ``--write`` stores the weights and the per-folder figures in the model's JSON."""
+    import shutil
+
+    from curation.mesh.canonicalize import DEFAULT_MODEL
+    from pipelines.canon import fit_ensemble
+
+    figs = tmp_path / "figs"
+    figs.mkdir()
+    for name, ext in (("tall", (10.0, 40.0, 20.0)), ("flat", (40.0, 10.0, 30.0))):
+        trimesh.creation.box(ext).export(figs / f"{name}.ply")
+    (figs / "poses.json").write_text(json.dumps({"no_front": ["flat"]}))
+    shutil.copy(DEFAULT_MODEL, tmp_path / "m.onnx")
+    shutil.copy(DEFAULT_MODEL.with_suffix(".json"), tmp_path / "m.json")
+    assert fit_ensemble.main(["--folder", f"{figs}:all", "--folder", f"{figs}:all", "--n-rot", "1",
+                              "--model-path", str(tmp_path / "m.onnx"), "--write"]) == 0
+    out = capsys.readouterr().out
+    assert "per folder up / pose" in out and "; 8 cases" in out
+    meta = json.loads((tmp_path / "m.json").read_text())
+    fit = meta["ensemble_fit"]
+    assert len(meta["ensemble_weights"]) == 2 and fit["cases"] == 8
+    (a_up, a_pose), = set(map(tuple, fit["per_folder"].values()))          # the same folder twice: one figure
+    assert fit["up"] == pytest.approx(a_up, abs=1e-4) and fit["pose"] == pytest.approx(a_pose, abs=1e-4)

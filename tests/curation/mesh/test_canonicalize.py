@@ -330,6 +330,10 @@ def test_fit_ensemble_grid_prefers_the_expert_that_is_right():
     up_all = np.ones((1, 24), bool)
     g = {(r["w_geometric"], r["w_learned"]): r for r in score_grid([(t, up_all, ok)], grid=(1.0, 3.0))}
     assert g[(3.0, 1.0)]["up"] == 1.0 and g[(3.0, 1.0)]["pose"] == 1.0
+    # a case with no front counts for up only: pose is over the fronted cases
+    g = {(r["w_geometric"], r["w_learned"]): r for r in score_grid([(t, up_all, ok), (t, up_all, None)],
+                                                                   grid=(1.0, 3.0))}
+    assert g[(3.0, 1.0)]["up"] == 1.0 and g[(3.0, 1.0)]["pose"] == 1.0
 
 
 def test_a_flat_sheet_rests_on_either_face():
