@@ -244,3 +244,39 @@ def test_reconcile_with_dedup_and_superseded_rows_but_no_duplicates(tmp_path):
     cur = reconcile(out, (out / "fingerprint.txt").read_text().strip(), dedup=True)
     assert sorted(Path(u).name for u in cur.column("source_uri").to_pylist()) == ["sphere.obj", "torus.ply"]
     assert len(read_ledger(out)) == 2 and len(read_ledger(out, include_history=True)) > 2
+
+
+def test_canonicalize_stage_turns_a_misposed_chair_upright_and_records_it_in_shards_and_ledger(tmp_path):
+    """The funnel with canonicalize on (ensemble, the shipped model): a chair lying on its back (a quarter turn)
+    comes out +Y up; the shard row holds the proper rotation, the method and the confidence, the ledger the
+    stage's metrics; in reject mode an unreachable confidence rejects every object with its reason, none lost."""
+    import json
+
+    from curation.mesh import canon_features as cf
+    from pipelines.canon import procedural
+
+    v, f = procedural.make_object("chair", np.random.default_rng(7))
+    turn = cf.rotations_24()[5]                               # +Y up in the file becomes turn @ +Y
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "lying_chair.obj", (v @ turn.T, f))
+    _write(src / "upright_chair.obj", (v, f))
+    stages = "load,normalize,repair,canonicalize,sample"
+    engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true", stages=stages), str(src),
+               str(tmp_path / "out"), log=lambda *_: None)
+    led, rows = _ledger(tmp_path / "out"), _samples(tmp_path / "out")
+    assert {r["status"] for r in led.values()} == {"accepted"}, led
+    for name, up_in_file in (("lying_chair.obj", turn @ [0.0, 1.0, 0.0]), ("upright_chair.obj", [0.0, 1.0, 0.0])):
+        r = np.asarray(rows[name]["rotation"], float).reshape(3, 3)
+        assert np.allclose(r @ r.T, np.eye(3), atol=1e-6) and np.linalg.det(r) == pytest.approx(1.0, abs=1e-6)
+        assert np.degrees(np.arccos(np.clip((r @ up_in_file)[1], -1, 1))) < 10.0, (name, r)   # upright again
+        assert rows[name]["canonical_method"] == "ensemble" and 0.0 <= rows[name]["canonical_confidence"] <= 1.0
+        metrics = dict(led[name]["metrics"])
+        assert "canonicalize.confidence" in metrics, sorted(metrics)
+    engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true", "canonicalize.min_confidence=1.01",
+                    "canonicalize.on_low_confidence=reject", stages=stages), str(src), str(tmp_path / "rej"),
+               log=lambda *_: None)
+    led = _ledger(tmp_path / "rej")
+    assert sorted(led) == ["lying_chair.obj", "upright_chair.obj"]
+    assert {(r["status"], r["reason"]) for r in led.values()} == {("rejected", "canonicalize.low_confidence")}
+    assert json.loads(led["lying_chair.obj"]["info"])["canonicalize.low_confidence"] is True
