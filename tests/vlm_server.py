@@ -52,6 +52,7 @@ def fake_judge(png: bytes) -> dict:
 
 class _Handler(BaseHTTPRequestHandler):
     server_version = "FakeVLM/1"
+    _land = None            # POST: takes the request out of the in-flight count (once)
 
     def log_message(self, *args):  # keep test output quiet
         pass
@@ -60,7 +61,8 @@ class _Handler(BaseHTTPRequestHandler):
         data = (obj if isinstance(obj, str) else json.dumps(obj)).encode()
         # a request stops being in flight before its answer goes out: once the client has read it, it may send
         # the next one at once, and a handler thread descheduled between the write and the count would see 4
-        getattr(self, "_land", lambda: None)()
+        if self._land is not None:
+            self._land()
         self.send_response(code)
         self.send_header("Content-Type", "application/json")
         self.send_header("Content-Length", str(len(data)))

@@ -73,12 +73,12 @@ def ground_up(v: np.ndarray, f: np.ndarray, up: np.ndarray) -> np.ndarray:
 
 
 def canonical_rotation(up: np.ndarray, front: np.ndarray | None) -> np.ndarray:
-    """The proper rotation R with R @ up = +Y and R @ front = +Z (unit, orthogonal; front None: the file axis
-    most orthogonal to up, made orthogonal)."""
+    """The proper rotation R with R @ up = +Y and R @ front = +Z, up unit; front is made square to up (front
+    None: the file axis most orthogonal to up)."""
     if front is None:
         front = min((Z, X, Y), key=lambda a: abs(a @ up))
-        front = front - (front @ up) * up
-        front = front / np.linalg.norm(front)
+    front = front - (front @ up) * up
+    front = front / np.linalg.norm(front)
     side = np.cross(up, front)                    # +X = Y x Z
     r = np.stack([side, up, front])               # rows: the file directions that become X, Y, Z
     assert np.allclose(r @ r.T, np.eye(3)) and np.isclose(np.linalg.det(r), 1.0)
@@ -98,10 +98,7 @@ def extract(data_tar: Path, out: Path) -> int:
                 print(f"skip {name}: no triangles")
                 continue
             if name in LEVEL:
-                up = ground_up(v, f, up)
-                if front is not None:
-                    front = front - (front @ up) * up
-                    front = front / np.linalg.norm(front)
+                up = ground_up(v, f, up)          # canonical_rotation makes the front square to it
             r = canonical_rotation(up, front)
             trimesh.Trimesh(v @ r.T, f, process=False).export(out / f"{name}.ply")
             written += 1

@@ -11,6 +11,7 @@ loaded with trimesh (the funnel's accepted meshes, for instance).
 """
 
 import hashlib
+import json
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +98,13 @@ def folder_meshes(folder: str, split: str = "all"):
         if not len(getattr(m, "faces", [])):
             continue
         yield path.stem, normalized(np.asarray(m.vertices, float)), np.asarray(m.faces, np.int64)
+
+
+def folder_no_front(folder: str) -> set[str]:
+    """The mesh names (stems) of a folder of canonical meshes that have no defined front: the ``"no_front"`` list
+    of its ``poses.json`` (``pipelines.canon.cgal`` writes one), none without that file."""
+    poses = Path(folder) / "poses.json"
+    return set(json.loads(poses.read_text()).get("no_front", ())) if poses.is_file() else set()
 
 
 def augmented(meshes, copies: int, seed: int, warp: float = 0.0):

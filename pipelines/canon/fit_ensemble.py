@@ -33,8 +33,7 @@ GRID = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 
 def cases(folder: str, canon, n_rot: int, seed: int, max_files: int, split: str = "val"):
     """Yield (terms, up_ok (M, 24) bool, front_ok (M, 24) bool or None: no front) per held-out mesh and rotation."""
-    poses = Path(folder) / "poses.json"
-    no_front = set(json.loads(poses.read_text()).get("no_front", ())) if poses.is_file() else set()
+    no_front = dataset.folder_no_front(folder)
     for j, (name, v, f) in enumerate(dataset.folder_meshes(folder, split)):
         if max_files and j >= max_files:
             break

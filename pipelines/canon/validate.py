@@ -57,8 +57,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(a.seed)
     rows, j = [], 0
     if a.folder:
-        poses = Path(a.folder) / "poses.json"
-        no_front = set(json.loads(poses.read_text()).get("no_front", ())) if poses.is_file() else set()
+        no_front = dataset.folder_no_front(a.folder)
         files = itertools.islice(dataset.folder_meshes(a.folder, a.split), 0, None, max(1, a.every))
         for j, (name, v, f) in enumerate(files):
             if a.max_files and j >= a.max_files:
