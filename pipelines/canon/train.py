@@ -208,7 +208,12 @@ def train(args) -> tuple[CanonNet, dict]:
     torch.manual_seed(args.seed)
     rng = np.random.default_rng(args.seed)
     t0 = time.time()
-    model = CanonNet(PRESETS[args.preset])
+    model, init_meta = CanonNet(PRESETS[args.preset]), {}
+    if args.init:                    # fine-tune: start from an exported model's scorer (and its cue weights)
+        init_meta = json.loads(Path(args.init).with_suffix(".json").read_text())
+        if init_meta.get("preset", args.preset) != args.preset:
+            raise SystemExit(f"--init {args.init} is preset {init_meta.get('preset')!r}, not --preset {args.preset!r}")
+        model = model_from_onnx(Path(args.init), args.preset).train()
     # each set keeps only its labels once encoded (the points are most of the memory)
     tr, xtr = encoded_data(args, model, args.seed, args.per_category, args.rotations)
     vals = {"val": encoded_data(args, model, args.seed + 10_000, args.val_per_category, 1)}
@@ -237,9 +242,13 @@ def train(args) -> tuple[CanonNet, dict]:
     # rest-pose cue weights, trained with the scorer; start = the fixed prior (log 1/CANON_REST_FLOOR if stable)
     cue_w = torch.zeros(ctr.shape[-1])
     cue_w[0] = -float(np.log(K.CANON_REST_FLOOR))
+    if init_meta.get("cue_weights"):
+        cue_w = torch.tensor(init_meta["cue_weights"], dtype=torch.float32)
     cue_w = torch.nn.Parameter(cue_w) if args.cues else None
     groups = [{"params": list(model.parameters())}] + ([{"params": [cue_w], "weight_decay": 0.0}] if args.cues else [])
     opt = torch.optim.AdamW(groups, lr=args.lr, weight_decay=args.weight_decay)
+    if args.init:                    # the starting model on the validation sets, beside the fine-tuned one's
+        log("init " + " ".join(f"{name} {evaluate(model, x, d, cue_w)}" for name, (d, x) in vals.items()))
     deadline, step, t1 = time.time() + 60 * args.minutes, 0, time.time()
     while step < args.steps and time.time() < deadline:
         frac = min(1.0, max(step / args.steps, (time.time() - t1) / (60 * args.minutes)))
@@ -261,6 +270,8 @@ def train(args) -> tuple[CanonNet, dict]:
                 f"{name} {evaluate(model, x, d, cue_w)}" for name, (d, x) in vals.items()))
     stats = {"steps": step, "train_examples": int(len(ytr)), "val_examples": int(len(va["target"])),
              "train_seconds": round(time.time() - t0), "train_cpu_seconds": round(time.process_time())}
+    if args.init:
+        stats.update({"init": Path(args.init).name, "init_sha256": init_meta.get("sha256")})
     for name, (d, x) in vals.items():
         stats.update({f"{name}_{k}": v for k, v in evaluate(model, x, d, cue_w).items()})
         stats[f"{name}_examples"] = int(len(d["target"]))
@@ -326,7 +337,7 @@ def model_from_onnx(path: Path, preset: str) -> CanonNet:
             w = next(a for a in mats if a.shape == (lin.in_features, lin.out_features))
             mats = [a for a in mats if a is not w]
             lin.weight.copy_(torch.from_numpy(w.T.copy()))
-            lin.bias.copy_(torch.from_numpy(inits[f"scorer.{idx}.bias"]))
+            lin.bias.copy_(torch.from_numpy(inits[f"scorer.{idx}.bias"].copy()))
     return model
 
 
@@ -370,6 +381,8 @@ def main(argv=None) -> None:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default="curation/models/canon.onnx")
+    ap.add_argument("--init", default="", help="fine-tune: start from the weights (and cue weights) of this exported "
+                    "ONNX model (its JSON beside it; same --preset) instead of a random initialisation")
     ap.add_argument("--cache", default="", help="folder to keep built examples in (reused when present)")
     ap.add_argument("--reexport", default="", help="export the weights of this ONNX file again (no training); "
                     "its JSON's provenance and figures are kept")

@@ -248,3 +248,90 @@ def test_fit_ensemble_pools_folders_with_equal_weight_and_writes_the_fit(tmp_pat
     assert len(meta["ensemble_weights"]) == 2 and fit["cases"] == 8
     (a_up, a_pose), = set(map(tuple, fit["per_folder"].values()))          # the same folder twice: one figure
     assert fit["up"] == pytest.approx(a_up, abs=1e-4) and fit["pose"] == pytest.approx(a_pose, abs=1e-4)
+
+
+def _pmd(v: np.ndarray, f: np.ndarray, version: int = 4, n_uv: int = 1) -> bytes:
+    """A PMD file as 0 A.D. writes it (positions, normals, UVs, bone weights; faces; no bones, no props)."""
+    import struct
+
+    body = struct.pack("<I", len(v)) + (struct.pack("<I", n_uv) if version >= 4 else b"")
+    for p in v:
+        body += struct.pack("<6f", *p, 0.0, 1.0, 0.0) + struct.pack(f"<{2 * n_uv}f", *([0.5] * 2 * n_uv))
+        body += bytes([0, 255, 255, 255]) + struct.pack("<4f", 1.0, 0.0, 0.0, 0.0)
+    body += struct.pack("<I", len(f)) + np.asarray(f, "<u2").tobytes() + struct.pack("<II", 0, 0)
+    return b"PSMD" + struct.pack("<II", version, len(body)) + body
+
+
+@pytest.mark.parametrize("version,n_uv", [(3, 1), (4, 1), (4, 2)])
+def test_pmd_reader_round_trips_and_refuses_what_is_not_a_model(version, n_uv):
+    from pipelines.canon.zero_ad import PmdError, read_pmd
+
+    m = trimesh.creation.icosphere(1)
+    data = _pmd(m.vertices, m.faces, version, n_uv)
+    v, f = read_pmd(data)
+    assert np.allclose(v, m.vertices, atol=1e-6) and np.array_equal(f, m.faces)
+    bad_index = _pmd(m.vertices[:10], m.faces, version, n_uv)
+    for bad in (b"XXXX" + data[4:], data[:40], bad_index, data[:4] + b"\x07" + data[5:]):
+        with pytest.raises(PmdError):
+            read_pmd(bad)
+
+
+def test_zero_ad_actors_are_turned_to_face_z_and_chosen(tmp_path):
+    """A zip like 0ad-data's: an animal facing -Z (its head, the tall end, at -Z) comes out facing +Z; a human
+    clothing variant not in HUMANS, a marker and a repeated mesh are not written."""
+    import zipfile
+
+    from pipelines.canon import zero_ad
+
+    body = trimesh.creation.box((0.5, 0.5, 2.0))
+    head = trimesh.creation.box((0.3, 0.6, 0.4))
+    head.apply_translation((0.0, 0.5, -1.0))
+    animal = trimesh.util.concatenate([body, head])
+    pre, suf = zero_ad.PREFIX, zero_ad.SUFFIX
+    zpath = tmp_path / "public.zip"
+    with zipfile.ZipFile(zpath, "w") as z:
+        z.writestr(f"{pre}goat{suf}", _pmd(animal.vertices, animal.faces))
+        z.writestr(f"{pre}goat_copy{suf}", _pmd(animal.vertices, animal.faces))
+        z.writestr(f"{pre}new/m_naked{suf}", _pmd(body.vertices + 1, body.faces))
+        z.writestr(f"{pre}new/m_armor_tunic_short_sleeves{suf}", _pmd(body.vertices + 2, body.faces))
+        z.writestr(f"{pre}target_marker{suf}", _pmd(body.vertices + 3, body.faces))
+        z.writestr("art/meshes/props/cart.pmd", _pmd(body.vertices, body.faces))
+    counts = zero_ad.extract(zpath, tmp_path / "out")
+    assert counts == {"entries": 5, "written": 2, "skipped": 2, "duplicate": 1, "bad": 0}
+    assert sorted(p.name for p in (tmp_path / "out").glob("*.ply")) == ["goat.ply", "new__m_naked.ply"]
+    v = np.asarray(trimesh.load(tmp_path / "out" / "goat.ply", process=False).vertices)
+    top = v[v[:, 1] > v[:, 1].max() - 0.05]
+    assert top[:, 2].mean() > 0.9 and np.isclose(v[:, 1].max(), 0.8)      # head at +Z, up kept
+    assert "CC-BY-SA-3.0" in (tmp_path / "out" / "MANIFEST.csv").read_text()
+
+
+def test_fine_tuning_starts_from_the_exported_model(tmp_path):
+    """--init: model_from_onnx carries the shipped model's logits exactly, and a fine-tune of 0 steps writes a
+    model with the same logits and the same cue weights, its JSON naming what it started from."""
+    import onnxruntime as ort
+    import torch
+
+    from curation.mesh.canonicalize import DEFAULT_MODEL
+    from pipelines.canon import train
+
+    meta = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
+    x = np.random.default_rng(0).uniform(-1, 1, (4, 256, 6)).astype(np.float32)
+    x[..., 3:] /= np.linalg.norm(x[..., 3:], axis=-1, keepdims=True)
+    want = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"]).run(None, {"points": x})[0]
+    with torch.no_grad():
+        got = train.model_from_onnx(DEFAULT_MODEL, meta["preset"])(torch.from_numpy(x)).numpy()
+    assert np.allclose(got, want, atol=1e-4)
+    data = tmp_path / "data"
+    data.mkdir()
+    rng = np.random.default_rng(0)
+    for name in ("chair", "table", "bottle"):
+        v, f = procedural.make_object(name, rng)
+        trimesh.Trimesh(v, f, process=False).export(data / f"{name}.ply")
+    out = tmp_path / "H.onnx"
+    train.main(["--data", str(data), "--per-category", "1", "--rotations", "1", "--val-per-category", "1",
+                "--preset", meta["preset"], "--steps", "0", "--threads", "1", "--init", str(DEFAULT_MODEL),
+                "--out", str(out)])
+    new = json.loads(out.with_suffix(".json").read_text())
+    assert new["init_sha256"] == meta["sha256"] and new["cue_weights"] == meta["cue_weights"]
+    again = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(None, {"points": x})[0]
+    assert np.allclose(again, want, atol=1e-4)
