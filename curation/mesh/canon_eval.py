@@ -235,6 +235,8 @@ def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
                     help="> 0: other surface samples inside the canonicalizers, same rotations (sampling noise)")
     ap.add_argument("--learned-subsets", type=int, default=CanonicalizeConfig.learned_subsets,
                     help="learned: mean logits over this many disjoint point subsets")
+    ap.add_argument("--learned-mirror", action="store_true",
+                    help="learned: average the logits of each frame's mirror image too (canonicalize.MIRROR_PERM)")
 
 
 def canonicalizers(methods, a: argparse.Namespace) -> dict:
@@ -243,7 +245,8 @@ def canonicalizers(methods, a: argparse.Namespace) -> dict:
     canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path,
                                                        ensemble_front=a.ensemble_front,
                                                        file_axes=not a.no_file_axes,
-                                                       learned_subsets=a.learned_subsets, **extra))
+                                                       learned_subsets=a.learned_subsets,
+                                                       learned_mirror=a.learned_mirror, **extra))
               for m in methods}
     for c in canons.values():
         c.setup()

@@ -56,6 +56,11 @@ from curation.mesh import canon_stability as cs
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "canon.onnx"
 METHODS = ("geometric", "learned", "ensemble")
 SET_FORMAT = "canon-model-set-v1"
+_S = np.diag([-1.0, 1.0, 1.0])      # the mirror x -> -x (keeps up and front; any mirror is this one and a turn)
+# option j of a frame is option MIRROR_PERM[j] of its mirror image (points S x): G_j = S G_k S turns the original into
+# the mirror image of what G_k makes of the mirrored points, which has the same up and front (an involution)
+MIRROR_PERM = np.array([int(np.argmax(np.einsum("kij,ij->k", cf.rotations_24(), _S @ g @ _S)))
+                        for g in cf.rotations_24()])
 
 
 @dataclasses.dataclass(frozen=True)
@@ -73,6 +78,9 @@ class CanonicalizeConfig:
     learned_subsets: int = 4        # learned: mean logits over this many disjoint 1024-point subsets of the 4096
                                     # samples (held-out SH3D ensemble up / pose 0.631 / 0.336 with 1, 0.653 / 0.369 with 4;
                                     # above 4 the learned term alone gets more samples: 8 gave no better mean)
+    learned_mirror: bool = False    # learned: also score the mirror image of each framed point set (x -> -x) and
+                                    # average its logits, mapped back to the original's options (MIRROR_PERM): an
+                                    # object's mirror image has the same up and front, the model is not mirror-blind
     file_axes: bool = True          # the input's own axes are a candidate frame too (quarter-turn misposes)
     rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
@@ -157,6 +165,10 @@ class Canonicalizer:
             s, n = max(1, min(self.cfg.learned_subsets, len(pts_all) // K.CANON_NET_POINTS)), K.CANON_NET_POINTS
             batch = np.concatenate([x[:, j * n:(j + 1) * n] for j in range(s)])   # (s M, n, C)
             logits = np.mean([learned_scores(m, batch) for m in self._sessions], 0).reshape(s, len(frames), 24)
+            if self.cfg.learned_mirror:    # the mirror images too (their squared normals are the same)
+                mirrored = batch * np.where(np.arange(batch.shape[-1]) % 3 == 0, -1.0, 1.0)
+                logits_m = np.mean([learned_scores(m, mirrored) for m in self._sessions], 0)
+                logits = 0.5 * (logits + logits_m.reshape(s, len(frames), 24)[..., MIRROR_PERM])
             out["learned"] = _log_softmax(logits.mean(0))
         if self.cfg.rest_prior:
             step = max(1, len(pts) // K.CANON_HULL_POINTS)

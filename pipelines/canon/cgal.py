@@ -48,7 +48,8 @@ POSES: dict[str, tuple[np.ndarray, np.ndarray | None]] = {
     "man": (Z, None),                  # lying along Z in the file (head at +Z); mid-stride with the torso turned
                                        # (toes towards +Y, the body's mirror plane about 24 deg off): up only
     "mannequin-devil": (Z, -Y),        # a horned head lying face down (-Y), crown at +Z
-    "pig": (Y, -Z),
+    "pig": (-Y, -Z),                   # lies on its back in the file: legs and ears at +Y (ninth session: the
+                                       # eighth's (Y, -Z) was upside down; re-read on renders with the other 15)
     "triceratops": (Y, X),
     "ChineseDragon-10kv": (Y, Z),      # a sitting guardian lion statue
     "nefertiti": (Y, Z),               # a face relief (open at the back)

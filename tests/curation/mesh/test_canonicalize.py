@@ -276,12 +276,13 @@ def test_rest_cues_of_a_flat_box():
     assert (cs.rest_cues(ups, np.zeros((0, 3)), np.zeros(0), np.zeros(0)) == 0).all()
 
 
-def test_learned_turns_a_rotated_upright_chair_back_upright():
+@pytest.mark.parametrize("mirror", [False, True])
+def test_learned_turns_a_rotated_upright_chair_back_upright(mirror):
     """An upright procedural chair under a known random rotation R0 comes back with up = R0^T's up (det +1)."""
     from scipy.spatial.transform import Rotation
 
     v, f = procedural.make_object("chair", np.random.default_rng(11))
-    c = _canon("learned")
+    c = _canon("learned", learned_mirror=mirror)
     ok = 0
     for k, r0 in enumerate(Rotation.random(6, random_state=3).as_matrix()):
         r, _, _ = c(v @ r0.T, f, seed=k)
@@ -494,3 +495,29 @@ def test_canonicalize_stage_scores_the_configured_mesh_and_turns_both(geometry):
     assert np.allclose(out.rotation, expected)
     if geometry == "loaded":                                # the sheet's cue: its faces' side is up
         assert _angle(out.rotation[1], r @ [0.0, 1.0, 0.0]) < 1.0
+
+
+def test_mirror_option_map_pairs_each_turn_with_its_mirror_conjugate():
+    """MIRROR_PERM[j] is the option k with G_k = S G_j S (S: x -> -x); an involution. With it the mirror-averaged
+    learned logits of a point set and of its mirror image are the same, option for option (S x scored by
+    G_k is the mirror image of x scored by G_j: same up, same front)."""
+    import onnxruntime as ort
+
+    from curation.mesh.canonicalize import MIRROR_PERM
+
+    s = np.diag([-1.0, 1.0, 1.0])
+    assert all(np.allclose(G24[MIRROR_PERM[j]], s @ G24[j] @ s) for j in range(24))
+    assert np.array_equal(MIRROR_PERM[MIRROR_PERM], np.arange(24))
+    # the mirror conjugate keeps the up axis up to the sign of x: options with up +-Y stay among themselves
+    assert set(MIRROR_PERM[8:12]) == set(range(8, 12))
+    sess = ort.InferenceSession(str(DEFAULT_MODEL), providers=["CPUExecutionProvider"])
+    x = np.random.default_rng(0).uniform(-1, 1, (3, 512, 6)).astype(np.float32)
+    x[..., 3:] /= np.linalg.norm(x[..., 3:], axis=-1, keepdims=True)
+    xm = x * np.array([-1, 1, 1, -1, 1, 1], np.float32)
+
+    def f(p):
+        return sess.run(None, {"points": p[..., :_channels()]})[0]
+
+    avg, avg_m = 0.5 * (f(x) + f(xm)[:, MIRROR_PERM]), 0.5 * (f(xm) + f(x)[:, MIRROR_PERM])
+    assert np.allclose(avg_m[:, MIRROR_PERM], avg, atol=1e-5)
+    assert not np.allclose(f(xm)[:, MIRROR_PERM], f(x), atol=1e-3)      # the model alone is not mirror-blind
