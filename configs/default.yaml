@@ -27,7 +27,7 @@ canonicalize:
   on_low_confidence: flag
   snap_up: true
   learned_subsets: 4
-  learned_mirror: false
+  learned_mirror: true
   file_axes: true
   rest_prior: true
   symmetry_front: true

@@ -235,7 +235,8 @@ def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
                     help="> 0: other surface samples inside the canonicalizers, same rotations (sampling noise)")
     ap.add_argument("--learned-subsets", type=int, default=CanonicalizeConfig.learned_subsets,
                     help="learned: mean logits over this many disjoint point subsets")
-    ap.add_argument("--learned-mirror", action="store_true",
+    ap.add_argument("--learned-mirror", action=argparse.BooleanOptionalAction,
+                    default=CanonicalizeConfig.learned_mirror,
                     help="learned: average the logits of each frame's mirror image too (canonicalize.MIRROR_PERM)")
 
 

@@ -21,8 +21,11 @@ a flat or shallow base modelled at the bottom (a trunk's foot, a figure's soles;
 - ``learned``: an ONNX model (``pipelines/canon``: a kernel-point field of 1024 frame points and, when its JSON
   says ``normals``, their squared normal components, scored by an MLP under each of the 24 rotations, so its
   logits are rotation-equivariant) gives logits (M, 24), averaged over ``learned_subsets`` disjoint point
-  subsets of the samples (and over the members of a model set, ``model_files``). The shipped one (model F) was
-  trained on procedural shapes and 799 real Sweet Home 3D meshes.
+  subsets of the samples (and over the members of a model set, ``model_files``) and, with ``learned_mirror``
+  (default), over each frame's mirror image x -> -x: its option k is the original's option ``MIRROR_PERM[k]``
+  (the mirror image of an object has its up and front; the model is equivariant under turns, not mirrors, so
+  the two are two looks at the object). The shipped one (model F) was trained on procedural shapes and 799
+  real Sweet Home 3D meshes.
 - ``ensemble`` (the default): ``w_g`` x the geometric plus ``w_l`` x the learned log-distribution over all
   options (a weighted product of experts; the weights come from the model JSON, fitted on held-out real meshes by
   ``pipelines/canon/fit_ensemble.py``, or from ``ensemble_weights``); with ``ensemble_front: learned`` the front
@@ -78,9 +81,11 @@ class CanonicalizeConfig:
     learned_subsets: int = 4        # learned: mean logits over this many disjoint 1024-point subsets of the 4096
                                     # samples (held-out SH3D ensemble up / pose 0.631 / 0.336 with 1, 0.653 / 0.369 with 4;
                                     # above 4 the learned term alone gets more samples: 8 gave no better mean)
-    learned_mirror: bool = False    # learned: also score the mirror image of each framed point set (x -> -x) and
+    learned_mirror: bool = True     # learned: also score the mirror image of each framed point set (x -> -x) and
                                     # average its logits, mapped back to the original's options (MIRROR_PERM): an
                                     # object's mirror image has the same up and front, the model is not mirror-blind
+                                    # (ensemble up / pose, 3 sample seeds: SH3D held-out 0.652 / 0.352 vs 0.648 / 0.356
+                                    # without, CGAL figures 0.762 / 0.778 vs 0.729 / 0.745; ~0.07 s more per call)
     file_axes: bool = True          # the input's own axes are a candidate frame too (quarter-turn misposes)
     rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
