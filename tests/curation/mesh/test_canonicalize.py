@@ -139,10 +139,11 @@ def test_a_model_set_averages_its_members_logits(tmp_path):
     assert meta["cue_weights"] == json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())["cue_weights"]
     v, f = procedural.make_object("chair", np.random.default_rng(3))
     vr = v @ G24[9].T
-    both = _canon("ensemble", learned_subsets=1, model_path=str(tmp_path / "set.json"))
+    both = _canon("ensemble", learned_subsets=1, learned_mirror=False, model_path=str(tmp_path / "set.json"))
     assert both.ensemble_weights() == (0.5, 2.0)
     t = both.score_terms(vr, f, 5)
-    singles = [_canon("learned", learned_subsets=1, model_path=str(p)).score_terms(vr, f, 5) for p in members]
+    singles = [_canon("learned", learned_subsets=1, learned_mirror=False, model_path=str(p)).score_terms(vr, f, 5)
+               for p in members]
     assert all(np.allclose(x["frames"], t["frames"]) for x in singles)
     assert not np.allclose(singles[0]["learned"], singles[1]["learned"])      # two different models
     n = 1024
@@ -371,12 +372,15 @@ def test_file_axes_are_a_candidate_frame(k):
         _assert_proper(fr)
 
 
-def test_learned_term_averages_the_logits_of_disjoint_point_subsets():
+@pytest.mark.parametrize("mirror", [False, True])
+def test_learned_term_averages_the_logits_of_disjoint_point_subsets(mirror):
+    """The learned term: log-softmax of the mean logits over 4 disjoint 1024-point subsets (and, with
+    learned_mirror, over each subset's mirror image x -> -x, its logits read through MIRROR_PERM)."""
     from curation import constants as K
-    from curation.mesh.canonicalize import _log_softmax, learned_scores
+    from curation.mesh.canonicalize import MIRROR_PERM, _log_softmax, learned_scores
 
     v, f = procedural.make_object("chair", np.random.default_rng(3))
-    one, four = _canon("learned", learned_subsets=1), _canon("learned", learned_subsets=4)
+    one, four = (_canon("learned", learned_subsets=k, learned_mirror=mirror) for k in (1, 4))
     t1, t4 = one.score_terms(v @ G24[9].T, f, 5), four.score_terms(v @ G24[9].T, f, 5)
     assert np.allclose(t1["frames"], t4["frames"]) and not np.allclose(t1["learned"], t4["learned"])
     n = K.CANON_NET_POINTS
@@ -387,6 +391,9 @@ def test_learned_term_averages_the_logits_of_disjoint_point_subsets():
         x = np.stack([cf.to_frame(pts, fr)[j * n:(j + 1) * n] for fr in t4["frames"]])
         x = np.concatenate([x, np.stack([nrm[j * n:(j + 1) * n] @ fr.T for fr in t4["frames"]])], -1)
         logits.append(learned_scores(four._sessions[0], x))
+        if mirror:
+            xm = x * np.array([-1.0, 1.0, 1.0, -1.0, 1.0, 1.0])
+            logits[-1] = 0.5 * (logits[-1] + learned_scores(four._sessions[0], xm)[:, MIRROR_PERM])
     assert np.allclose(t4["learned"], _log_softmax(np.mean(logits, axis=0)), atol=1e-5)
     r, conf, _ = four(v @ G24[9].T, f, 5)
     _assert_proper(r)
