@@ -169,11 +169,13 @@ class Canonicalizer:
             x = np.concatenate([framed, framed_nrm], -1) if self._meta.get("normals") else framed
             s, n = max(1, min(self.cfg.learned_subsets, len(pts_all) // K.CANON_NET_POINTS)), K.CANON_NET_POINTS
             batch = np.concatenate([x[:, j * n:(j + 1) * n] for j in range(s)])   # (s M, n, C)
-            logits = np.mean([learned_scores(m, batch) for m in self._sessions], 0).reshape(s, len(frames), 24)
-            if self.cfg.learned_mirror:    # the mirror images too (their squared normals are the same)
-                mirrored = batch * np.where(np.arange(batch.shape[-1]) % 3 == 0, -1.0, 1.0)
-                logits_m = np.mean([learned_scores(m, mirrored) for m in self._sessions], 0)
-                logits = 0.5 * (logits + logits_m.reshape(s, len(frames), 24)[..., MIRROR_PERM])
+            if self.cfg.learned_mirror:    # the mirror images too, in the same batch (their squared normals are the same)
+                batch = np.concatenate([batch, batch * np.where(np.arange(batch.shape[-1]) % 3 == 0, -1.0, 1.0)])
+            logits = np.mean([learned_scores(m, batch) for m in self._sessions], 0)
+            if self.cfg.learned_mirror:
+                half = len(logits) // 2
+                logits = 0.5 * (logits[:half] + logits[half:][:, MIRROR_PERM])
+            logits = logits.reshape(s, len(frames), 24)
             out["learned"] = _log_softmax(logits.mean(0))
         if self.cfg.rest_prior:
             step = max(1, len(pts) // K.CANON_HULL_POINTS)

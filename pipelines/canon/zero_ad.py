@@ -75,7 +75,9 @@ def read_pmd(data: bytes) -> tuple[np.ndarray, np.ndarray]:
     if off + 6 * nf > len(data):
         raise PmdError(f"{nf} faces do not fit in {len(data)} bytes")
     f = np.frombuffer(data, "<u2", 3 * nf, off).reshape(nf, 3).astype(np.int64)
-    if nf and int(f.max()) >= nv:
+    if not nf:
+        raise PmdError("no triangles")
+    if int(f.max()) >= nv:
         raise PmdError(f"face index {int(f.max())} >= {nv} vertices")
     if not np.isfinite(v).all():
         raise PmdError("non-finite vertex positions")
@@ -112,8 +114,8 @@ def extract(zip_path: Path, out: Path) -> dict:
                 counts["bad"] += 1
                 continue
             digest = hashlib.sha256(np.round(v, 5).tobytes()).hexdigest()
-            if digest in seen or not len(f):
-                counts["duplicate" if len(f) else "bad"] += 1
+            if digest in seen:
+                counts["duplicate"] += 1
                 continue
             seen.add(digest)
             stem = name.replace("/", "__")
