@@ -55,6 +55,13 @@ def lattice_permutations(n: int) -> np.ndarray:
     return np.asarray(out, np.int64)
 
 
+def lattice_mirror(n: int, normals: bool = False) -> np.ndarray:
+    """(C,) or with normals (4 C,) int64: the field of the mirrored points (x -> -x) is field[mirror] (the lattice
+    is symmetric in x; squared normal components do not change sign)."""
+    idx = np.arange(n ** 3).reshape(n, n, n)[::-1].reshape(-1)
+    return np.concatenate([idx + b * n ** 3 for b in range(4)]) if normals else idx
+
+
 class CanonNet(nn.Module):
     def __init__(self, cfg: CanonNetConfig):
         super().__init__()

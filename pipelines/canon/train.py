@@ -25,7 +25,8 @@ import torch.nn.functional as F
 from curation import constants as K
 from curation.mesh import canon_stability as cs
 from pipelines.canon import dataset
-from pipelines.canon.model import PRESETS, CanonNet
+from curation.mesh.canonicalize import MIRROR_PERM
+from pipelines.canon.model import PRESETS, CanonNet, lattice_mirror
 
 def load_data(args, seed: int, per_category: int, rotations: int, axis: bool = False) -> dict:
     """Built examples of ``--data``, read from / written to ``--cache`` (a folder) when given (``axis``:
@@ -160,13 +161,17 @@ def encode_all(model: CanonNet, d: dict, cache: Path | None = None) -> torch.Ten
 
 
 def option_logits(model: CanonNet, fields: torch.Tensor, mask: torch.Tensor, cues: torch.Tensor | None = None,
-                  cue_w: torch.Tensor | None = None) -> torch.Tensor:
+                  cue_w: torch.Tensor | None = None, mirrored: torch.Tensor | None = None) -> torch.Tensor:
     """Logits (B, M * 24) over all (frame, pose) options; padded frames get -1e4.
 
     With cues (B, M, 6, C) and weights cue_w (C,), each option also gets ``cues @ cue_w`` of its up (the
-    rest-pose cues, weighed exactly as ``canonicalize`` weighs them at inference)."""
+    rest-pose cues, weighed exactly as ``canonicalize`` weighs them at inference). ``mirrored`` (B,) bool: those
+    examples' fields are of the mirror image (``model.lattice_mirror``); their logits are mapped back to the
+    original's options through ``canonicalize.MIRROR_PERM``, so the labels stay the original's."""
     b, m, c = fields.shape
     logits = model.score(fields.reshape(b * m, c)).reshape(b, m, 24)
+    if mirrored is not None:
+        logits = torch.where(mirrored[:, None, None], logits[:, :, torch.from_numpy(MIRROR_PERM)], logits)
     if cues is not None:
         logits = logits + torch.repeat_interleave(cues @ cue_w, 4, dim=2)
     return logits.masked_fill(~mask[:, :, None], -1e4).reshape(b, m * 24)
@@ -250,13 +255,18 @@ def train(args) -> tuple[CanonNet, dict]:
     if args.init:                    # the starting model on the validation sets, beside the fine-tuned one's
         log("init " + " ".join(f"{name} {evaluate(model, x, d, cue_w)}" for name, (d, x) in vals.items()))
     deadline, step, t1 = time.time() + 60 * args.minutes, 0, time.time()
+    mirror_cells = torch.from_numpy(lattice_mirror(model.cfg.lattice, model.cfg.normals))
     while step < args.steps and time.time() < deadline:
         frac = min(1.0, max(step / args.steps, (time.time() - t1) / (60 * args.minutes)))
         for g in opt.param_groups:
             g["lr"] = args.lr * 0.5 * (1 + np.cos(np.pi * frac))
         idx = torch.from_numpy(rng.integers(0, len(ytr), args.batch))
         x = xtr[idx] * torch.exp(0.05 * torch.randn(len(idx), 1, 1))          # contrast jitter of the field
-        logits = option_logits(model, x, mtr[idx], ctr[idx] if cue_w is not None else None, cue_w)
+        mirrored = None
+        if args.mirror_augment:          # half the examples as their mirror image (same up and front)
+            mirrored = torch.from_numpy(rng.random(len(idx)) < 0.5)
+            x = torch.where(mirrored[:, None, None], x[:, :, mirror_cells], x)
+        logits = option_logits(model, x, mtr[idx], ctr[idx] if cue_w is not None else None, cue_w, mirrored)
         if args.multi_positive:
             loss = set_nll(logits, pose_tr[idx]) + args.up_loss * set_nll(logits, up_tr[idx])
         else:
@@ -301,6 +311,7 @@ def export(model: CanonNet, out: Path, stats: dict, args) -> None:
             "extra_augment": args.extra_augment,
             "axis_per_category": args.axis_per_category, "axis_rotations": args.axis_rotations, "warp": args.warp, "augment": args.augment, "per_category": args.per_category,
             "rotations_per_mesh": args.rotations, "multi_positive": args.multi_positive, "up_loss": args.up_loss,
+            "mirror_augment": args.mirror_augment,
             "seed": args.seed, "command": "python -m pipelines.canon.train " + " ".join(sys.argv[1:]),
             "sha256": hashlib.sha256(out.read_bytes()).hexdigest(), **stats}
     out.with_suffix(".json").write_text(json.dumps(meta, indent=1) + "\n")
@@ -364,6 +375,9 @@ def main(argv=None) -> None:
     ap.add_argument("--axis-rotations", type=int, default=1)
     ap.add_argument("--warp", type=float, default=0.0, help="bend every other procedural shape up to this much")
     ap.add_argument("--augment", action="store_true", help="scan-like nuisances (procedural.augment_mesh)")
+    ap.add_argument("--mirror-augment", action="store_true",
+                    help="train half of each batch on the examples' mirror images (x -> -x in the frame; labels mapped "
+                         "through canonicalize.MIRROR_PERM), as the canonicalizer's learned_mirror looks at them")
     ap.add_argument("--cues", action=argparse.BooleanOptionalAction, default=True,
                     help="train weights of the rest-pose cues with the scorer (written to the JSON)")
     ap.add_argument("--multi-positive", action=argparse.BooleanOptionalAction, default=True,

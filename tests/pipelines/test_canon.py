@@ -188,6 +188,36 @@ def test_separable_encoding_equals_the_exported_one(preset):
         assert torch.allclose(model.encode_separable(x), model.encode(x), atol=1e-5)
 
 
+@pytest.mark.parametrize("preset", ["small", "medium-normals"])
+def test_mirror_augmentation_scores_the_mirror_image_under_the_original_labels(preset):
+    """The field of the mirrored points (x -> -x) is the field with its lattice mirrored (``lattice_mirror``), and
+    ``option_logits(..., mirrored)`` of that field, mapped through MIRROR_PERM, equals the mirrored points' logits
+    mapped the same way: training on it is training on the mirror image with the original's labels."""
+    import torch
+
+    from curation.mesh.canonicalize import MIRROR_PERM
+    from pipelines.canon import train
+    from pipelines.canon.model import PRESETS, CanonNet, lattice_mirror
+
+    torch.manual_seed(0)
+    model = CanonNet(PRESETS[preset]).eval()
+    x = torch.rand(4, 300, 6) * 2 - 1
+    x[..., 3:] /= x[..., 3:].norm(dim=-1, keepdim=True)
+    x = x if model.cfg.normals else x[..., :3]
+    xm = x * torch.tensor([-1.0, 1.0, 1.0, -1.0, 1.0, 1.0])[: x.shape[-1]]
+    mirror = torch.from_numpy(lattice_mirror(model.cfg.lattice, model.cfg.normals))
+    with torch.no_grad():
+        field, field_m = model.encode_separable(x), model.encode_separable(xm)
+        assert torch.allclose(field_m, field[:, mirror], atol=1e-5)
+        assert not torch.allclose(field_m, field, atol=1e-3)
+        flags = torch.tensor([True, False])
+        fields = field_m.reshape(2, 2, -1)                     # 2 examples of 2 frames, both of the mirror images
+        got = train.option_logits(model, fields, torch.ones(2, 2, dtype=torch.bool), mirrored=flags).reshape(2, 2, 24)
+        direct = model(xm).reshape(2, 2, 24)
+    assert torch.allclose(got[0], direct[0][:, torch.from_numpy(MIRROR_PERM)], atol=1e-5)
+    assert torch.allclose(got[1], direct[1], atol=1e-5)
+
+
 def test_cgal_figures_are_turned_to_y_up_z_front_and_validated_with_their_fronts(tmp_path, monkeypatch, capsys):
     """A data tar like libcgal-demo's: a lying box (its up along +Z, its front along -Y in the file) comes out
     +Y up and +Z front; a front-less one is listed in poses.json, and ``validate --split all`` scores it for
@@ -335,3 +365,10 @@ def test_fine_tuning_starts_from_the_exported_model(tmp_path):
     assert new["init_sha256"] == meta["sha256"] and new["cue_weights"] == meta["cue_weights"]
     again = ort.InferenceSession(str(out), providers=["CPUExecutionProvider"]).run(None, {"points": x})[0]
     assert np.allclose(again, want, atol=1e-4)
+    # a few fine-tuning steps with the mirror images run, move the model and say so in its JSON
+    train.main(["--data", str(data), "--per-category", "1", "--rotations", "1", "--val-per-category", "1",
+                "--preset", meta["preset"], "--steps", "3", "--batch", "4", "--threads", "1", "--init",
+                str(DEFAULT_MODEL), "--mirror-augment", "--out", str(tmp_path / "M.onnx")])
+    assert json.loads((tmp_path / "M.json").read_text())["mirror_augment"] is True
+    moved = ort.InferenceSession(str(tmp_path / "M.onnx"), providers=["CPUExecutionProvider"]).run(None, {"points": x})[0]
+    assert not np.allclose(moved, want, atol=1e-4)
