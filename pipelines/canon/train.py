@@ -24,9 +24,12 @@ import torch.nn.functional as F
 
 from curation import constants as K
 from curation.mesh import canon_stability as cs
-from pipelines.canon import dataset
 from curation.mesh.canonicalize import MIRROR_PERM
+from pipelines.canon import dataset
 from pipelines.canon.model import PRESETS, CanonNet, lattice_mirror
+
+_MIRROR_PERM = torch.from_numpy(MIRROR_PERM)     # option j of a mirror image is the original's MIRROR_PERM[j]
+
 
 def load_data(args, seed: int, per_category: int, rotations: int, axis: bool = False) -> dict:
     """Built examples of ``--data``, read from / written to ``--cache`` (a folder) when given (``axis``:
@@ -171,7 +174,7 @@ def option_logits(model: CanonNet, fields: torch.Tensor, mask: torch.Tensor, cue
     b, m, c = fields.shape
     logits = model.score(fields.reshape(b * m, c)).reshape(b, m, 24)
     if mirrored is not None:
-        logits = torch.where(mirrored[:, None, None], logits[:, :, torch.from_numpy(MIRROR_PERM)], logits)
+        logits = torch.where(mirrored[:, None, None], logits[:, :, _MIRROR_PERM], logits)
     if cues is not None:
         logits = logits + torch.repeat_interleave(cues @ cue_w, 4, dim=2)
     return logits.masked_fill(~mask[:, :, None], -1e4).reshape(b, m * 24)
