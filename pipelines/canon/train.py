@@ -65,14 +65,27 @@ def _folder_stem(args, folder: str, split: str, rotations: int, seed: int) -> st
 def encoded_data(args, model, seed: int, per_category: int, rotations: int, axis: bool = False):
     """(labels, fields) of a ``--data`` example set: built or read (``load_data``), encoded or read (``encode_all``)."""
     d = load_data(args, seed, per_category, rotations, axis)
-    return labels(d), encode_all(model, d, _field_cache(args, seed, per_category, rotations, axis))
+    return mark_no_front(labels(d), set()), encode_all(model, d, _field_cache(args, seed, per_category, rotations, axis))
 
 
 def encoded_folder(args, model, folder: str, split: str, rotations: int, seed: int, axis: bool = False):
-    """(labels, fields) of a folder example set (``load_folder``, ``encode_all``)."""
+    """(labels, fields) of a folder example set (``load_folder``, ``encode_all``); the meshes its ``poses.json``
+    lists as having no front are marked (``mark_no_front``)."""
     d = load_folder(args, folder, split, rotations, seed, axis)
     stem = _folder_stem(args, folder, split, rotations, seed) + ("-axis" if axis else "")
-    return labels(d), encode_all(model, d, _fields_path(args, stem))
+    return mark_no_front(labels(d), dataset.folder_no_front(folder)), encode_all(model, d, _fields_path(args, stem))
+
+
+def mark_no_front(d: dict, names: set[str]) -> dict:
+    """An example set with ``no_front`` (E,) bool: the examples of meshes in ``names`` (a tree, a rock: no defined
+    front), whose every option's front then counts as right (``front_err`` 0), so that they are trained on their up
+    alone (``train``'s loss) and their pose accuracy is their up accuracy."""
+    sel = np.isin(d["group"], sorted(names)) if names else np.zeros(len(d["target"]), bool)
+    out = dict(d, no_front=sel)
+    if sel.any():
+        out["front_err"] = d["front_err"].copy()
+        out["front_err"][sel] = 0.0
+    return out
 
 
 def _cached_build(args, stem: str, meshes, rotations: int, seed: int, axis: bool = False) -> dict:
@@ -246,6 +259,7 @@ def train(args) -> tuple[CanonNet, dict]:
     del parts
     mtr, ytr, ctr = torch.from_numpy(tr["mask"]), torch.from_numpy(tr["target"]), torch.from_numpy(tr["cues"])
     pose_tr, up_tr = positives(tr)
+    nf_tr = torch.from_numpy(tr["no_front"])
     log(f"data: train {len(ytr)} examples, val {len(va['target'])}, in {time.time() - t0:.0f}s")
     # rest-pose cue weights, trained with the scorer; start = the fixed prior (log 1/CANON_REST_FLOOR if stable)
     cue_w = torch.zeros(ctr.shape[-1])
@@ -273,7 +287,12 @@ def train(args) -> tuple[CanonNet, dict]:
         if args.multi_positive:
             loss = set_nll(logits, pose_tr[idx]) + args.up_loss * set_nll(logits, up_tr[idx])
         else:
-            loss = F.cross_entropy(logits, ytr[idx], label_smoothing=0.02)
+            loss = F.cross_entropy(logits, ytr[idx], label_smoothing=0.02, reduction="none")
+            nf = nf_tr[idx]
+            if bool(nf.any()):           # no front: -log of the total probability of the options with the right up
+                up_nll = torch.logsumexp(logits, 1) - torch.logsumexp(logits.masked_fill(~up_tr[idx], -1e4), 1)
+                loss = torch.where(nf, up_nll, loss)
+            loss = loss.mean()
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -28,6 +28,7 @@ count, 3 u16 indices per face; then bones and prop points (not read). Little-end
 import argparse
 import csv
 import hashlib
+import json
 import struct
 import sys
 import zipfile
@@ -129,12 +130,80 @@ def extract(zip_path: Path, out: Path) -> dict:
     return counts
 
 
+STATIC = ("gaia", "structural")
+# pieces that are not an object standing on the ground by themselves: building foundations and plots (flat),
+# construction scaffolding, decals and shadows, the "nature" dressings around a building, wall joints
+STATIC_SKIP = ("found_", "foundation", "scaffold", "decal", "shadow", "_nature", "plot", "_joint", "_rubble")
+MIN_FACES = 40
+MIN_THICKNESS = 0.08                 # shortest over longest bounding-box side: flatter meshes are ground dressings
+
+
+def static_selected(name: str) -> bool:
+    """Whether a static mesh (its path under art/meshes/, no suffix) is written by ``extract_static``."""
+    base = name.rsplit("/", 1)[-1]
+    return name.split("/", 1)[0] in STATIC and not any(s in base for s in STATIC_SKIP)
+
+
+def extract_static(zip_path: Path, out: Path) -> dict:
+    """The static meshes of ``STATIC`` (trees, bushes, plants, rocks, mushrooms; buildings and their parts, ships,
+    walls) as canonical PLY files plus a ``poses.json`` listing every one as having no front (a tree or a rock
+    has none; a building's entrance side is not marked in the file). Filtered by ``static_selected``, at least
+    MIN_FACES faces and MIN_THICKNESS; meshes repeating another's vertices are written once."""
+    out.mkdir(parents=True, exist_ok=True)
+    counts = {"entries": 0, "written": 0, "skipped": 0, "small": 0, "flat": 0, "duplicate": 0, "bad": 0}
+    seen: set[str] = set()
+    rows = []
+    with zipfile.ZipFile(zip_path) as z:
+        for member in sorted(z.namelist()):
+            if not (member.startswith("art/meshes/") and member.endswith(SUFFIX)):
+                continue
+            name = member[len("art/meshes/"):-len(SUFFIX)]
+            if name.split("/", 1)[0] not in STATIC:
+                continue
+            counts["entries"] += 1
+            if not static_selected(name):
+                counts["skipped"] += 1
+                continue
+            try:
+                v, f = read_pmd(z.read(member))
+            except PmdError as e:
+                print(f"bad {name}: {e}")
+                counts["bad"] += 1
+                continue
+            if len(f) < MIN_FACES:
+                counts["small"] += 1
+                continue
+            ext = v.max(0) - v.min(0)
+            if ext.min() < MIN_THICKNESS * ext.max():
+                counts["flat"] += 1
+                continue
+            digest = hashlib.sha256(np.round(v, 5).tobytes()).hexdigest()
+            if digest in seen:
+                counts["duplicate"] += 1
+                continue
+            seen.add(digest)
+            stem = name.replace("/", "__")
+            trimesh.Trimesh(v @ TO_CANONICAL.T, f, process=False).export(out / f"{stem}.ply")
+            rows.append({"file": f"{stem}.ply", "source": member, "faces": len(f), "license": LICENSE})
+            counts["written"] += 1
+    with open(out / "MANIFEST.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=["file", "source", "faces", "license"])
+        w.writeheader()
+        w.writerows(rows)
+    (out / "poses.json").write_text(json.dumps({"source": "Debian 0ad-data public.zip, art/meshes/{gaia,structural}",
+                                                "frame": "+Y up (the game's)", "no_front": sorted(
+                                                    Path(r["file"]).stem for r in rows)}, indent=1) + "\n")
+    return counts
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--zip", required=True, help="usr/share/games/0ad/mods/public/public.zip of 0ad-data")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--static", action="store_true", help="the static meshes (gaia, structural: extract_static) "
+                    "instead of the skeletal actors")
     a = ap.parse_args(argv)
-    counts = extract(Path(a.zip), Path(a.out))
+    counts = (extract_static if a.static else extract)(Path(a.zip), Path(a.out))
     print(" ".join(f"{k}={v}" for k, v in counts.items()) + f" -> {a.out}")
     return 0
 

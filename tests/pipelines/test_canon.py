@@ -335,6 +335,75 @@ def test_zero_ad_actors_are_turned_to_face_z_and_chosen(tmp_path):
     assert "CC-BY-SA-3.0" in (tmp_path / "out" / "MANIFEST.csv").read_text()
 
 
+def test_zero_ad_static_meshes_keep_up_and_have_no_front(tmp_path):
+    """--static: trees and buildings (gaia, structural) are written upright, listed in poses.json as having no
+    front; foundations, flat ground dressings, tiny meshes, repeats and the other folders are not written."""
+    import json
+    import zipfile
+
+    from pipelines.canon import zero_ad
+
+    trunk = trimesh.creation.cylinder(0.1, 2.0)
+    trunk.apply_transform(trimesh.transformations.rotation_matrix(-np.pi / 2, (1, 0, 0)))   # along +Y
+    crown = trimesh.creation.icosphere(2, 0.6)
+    crown.apply_translation((0.0, 1.2, 0.0))
+    tree = trimesh.util.concatenate([trunk, crown])
+    house = trimesh.creation.box((2.0, 1.5, 3.0))
+    flat = trimesh.creation.box((2.0, 0.02, 2.0))
+    tiny = trimesh.creation.box((1.0, 1.0, 1.0))                         # 12 faces
+    suf = zero_ad.SUFFIX
+    zpath = tmp_path / "public.zip"
+    with zipfile.ZipFile(zpath, "w") as z:
+        z.writestr(f"art/meshes/gaia/tree_a{suf}", _pmd(tree.vertices, tree.faces))
+        z.writestr(f"art/meshes/gaia/tree_a_copy{suf}", _pmd(tree.vertices, tree.faces))
+        z.writestr(f"art/meshes/gaia/rock{suf}", _pmd(tiny.vertices, tiny.faces))
+        z.writestr(f"art/meshes/structural/house{suf}", _pmd(*_subdivided(house, 2)))
+        z.writestr(f"art/meshes/structural/found_4x4{suf}", _pmd(*_subdivided(house, 2)))
+        z.writestr(f"art/meshes/structural/grass_patch{suf}", _pmd(*_subdivided(flat)))
+        z.writestr(f"art/meshes/props/shield{suf}", _pmd(tree.vertices + 9, tree.faces))
+        z.writestr(f"art/meshes/skeletal/goat{suf}", _pmd(tree.vertices + 7, tree.faces))
+    counts = zero_ad.extract_static(zpath, tmp_path / "out")
+    assert counts == {"entries": 6, "written": 2, "skipped": 1, "small": 1, "flat": 1, "duplicate": 1, "bad": 0}
+    assert sorted(p.name for p in (tmp_path / "out").glob("*.ply")) == ["gaia__tree_a.ply", "structural__house.ply"]
+    v = np.asarray(trimesh.load(tmp_path / "out" / "gaia__tree_a.ply", process=False).vertices)
+    assert np.isclose(v[:, 1].max(), 1.8) and np.isclose(v[:, 1].min(), -1.0)          # crown still on top
+    poses = json.loads((tmp_path / "out" / "poses.json").read_text())
+    assert poses["no_front"] == ["gaia__tree_a", "structural__house"]
+    from pipelines.canon import dataset
+
+    assert dataset.folder_no_front(str(tmp_path / "out")) == {"gaia__tree_a", "structural__house"}
+
+
+def _subdivided(m, times: int = 3):
+    for _ in range(times):
+        m = m.subdivide()
+    return m.vertices, m.faces
+
+
+def test_no_front_examples_train_on_their_up_alone():
+    """mark_no_front: a no-front mesh's every option counts as the right front, so its pose accuracy is its up
+    accuracy; the training loss of such an example is -log of the total probability of the options with its up,
+    which does not change when the probability moves between those options."""
+    import torch
+
+    from pipelines.canon import train
+
+    rng = np.random.default_rng(0)
+    d = {"group": np.array(["tree", "chair", "tree"]), "target": np.array([5, 7, 30]),
+         "front_err": rng.uniform(0, 180, (3, 2, 24)), "up_err": np.full((3, 2, 6), 90.0),
+         "mask": np.ones((3, 2), bool)}
+    d["up_err"][:, 0, 1] = 0.0                       # options 4-7 of frame 0 have the right up
+    out = train.mark_no_front(d, {"tree"})
+    assert out["no_front"].tolist() == [True, False, True]
+    assert (out["front_err"][[0, 2]] == 0).all() and np.array_equal(out["front_err"][1], d["front_err"][1])
+    assert not train.mark_no_front(d, set())["no_front"].any()
+    _, up = train.positives(out)
+    assert up[0].nonzero().ravel().tolist() == [4, 5, 6, 7]
+    a, b = torch.zeros(1, 48), torch.zeros(1, 48)
+    a[0, 4], b[0, 7] = 3.0, 3.0                      # the same up, different fronts
+    assert torch.isclose(train.set_nll(a, up[:1]), train.set_nll(b, up[:1]))
+
+
 def test_fine_tuning_starts_from_the_exported_model(tmp_path):
     """--init: model_from_onnx carries the shipped model's logits exactly, and a fine-tune of 0 steps writes a
     model with the same logits and the same cue weights, its JSON naming what it started from."""
