@@ -78,8 +78,10 @@ def encoded_folder(args, model, folder: str, split: str, rotations: int, seed: i
 
 def mark_no_front(d: dict, names: set[str]) -> dict:
     """An example set with ``no_front`` (E,) bool: the examples of meshes in ``names`` (a tree, a rock: no defined
-    front), whose every option's front then counts as right (``front_err`` 0), so that they are trained on their up
-    alone (``train``'s loss) and their pose accuracy is their up accuracy."""
+    front), whose every option's front then counts as right (``front_err`` 0). So they are trained on their up
+    alone: with ``--multi-positive`` (the default) their pose positives are their up positives, and the plain
+    cross-entropy loss takes -log of their up's total probability instead of one target; their pose accuracy is
+    their up accuracy."""
     sel = np.isin(d["group"], sorted(names)) if names else np.zeros(len(d["target"]), bool)
     out = dict(d, no_front=sel)
     if sel.any():
