@@ -1,6 +1,7 @@
 """Training figures and animals from 0 A.D. (Debian ``0ad-data``): its skinned actor meshes -> canonical PLY.
 
     python -m pipelines.canon.zero_ad --zip public.zip --out DIR
+    python -m pipelines.canon.zero_ad --static --zip public.zip --out DIR    # trees, rocks, buildings (no front)
 
 Where the meshes come from (no download at run time; Debian main ships them, CC-BY-SA 3.0, Wildfire Games):
 
