@@ -224,7 +224,12 @@ def positives(d: dict) -> tuple[torch.Tensor, torch.Tensor]:
 
 def set_nll(logits: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
     """Mean of -log(total probability of the positive options): logits (B, Q), pos (B, Q) bool."""
-    return (torch.logsumexp(logits, 1) - torch.logsumexp(logits.masked_fill(~pos, -1e4), 1)).mean()
+    return set_nll_each(logits, pos).mean()
+
+
+def set_nll_each(logits: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
+    """(B,) -log(total probability of each row's positive options)."""
+    return torch.logsumexp(logits, 1) - torch.logsumexp(logits.masked_fill(~pos, -1e4), 1)
 
 
 def train(args) -> tuple[CanonNet, dict]:
@@ -292,8 +297,7 @@ def train(args) -> tuple[CanonNet, dict]:
             loss = F.cross_entropy(logits, ytr[idx], label_smoothing=0.02, reduction="none")
             nf = nf_tr[idx]
             if bool(nf.any()):           # no front: -log of the total probability of the options with the right up
-                up_nll = torch.logsumexp(logits, 1) - torch.logsumexp(logits.masked_fill(~up_tr[idx], -1e4), 1)
-                loss = torch.where(nf, up_nll, loss)
+                loss = torch.where(nf, set_nll_each(logits, up_tr[idx]), loss)
             loss = loss.mean()
         opt.zero_grad()
         loss.backward()

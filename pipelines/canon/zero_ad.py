@@ -96,38 +96,8 @@ def selected(name: str) -> bool:
 
 
 def extract(zip_path: Path, out: Path) -> dict:
-    out.mkdir(parents=True, exist_ok=True)
-    counts = {"entries": 0, "written": 0, "skipped": 0, "duplicate": 0, "bad": 0}
-    seen: set[str] = set()
-    rows = []
-    with zipfile.ZipFile(zip_path) as z:
-        for member in sorted(z.namelist()):
-            if not (member.startswith(PREFIX) and member.endswith(SUFFIX)):
-                continue
-            counts["entries"] += 1
-            name = member[len(PREFIX):-len(SUFFIX)]
-            if not selected(name):
-                counts["skipped"] += 1
-                continue
-            try:
-                v, f = read_pmd(z.read(member))
-            except PmdError as e:
-                print(f"bad {name}: {e}")
-                counts["bad"] += 1
-                continue
-            digest = hashlib.sha256(np.round(v, 5).tobytes()).hexdigest()
-            if digest in seen:
-                counts["duplicate"] += 1
-                continue
-            seen.add(digest)
-            stem = name.replace("/", "__")
-            trimesh.Trimesh(v @ TO_CANONICAL.T, f, process=False).export(out / f"{stem}.ply")
-            rows.append({"file": f"{stem}.ply", "source": member, "faces": len(f), "license": LICENSE})
-            counts["written"] += 1
-    with open(out / "MANIFEST.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["file", "source", "faces", "license"])
-        w.writeheader()
-        w.writerows(rows)
+    """The skeletal actors chosen by ``selected`` as canonical PLY files (``_extract``); the counts."""
+    counts, _ = _extract(zip_path, out, PREFIX, lambda name: True, selected)
     return counts
 
 
@@ -145,24 +115,42 @@ def static_selected(name: str) -> bool:
     return name.split("/", 1)[0] in STATIC and not any(s in base for s in STATIC_SKIP)
 
 
+def _flat(v: np.ndarray, f: np.ndarray) -> bool:
+    ext = v.max(0) - v.min(0)
+    return bool(ext.min() < MIN_THICKNESS * ext.max())
+
+
 def extract_static(zip_path: Path, out: Path) -> dict:
     """The static meshes of ``STATIC`` (trees, bushes, plants, rocks, mushrooms; buildings and their parts, ships,
     walls) as canonical PLY files plus a ``poses.json`` listing every one as having no front (a tree or a rock
     has none; a building's entrance side is not marked in the file). Filtered by ``static_selected``, at least
     MIN_FACES faces and MIN_THICKNESS; meshes repeating another's vertices are written once."""
+    counts, rows = _extract(zip_path, out, "art/meshes/", lambda name: name.split("/", 1)[0] in STATIC,
+                            static_selected, (("small", lambda v, f: len(f) < MIN_FACES), ("flat", _flat)))
+    (out / "poses.json").write_text(json.dumps({"source": "Debian 0ad-data public.zip, art/meshes/{gaia,structural}",
+                                                "frame": "+Y up (the game's)", "no_front": sorted(
+                                                    Path(r["file"]).stem for r in rows)}, indent=1) + "\n")
+    return counts
+
+
+def _extract(zip_path: Path, out: Path, prefix: str, entry, chosen, rejects=()) -> tuple[dict, list[dict]]:
+    """Every PMD member under ``prefix`` whose name (relative to it, no suffix) is an ``entry`` is counted; those
+    ``chosen`` are read, dropped by the first of ``rejects`` ((count key, test(v, f)) pairs) that holds or when
+    their vertices repeat another's, else turned to the canonical frame and written as ``NAME.ply`` ("/" -> "__")
+    and listed in ``MANIFEST.csv``. Returns the counts and the manifest rows."""
     out.mkdir(parents=True, exist_ok=True)
-    counts = {"entries": 0, "written": 0, "skipped": 0, "small": 0, "flat": 0, "duplicate": 0, "bad": 0}
+    counts = {"entries": 0, "written": 0, "skipped": 0, **{key: 0 for key, _ in rejects}, "duplicate": 0, "bad": 0}
     seen: set[str] = set()
     rows = []
     with zipfile.ZipFile(zip_path) as z:
         for member in sorted(z.namelist()):
-            if not (member.startswith("art/meshes/") and member.endswith(SUFFIX)):
+            if not (member.startswith(prefix) and member.endswith(SUFFIX)):
                 continue
-            name = member[len("art/meshes/"):-len(SUFFIX)]
-            if name.split("/", 1)[0] not in STATIC:
+            name = member[len(prefix):-len(SUFFIX)]
+            if not entry(name):
                 continue
             counts["entries"] += 1
-            if not static_selected(name):
+            if not chosen(name):
                 counts["skipped"] += 1
                 continue
             try:
@@ -171,12 +159,9 @@ def extract_static(zip_path: Path, out: Path) -> dict:
                 print(f"bad {name}: {e}")
                 counts["bad"] += 1
                 continue
-            if len(f) < MIN_FACES:
-                counts["small"] += 1
-                continue
-            ext = v.max(0) - v.min(0)
-            if ext.min() < MIN_THICKNESS * ext.max():
-                counts["flat"] += 1
+            reject = next((key for key, test in rejects if test(v, f)), None)
+            if reject is not None:
+                counts[reject] += 1
                 continue
             digest = hashlib.sha256(np.round(v, 5).tobytes()).hexdigest()
             if digest in seen:
@@ -191,10 +176,7 @@ def extract_static(zip_path: Path, out: Path) -> dict:
         w = csv.DictWriter(fh, fieldnames=["file", "source", "faces", "license"])
         w.writeheader()
         w.writerows(rows)
-    (out / "poses.json").write_text(json.dumps({"source": "Debian 0ad-data public.zip, art/meshes/{gaia,structural}",
-                                                "frame": "+Y up (the game's)", "no_front": sorted(
-                                                    Path(r["file"]).stem for r in rows)}, indent=1) + "\n")
-    return counts
+    return counts, rows
 
 
 def main(argv=None) -> int:
