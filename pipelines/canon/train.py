@@ -82,7 +82,7 @@ def mark_no_front(d: dict, names: set[str]) -> dict:
     alone: with ``--multi-positive`` (the default) their pose positives are their up positives, and the plain
     cross-entropy loss takes -log of their up's total probability instead of one target; their pose accuracy is
     their up accuracy."""
-    sel = np.isin(d["group"], sorted(names)) if names else np.zeros(len(d["target"]), bool)
+    sel = np.isin(d["group"], sorted(names))
     out = dict(d, no_front=sel)
     if sel.any():
         out["front_err"] = d["front_err"].copy()

@@ -109,10 +109,14 @@ MIN_FACES = 40
 MIN_THICKNESS = 0.08                 # shortest over longest bounding-box side: flatter meshes are ground dressings
 
 
+def _static_entry(name: str) -> bool:
+    """Whether a mesh (its path under art/meshes/, no suffix) is in one of the ``STATIC`` folders."""
+    return name.split("/", 1)[0] in STATIC
+
+
 def static_selected(name: str) -> bool:
     """Whether a static mesh (its path under art/meshes/, no suffix) is written by ``extract_static``."""
-    base = name.rsplit("/", 1)[-1]
-    return name.split("/", 1)[0] in STATIC and not any(s in base for s in STATIC_SKIP)
+    return _static_entry(name) and not any(s in name.rsplit("/", 1)[-1] for s in STATIC_SKIP)
 
 
 def _flat(v: np.ndarray, f: np.ndarray) -> bool:
@@ -125,8 +129,8 @@ def extract_static(zip_path: Path, out: Path) -> dict:
     walls) as canonical PLY files plus a ``poses.json`` listing every one as having no front (a tree or a rock
     has none; a building's entrance side is not marked in the file). Filtered by ``static_selected``, at least
     MIN_FACES faces and MIN_THICKNESS; meshes repeating another's vertices are written once."""
-    counts, rows = _extract(zip_path, out, "art/meshes/", lambda name: name.split("/", 1)[0] in STATIC,
-                            static_selected, (("small", lambda v, f: len(f) < MIN_FACES), ("flat", _flat)))
+    counts, rows = _extract(zip_path, out, "art/meshes/", _static_entry, static_selected,
+                            (("small", lambda v, f: len(f) < MIN_FACES), ("flat", _flat)))
     (out / "poses.json").write_text(json.dumps({"source": "Debian 0ad-data public.zip, art/meshes/{gaia,structural}",
                                                 "frame": "+Y up (the game's)", "no_front": sorted(
                                                     Path(r["file"]).stem for r in rows)}, indent=1) + "\n")
