@@ -4,7 +4,8 @@
 
 Meshes: six corpus files of various sizes when ``--corpus`` holds them (duck, armadillo, office chair, Spot,
 milk truck, ogre), else six procedural shapes (chair, car, sdf_quadruped, lamp, sofa, sdf_biped). Each is
-canonicalized ``--repeat`` times by every variant (x4 with and without ``learned_mirror``'s mirror images),
+canonicalized ``--repeat`` times by every variant (x4 with and without ``learned_mirror``'s mirror images, the
+ensemble also without the ``open_base`` cue),
 interleaved (so machine noise hits all alike), in one process on one thread. Prints the median seconds per
 call and the ratio to ``geometric``. ``--compare-model`` adds the learned x4 and ensemble x4 variants run with
 another ONNX file (a previous export, say) to the same loop.
@@ -23,11 +24,11 @@ from curation.mesh.canonicalize import CanonicalizeConfig, make_canonicalizer  #
 
 CORPUS = ["duck.glb", "armadillo.obj", "office_chair.obj", "spot.obj", "cesium_milk_truck.glb", "ogre.obj"]
 SHAPES = ["chair", "car", "sdf_quadruped", "lamp", "sofa", "sdf_biped"]
-# name -> (method, learned_subsets, learned_mirror); "x4" with the mirror images is the funnel's default
-VARIANTS = {"geometric": ("geometric", 1, False), "learned x1": ("learned", 1, True),
-            "learned x4, no mirror": ("learned", 4, False), "learned x4": ("learned", 4, True),
-            "ensemble x1": ("ensemble", 1, True), "ensemble x4, no mirror": ("ensemble", 4, False),
-            "ensemble x4": ("ensemble", 4, True)}
+# name -> (method, learned_subsets, learned_mirror, open_base); "ensemble x4" is the funnel's default
+VARIANTS = {"geometric": ("geometric", 1, False, True), "learned x1": ("learned", 1, True, True),
+            "learned x4, no mirror": ("learned", 4, False, True), "learned x4": ("learned", 4, True, True),
+            "ensemble x1": ("ensemble", 1, True, True), "ensemble x4, no mirror": ("ensemble", 4, False, True),
+            "ensemble x4, no open base": ("ensemble", 4, True, False), "ensemble x4": ("ensemble", 4, True, True)}
 
 
 def meshes(corpus: str):
@@ -47,8 +48,9 @@ def main(argv=None) -> int:
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--compare-model", default="", help="also time learned x4 / ensemble x4 with this ONNX file")
     a = ap.parse_args(argv)
-    canons = {k: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, learned_subsets=s, learned_mirror=mi))
-              for k, (m, s, mi) in VARIANTS.items()}
+    canons = {k: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, learned_subsets=s, learned_mirror=mi,
+                                                       open_base=ob))
+              for k, (m, s, mi, ob) in VARIANTS.items()}
     if a.compare_model:
         for m in ("learned", "ensemble"):
             canons[f"{m} x4, {Path(a.compare_model).name}"] = make_canonicalizer(

@@ -30,6 +30,7 @@ canonicalize:
   learned_mirror: true
   file_axes: true
   rest_prior: true
+  open_base: true
   symmetry_front: true
   ensemble_front: learned
   ensemble_weights: []

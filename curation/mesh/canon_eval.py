@@ -238,6 +238,8 @@ def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--learned-mirror", action=argparse.BooleanOptionalAction,
                     default=CanonicalizeConfig.learned_mirror,
                     help="learned: average the logits of each frame's mirror image too (canonicalize.MIRROR_PERM)")
+    ap.add_argument("--open-base", action=argparse.BooleanOptionalAction, default=CanonicalizeConfig.open_base,
+                    help="a scan's ragged hole under an up favours that up (canon_stability.open_base)")
 
 
 def canonicalizers(methods, a: argparse.Namespace) -> dict:
@@ -247,7 +249,8 @@ def canonicalizers(methods, a: argparse.Namespace) -> dict:
                                                        ensemble_front=a.ensemble_front,
                                                        file_axes=not a.no_file_axes,
                                                        learned_subsets=a.learned_subsets,
-                                                       learned_mirror=a.learned_mirror, **extra))
+                                                       learned_mirror=a.learned_mirror,
+                                                       open_base=a.open_base, **extra))
               for m in methods}
     for c in canons.values():
         c.setup()

@@ -168,3 +168,113 @@ def rest_cues(ups: np.ndarray, down: np.ndarray, prob: np.ndarray, height: np.nd
     out[..., 1] = np.where(any_match, np.log(np.maximum(prob[best], K.CANON_REST_MIN_PROB)), 0.0)
     out[..., 2] = np.where(any_match, height[best] / max(float(height.max()), K.CANON_EPS), 0.0)
     return out
+
+
+def open_holes(vertices: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray, float, np.ndarray]]:
+    """The acquisition holes of a scanned surface: ``(unit normal (3,), area, rim vertices (k, 3))`` per hole.
+
+    A scan is one surface, open where the scanner could not see: the side it stood on. Vertices are merged by
+    position first (UV and normal seams are not holes). Only a mesh whose largest connected piece carries at
+    least CANON_HOLE_DOMINANT of the area is read (an assembly of modelled parts is not a scan), and only that
+    piece's boundary loops count, each one that is
+
+    - ragged: at least CANON_HOLE_MIN_RIM vertices, its third singular value at least CANON_HOLE_RAGGED of its
+      first (a modelled opening is a clean planar polygon);
+    - a hole, not the rim of a sheet: the faces along it do not lie inside it (length-weighted mean of the
+      in-plane cosine between each boundary edge's opposite vertex and the loop's centre at most
+      CANON_HOLE_INWARD).
+
+    Area: the 2-D convex hull of the rim in its best-fit plane. At most CANON_HOLE_LOOPS loops (the longest)
+    are looked at. Empty for a closed mesh.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    if len(f) == 0 or len(v) < 3:
+        return []
+    scale = float(np.abs(v).max()) or 1.0
+    q = np.round(v / (scale * K.CANON_HOLE_MERGE)).astype(np.int64) + (1 << 20)     # 0 .. 2^21 (merge >= 1e-6)
+    _, first, inv = np.unique((q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2], return_index=True, return_inverse=True)
+    pos, ff = v[first], inv.ravel()[f]
+    ff = ff[(ff[:, 0] != ff[:, 1]) & (ff[:, 1] != ff[:, 2]) & (ff[:, 0] != ff[:, 2])]
+    if len(ff) == 0:
+        return []
+    n, m = len(pos), len(ff)
+    e0, e1 = ff.T.ravel(), ff[:, [1, 2, 0]].T.ravel()             # edge i = face i mod m, side i // m
+    edges = np.stack([np.minimum(e0, e1), np.maximum(e0, e1)], axis=1)
+    _, at, count = np.unique(edges[:, 0] * n + edges[:, 1], return_index=True, return_counts=True)
+    rim = at[count == 1]                       # edges of one face only (index into edges: face = index mod m)
+    if len(rim) == 0:
+        return []
+    link = edges[: 2 * m]                      # two sides of each face connect all of it
+    _, piece = connected_components(coo_matrix((np.ones(len(link)), (link[:, 0], link[:, 1])), shape=(n, n)),
+                                    directed=False)
+    area = 0.5 * np.linalg.norm(np.cross(pos[ff[:, 1]] - pos[ff[:, 0]], pos[ff[:, 2]] - pos[ff[:, 0]]), axis=1)
+    piece_area = np.bincount(piece[ff[:, 0]], area)
+    if piece_area.max() < K.CANON_HOLE_DOMINANT * piece_area.sum():
+        return []
+    rim = rim[piece[ff[rim % m, 0]] == np.argmax(piece_area)]
+    opposite = ff[:, [2, 0, 1]].T.ravel()
+    b, opp = edges[rim], opposite[rim]
+    _, loop = connected_components(coo_matrix((np.ones(len(b)), (b[:, 0], b[:, 1])), shape=(n, n)), directed=False)
+    loop = loop[b[:, 0]]
+    length = np.linalg.norm(pos[b[:, 0]] - pos[b[:, 1]], axis=1)
+    total = np.bincount(loop, length)
+    out = []
+    for k in np.argsort(-total)[:K.CANON_HOLE_LOOPS]:
+        on = loop == k
+        p = pos[np.unique(b[on])]
+        if len(p) < K.CANON_HOLE_MIN_RIM:
+            continue
+        centre = p.mean(0)
+        _, s, vt = np.linalg.svd(p - centre, full_matrices=False)
+        if s[2] < K.CANON_HOLE_RAGGED * s[0]:
+            continue
+        normal = vt[2]
+        mid = 0.5 * (pos[b[on, 0]] + pos[b[on, 1]])
+        away = pos[opp[on]] - mid
+        inward = centre - mid
+        inward -= np.outer(inward @ normal, normal)
+        cos = np.sum(away * inward, 1) / np.maximum(np.linalg.norm(away, axis=1) * np.linalg.norm(inward, axis=1),
+                                                     K.CANON_EPS)
+        if cos @ length[on] / length[on].sum() > K.CANON_HOLE_INWARD:
+            continue
+        try:
+            hole_area = float(ConvexHull((p - centre) @ vt[:2].T).volume)
+        except Exception:      # scipy's QhullError: a degenerate rim
+            continue
+        out.append((normal, hole_area, p))
+    return out
+
+
+def open_base(ups: np.ndarray, holes: list, points: np.ndarray) -> np.ndarray:
+    """Open-base cue (...,) of candidate ups (..., 3) unit: the fraction of the footprint (the area of the
+    points' (n, 3) convex hull projected along the up) covered by the ``open_holes`` lying entirely in the
+    lowest CANON_HOLE_BAND of the height under that up (projected areas). 0 where none does."""
+    flat = ups.reshape(-1, 3)
+    out = np.zeros(len(flat))
+    if not holes:
+        return out.reshape(ups.shape[:-1])
+    hull = points[ConvexHull(points).vertices]
+    cache: dict = {}
+    for i, up in enumerate(flat):
+        key = tuple(np.round(up, 6))
+        if key not in cache:
+            h = hull @ up
+            top = h.min() + K.CANON_HOLE_BAND * (h.max() - h.min())
+            covered = sum(a * abs(nrm @ up) for nrm, a, rim in holes if (rim @ up).max() <= top)
+            cache[key] = covered / _footprint(hull, up) if covered > 0 else 0.0
+        out[i] = cache[key]
+    return out.reshape(ups.shape[:-1])
+
+
+def _footprint(points: np.ndarray, up: np.ndarray) -> float:
+    """Area of the convex hull of points (n, 3) projected onto the plane normal to up (3,) unit."""
+    a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    try:
+        return max(float(ConvexHull(np.stack([points @ a, points @ np.cross(up, a)], 1)).volume), K.CANON_EPS)
+    except Exception:      # a degenerate projection (a line)
+        return K.CANON_EPS

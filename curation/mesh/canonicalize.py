@@ -38,7 +38,10 @@ model JSON without ``cue_weights``) an up that is no rest pose's up gets log CAN
 weighed by the model's ``cue_weights``, which were trained with it. Candidate frames include the most
 probable rest poses. A sheet (zero thickness: a ground plane, a decal) rests on a face, never on an edge (an up
 along the sheet gets log CANON_SHEET_FLOOR), and, when its faces wind consistently, on its back: the side its
-faces face is up.
+faces face is up. With ``open_base`` (default) every method also reads the mesh's acquisition holes
+(``canon_stability.open_holes``: ragged holes of a single-surface mesh, which a scanner leaves on the side the
+object stood on): an up under which such holes cover the bottom gets up to ln 1000 (``open_base``; a closed
+or modelled mesh has none, so nothing changes for it).
 
 Confidence is the probability of the chosen *up* axis (front is less certain by nature: a table's
 front is ambiguous); the front's conditional probability is in ``metrics["front_confidence"]``.
@@ -88,6 +91,8 @@ class CanonicalizeConfig:
                                     # without, CGAL figures 0.762 / 0.778 vs 0.729 / 0.745; ~0.07 s more per call)
     file_axes: bool = True          # the input's own axes are a candidate frame too (quarter-turn misposes)
     rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
+    open_base: bool = True          # a scan's ragged hole under an up (its blind side, where it stood) favours that up
+                                    # (canon_stability.open_holes / open_base; pipelines/canon/README.md, fourteenth session)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
     ensemble_front: str = "learned"   # ensemble: the front from the learned model alone (geometric front cues are weak), or "combined"
     ensemble_weights: tuple[float, ...] = ()  # ensemble: (w_geometric, w_learned) of the two log-probabilities; () = the model
@@ -190,6 +195,15 @@ class Canonicalizer:
             if sheet:                      # a sheet of zero thickness cannot stand on an edge: only its faces
                 out["rest"] = out["rest"] + cs.stable_prior(ups, down, K.CANON_SHEET_FLOOR)
             metrics["rest_poses"], metrics["sheet"] = len(down), sheet
+        if self.cfg.open_base:
+            holes = cs.open_holes(vertices, faces)
+            metrics["open_holes"] = len(holes)
+            if holes:
+                ups6 = option_rotations(frames)[:, ::4, 1]                 # the 6 ups of each frame (4 fronts each)
+                cover = np.repeat(cs.open_base(ups6, holes, pts), 4, axis=1)
+                out["rest"] = out.get("rest", 0.0) + K.CANON_OPEN_BASE_WEIGHT * np.minimum(
+                    1.0, cover / K.CANON_OPEN_BASE_FULL)
+                metrics["open_base"] = float(cover.max())
         return out
 
     def ensemble_weights(self) -> tuple[float, float]:

@@ -528,3 +528,46 @@ def test_mirror_option_map_pairs_each_turn_with_its_mirror_conjugate():
     avg, avg_m = 0.5 * (f(x) + f(xm)[:, MIRROR_PERM]), 0.5 * (f(xm) + f(x)[:, MIRROR_PERM])
     assert np.allclose(avg_m[:, MIRROR_PERM], avg, atol=1e-5)
     assert not np.allclose(f(xm)[:, MIRROR_PERM], f(x), atol=1e-3)      # the model alone is not mirror-blind
+
+
+def _open_based_scan():
+    """A tall ellipsoid with the faces of its lowest few percent removed: a scan of an object on a turntable."""
+    v, f = meshes.icosphere(3)
+    v = v * [0.45, 1.0, 0.35]
+    return v, f[~(v[f][:, :, 1] < -0.93).all(axis=1)]
+
+
+def test_open_holes_finds_a_scans_blind_side_and_nothing_else():
+    from curation.mesh import canon_stability as cs
+
+    v, f = _open_based_scan()
+    holes = cs.open_holes(v, f)
+    assert len(holes) == 1
+    normal, area, rim = holes[0]
+    assert abs(normal[1]) == pytest.approx(1.0, abs=1e-3) and 0.02 < area < 0.1 and (rim[:, 1] < -0.85).all()
+    cover = cs.open_base(np.array([[0, 1.0, 0], [0, -1.0, 0], [1.0, 0, 0], [0, 0, 1.0]]), holes, v)
+    assert cover[0] > 0.05 and (cover[1:] == 0).all()          # under +Y up only: the hole is its bottom
+    # seams are not holes (vertices merged by position); modelled openings and a sheet's rim are no blind side
+    assert cs.open_holes(*meshes.soup(meshes.icosphere(2))) == []
+    assert cs.open_holes(*meshes.cube_missing_face()) == []     # a clean planar square
+    assert cs.open_holes(*meshes.open_plane()) == []            # the faces along the rim lie inside it
+    assert cs.open_holes(*meshes.with_holes()) == []            # small polygonal openings
+    two = meshes.two_spheres()                                  # no piece dominates: an assembly, not a scan
+    assert cs.open_holes(np.concatenate([v, two[0] * 0.9 + [3, 0, 0]]),
+                         np.concatenate([f, two[1] + len(v)])) == []
+
+
+def test_open_base_stands_a_scan_on_its_blind_side_under_random_turns():
+    v, f = _open_based_scan()
+    right = {}
+    for flag in (True, False):
+        canon = make_canonicalizer(CanonicalizeConfig(enabled=True, method="geometric", open_base=flag))
+        hits = []
+        for s in range(6):
+            g = Rotation.random(random_state=s).as_matrix()
+            r, _, metrics = canon(v @ g.T, f, s)
+            assert np.linalg.det(r) == pytest.approx(1.0)
+            hits.append(r[1] @ (g @ [0.0, 1.0, 0.0]) > np.cos(np.radians(10)))
+            assert metrics.get("open_holes") == (1 if flag else None)
+        right[flag] = sum(hits)
+    assert right[True] == 6 and right[False] <= 2              # a tall ellipsoid alone falls over
