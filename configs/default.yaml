@@ -30,6 +30,7 @@ canonicalize:
   learned_mirror: true
   file_axes: true
   rest_prior: true
+  rest_com: surface
   open_base: true
   symmetry_front: true
   ensemble_front: learned

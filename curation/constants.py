@@ -86,6 +86,7 @@ CANON_HOLE_MIN_RIM = 12         # ... a hole's rim has at least this many vertic
 CANON_HOLE_RAGGED = 0.02        # ... and is not planar: third singular value at least this fraction of the first
 CANON_HOLE_INWARD = 0.3         # ... and is no sheet's rim: mean cosine of the faces along it toward its centre at most this
 CANON_HOLE_LOOPS = 64           # ... the longest loops looked at
+CANON_SOLID_MIN_VOLUME = 1e-6   # solid_centroid: a closed mesh bounding less than this fraction of its box volume has none
 CANON_HOLE_BAND = 0.05          # open_base: a hole lying in this lowest fraction of the height is under the object
 CANON_OPEN_BASE_FULL = 0.05     # ... covering this fraction of the footprint is a full open base
 CANON_OPEN_BASE_WEIGHT = 6.907755  # ... which adds ln(1000) to that up's log-score (scaled down below full)

@@ -238,6 +238,8 @@ def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--learned-mirror", action=argparse.BooleanOptionalAction,
                     default=CanonicalizeConfig.learned_mirror,
                     help="learned: average the logits of each frame's mirror image too (canonicalize.MIRROR_PERM)")
+    ap.add_argument("--rest-com", default=CanonicalizeConfig.rest_com, choices=("surface", "solid"),
+                    help="the rest poses' centre of mass: the samples' centroid or a closed mesh's volume centroid")
     ap.add_argument("--open-base", action=argparse.BooleanOptionalAction, default=CanonicalizeConfig.open_base,
                     help="a scan's ragged hole under an up favours that up (canon_stability.open_base)")
 
@@ -250,7 +252,7 @@ def canonicalizers(methods, a: argparse.Namespace) -> dict:
                                                        file_axes=not a.no_file_axes,
                                                        learned_subsets=a.learned_subsets,
                                                        learned_mirror=a.learned_mirror,
-                                                       open_base=a.open_base, **extra))
+                                                       open_base=a.open_base, rest_com=a.rest_com, **extra))
               for m in methods}
     for c in canons.values():
         c.setup()

@@ -190,21 +190,11 @@ def open_holes(vertices: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    v = np.asarray(vertices, float)
-    f = np.asarray(faces, np.int64)
-    if len(f) == 0 or len(v) < 3:
+    merged = _merged_edges(vertices, faces)
+    if merged is None:
         return []
-    scale = float(np.abs(v).max()) or 1.0
-    q = np.round(v / (scale * K.CANON_HOLE_MERGE)).astype(np.int64) + (1 << 20)     # 0 .. 2^21 (merge >= 1e-6)
-    _, first, inv = np.unique((q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2], return_index=True, return_inverse=True)
-    pos, ff = v[first], inv.ravel()[f]
-    ff = ff[(ff[:, 0] != ff[:, 1]) & (ff[:, 1] != ff[:, 2]) & (ff[:, 0] != ff[:, 2])]
-    if len(ff) == 0:
-        return []
+    pos, ff, edges, at, count = merged
     n, m = len(pos), len(ff)
-    e0, e1 = ff.T.ravel(), ff[:, [1, 2, 0]].T.ravel()             # edge i = face i mod m, side i // m
-    edges = np.stack([np.minimum(e0, e1), np.maximum(e0, e1)], axis=1)
-    _, at, count = np.unique(edges[:, 0] * n + edges[:, 1], return_index=True, return_counts=True)
     rim = at[count == 1]                       # edges of one face only (index into edges: face = index mod m)
     if len(rim) == 0:
         return []
@@ -247,6 +237,54 @@ def open_holes(vertices: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray
             continue
         out.append((normal, hole_area, p))
     return out
+
+
+def _merged_edges(vertices: np.ndarray, faces: np.ndarray):
+    """Vertices merged by position (CANON_HOLE_MERGE of the extent) and the faces' edges:
+    ``(positions (n, 3), faces (m, 3) without degenerate ones, edges (3 m, 2) sorted pairs (edge i is side
+    i // m of face i mod m: v0v1, v1v2, v2v0), first index of each distinct edge, its face count)``; None
+    when nothing is left."""
+    v = np.asarray(vertices, float)
+    f = np.asarray(faces, np.int64)
+    if len(f) == 0 or len(v) < 3:
+        return None
+    scale = float(np.abs(v).max()) or 1.0
+    q = np.round(v / (scale * K.CANON_HOLE_MERGE)).astype(np.int64) + (1 << 20)     # 0 .. 2^21 (merge >= 1e-6)
+    _, first, inv = np.unique((q[:, 0] << 42) | (q[:, 1] << 21) | q[:, 2], return_index=True, return_inverse=True)
+    pos, ff = v[first], inv.ravel()[f]
+    ff = ff[(ff[:, 0] != ff[:, 1]) & (ff[:, 1] != ff[:, 2]) & (ff[:, 0] != ff[:, 2])]
+    if len(ff) == 0:
+        return None
+    e0, e1 = ff.T.ravel(), ff[:, [1, 2, 0]].T.ravel()
+    edges = np.stack([np.minimum(e0, e1), np.maximum(e0, e1)], axis=1)
+    _, at, count = np.unique(edges[:, 0] * len(pos) + edges[:, 1], return_index=True, return_counts=True)
+    return pos, ff, edges, at, count
+
+
+def solid_centroid(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None:
+    """Centre of mass (3,) of the solid a mesh bounds (uniform density: its volume centroid), or None unless the
+    mesh, vertices merged by position, is closed and consistently wound (every edge in exactly two faces, once
+    in each direction) and bounds a volume above CANON_SOLID_MIN_VOLUME of its bounding box's."""
+    merged = _merged_edges(vertices, faces)
+    if merged is None:
+        return None
+    pos, ff, edges, at, count = merged
+    if (count != 2).any():
+        return None
+    m = len(ff)
+    e0 = ff.T.ravel()
+    forward = e0 == edges[:, 0]                # the face runs along its edge from the lower index
+    key = edges[:, 0] * len(pos) + edges[:, 1]
+    order = np.argsort(key, kind="stable")
+    if (forward[order[0::2]] == forward[order[1::2]]).any():     # the two faces of an edge run it the same way
+        return None
+    a, b, c = pos[ff[:, 0]], pos[ff[:, 1]], pos[ff[:, 2]]
+    vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0       # signed volumes of the tetrahedra (origin, face)
+    total = float(vol.sum())
+    box = float(np.prod(np.ptp(pos, axis=0)))
+    if abs(total) <= K.CANON_SOLID_MIN_VOLUME * max(box, K.CANON_EPS) or m < 4:
+        return None
+    return (vol[:, None] * (a + b + c)).sum(0) / (4.0 * total)
 
 
 def open_base(ups: np.ndarray, holes: list, points: np.ndarray) -> np.ndarray:

@@ -91,6 +91,8 @@ class CanonicalizeConfig:
                                     # without, CGAL figures 0.762 / 0.778 vs 0.729 / 0.745; ~0.07 s more per call)
     file_axes: bool = True          # the input's own axes are a candidate frame too (quarter-turn misposes)
     rest_prior: bool = True         # penalize ups that are not a gravity rest pose (canon_stability.stable_prior)
+    rest_com: str = "surface"       # the rest poses' centre of mass: "surface" (the samples' centroid) or "solid" (a closed,
+                                    # consistently wound mesh's volume centroid, canon_stability.solid_centroid; else surface)
     open_base: bool = True          # a scan's ragged hole under an up (its blind side, where it stood) favours that up
                                     # (canon_stability.open_holes / open_base; pipelines/canon/README.md, fourteenth session)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
@@ -107,6 +109,8 @@ def make_canonicalizer(cfg: CanonicalizeConfig):
         raise ConfigError(f"canonicalize.ensemble_front must be 'combined' or 'learned', got {cfg.ensemble_front!r}")
     if cfg.geometry not in ("loaded", "repaired"):
         raise ConfigError(f"canonicalize.geometry must be 'loaded' or 'repaired', got {cfg.geometry!r}")
+    if cfg.rest_com not in ("surface", "solid"):
+        raise ConfigError(f"canonicalize.rest_com must be 'surface' or 'solid', got {cfg.rest_com!r}")
     if cfg.on_low_confidence not in ("flag", "reject"):
         raise ConfigError(f"canonicalize.on_low_confidence must be 'flag' or 'reject', got {cfg.on_low_confidence!r}")
     return Canonicalizer(cfg)
@@ -184,7 +188,9 @@ class Canonicalizer:
             out["learned"] = _log_softmax(logits.mean(0))
         if self.cfg.rest_prior:
             step = max(1, len(pts) // K.CANON_HULL_POINTS)
-            down, prob, height = cs.rest_poses(pts[::step], pts.mean(0), nrm[::step])
+            com = cs.solid_centroid(vertices, faces) if self.cfg.rest_com == "solid" else None
+            metrics["solid_com"] = com is not None
+            down, prob, height = cs.rest_poses(pts[::step], pts.mean(0) if com is None else com, nrm[::step])
             ups = option_rotations(frames)[:, :, 1]
             weights = self._meta.get("cue_weights") if self.cfg.method != "geometric" else None
             if weights is not None:        # rest-pose cues weighed as the model was trained with them

@@ -204,6 +204,8 @@ def test_bad_config_is_a_config_error():
         make_canonicalizer(CanonicalizeConfig(method="magic"))
     with pytest.raises(ConfigError):
         make_canonicalizer(CanonicalizeConfig(on_low_confidence="drop"))
+    with pytest.raises(ConfigError):
+        make_canonicalizer(CanonicalizeConfig(rest_com="mean"))
 
 
 def test_procedural_objects_are_normalized_meshes():
@@ -255,7 +257,7 @@ def test_bilateral_side_finds_the_mirror_plane_about_up():
 
 @pytest.mark.parametrize("flag", [True, False])
 def test_rest_prior_and_symmetry_front_switches_keep_a_proper_rotation(flag):
-    c = _canon("geometric", rest_prior=flag, symmetry_front=flag)
+    c = _canon("geometric", rest_prior=flag, symmetry_front=flag, rest_com="solid" if flag else "surface")
     v, f = procedural.make_object("quadruped", np.random.default_rng(4))
     r, conf, metrics = c(v @ G24[5].T, f, seed=0)
     _assert_proper(r)
@@ -571,3 +573,20 @@ def test_open_base_stands_a_scan_on_its_blind_side_under_random_turns():
             assert metrics.get("open_holes") == (1 if flag else None)
         right[flag] = sum(hits)
     assert right[True] == 6 and right[False] <= 2              # a tall ellipsoid alone falls over
+
+
+def test_solid_centroid_is_the_volume_centroid_of_a_closed_consistent_mesh():
+    from curation.mesh import canon_stability as cs
+
+    # a square pyramid, base y = 0, apex y = 1: the solid's centroid is a quarter of the way up, the surface's higher
+    v = np.array([[-1, 0, -1], [1, 0, -1], [1, 0, 1], [-1, 0, 1], [0, 1, 0]], float) + [0.3, -0.2, 0.1]
+    f = np.array([[0, 1, 2], [0, 2, 3], [0, 4, 1], [1, 4, 2], [2, 4, 3], [3, 4, 0]])
+    assert cs.solid_centroid(v, f) == pytest.approx([0.3, 0.05, 0.1])
+    assert cs.solid_centroid(v, f[:, ::-1]) == pytest.approx([0.3, 0.05, 0.1])
+    assert cs.solid_centroid(*meshes.box((1, 2, 3), (0.5, 0.2, -1))) == pytest.approx([0.5, 0.2, -1])
+    assert cs.solid_centroid(*meshes.soup(meshes.box(center=(1, 2, 3)))) == pytest.approx([1, 2, 3])  # merged
+    mixed = f.copy()
+    mixed[0] = mixed[0, ::-1]
+    assert cs.solid_centroid(v, mixed) is None                     # inconsistent winding: no volume to trust
+    assert cs.solid_centroid(*meshes.cube_missing_face()) is None  # open
+    assert cs.solid_centroid(*meshes.open_plane()) is None
