@@ -1,6 +1,6 @@
 """A held-out set of real figures and animals: CGAL's example meshes (Debian ``libcgal-demo``) -> canonical PLY.
 
-    python -m pipelines.canon.cgal --data-tar DATA.tar.gz --out DIR
+    python -m pipelines.canon.cgal --data-tar DATA.tar.gz --out DIR [--open-bottom 0.03]
 
 Where the meshes come from (no download at run time; Debian ships them):
 
@@ -23,6 +23,7 @@ on), the front projected square to it. The rearing elephant keeps its file up (3
 methods choose; that is the artist's up).
 Each mesh is turned so that up is +Y and front +Z (the canonical frame) and written as ``NAME.ply``;
 ``poses.json`` in OUT lists the files with no front (``validate --folder DIR --split all`` reads it).
+``--open-bottom F`` opens each mesh's base (``open_bottom``): the judge set of the open-base cue.
 """
 
 import argparse
@@ -86,7 +87,16 @@ def canonical_rotation(up: np.ndarray, front: np.ndarray | None) -> np.ndarray:
     return r
 
 
-def extract(data_tar: Path, out: Path) -> int:
+def open_bottom(v: np.ndarray, f: np.ndarray, fraction: float) -> np.ndarray:
+    """The faces (k, 3) of a canonical (+Y up) mesh left when those lying entirely in the lowest ``fraction`` of its
+    height are removed, as a turntable scan leaves its base open (``procedural.augment_mesh``'s open bottom, at a
+    fixed fraction); all of them when that would remove more than half."""
+    y = v[:, 1]
+    keep = ~(y[f] < y.min() + fraction * np.ptp(y)).all(axis=1)
+    return f[keep] if keep.sum() >= 0.5 * len(f) else f
+
+
+def extract(data_tar: Path, out: Path, bottom: float = 0.0) -> int:
     out.mkdir(parents=True, exist_ok=True)
     written = 0
     with tarfile.open(data_tar) as tf:
@@ -101,7 +111,10 @@ def extract(data_tar: Path, out: Path) -> int:
             if name in LEVEL:
                 up = ground_up(v, f, up)          # canonical_rotation makes the front square to it
             r = canonical_rotation(up, front)
-            trimesh.Trimesh(v @ r.T, f, process=False).export(out / f"{name}.ply")
+            v = v @ r.T
+            if bottom > 0:
+                f = open_bottom(v, f, bottom)
+            trimesh.Trimesh(v, f, process=False).export(out / f"{name}.ply")
             written += 1
     (out / "poses.json").write_text(json.dumps(
         {"source": "Debian libcgal-demo data.tar.gz, data/meshes", "frame": "+Y up, +Z front",
@@ -113,8 +126,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data-tar", required=True, help="usr/share/doc/libcgal-dev/data.tar.gz of libcgal-demo")
     ap.add_argument("--out", required=True)
+    ap.add_argument("--open-bottom", type=float, default=0.0,
+                    help="> 0: remove the faces lying entirely in this lowest fraction of each mesh's height (the "
+                         "open-base judge set of the fourteenth session: 0.03)")
     a = ap.parse_args(argv)
-    print(f"wrote {extract(Path(a.data_tar), Path(a.out))} canonical meshes to {a.out}")
+    print(f"wrote {extract(Path(a.data_tar), Path(a.out), a.open_bottom)} canonical meshes to {a.out}")
     return 0
 
 

@@ -247,6 +247,11 @@ def test_cgal_figures_are_turned_to_y_up_z_front_and_validated_with_their_fronts
     lying = trimesh.load(out / "lying.ply", process=False)
     assert np.allclose(np.ptp(lying.vertices, axis=0), (10, 40, 30), atol=1e-6)     # file Z -> Y, file -Y -> Z
     assert json.loads((out / "poses.json").read_text())["no_front"] == ["round"]
+    # --open-bottom: the faces lying in the lowest 3% go (the box's two bottom triangles), the rest stays
+    assert cgal.extract(tar, tmp_path / "open", 0.03) == 2
+    opened = trimesh.load(tmp_path / "open" / "lying.ply", process=False)
+    assert len(opened.faces) == 10 and np.allclose(opened.vertices, lying.vertices)
+    assert (opened.vertices[opened.faces][:, :, 1] > lying.vertices[:, 1].min() + 1e-9).any(axis=1).all()
     res = tmp_path / "val.json"
     assert validate.main(["--folder", str(out), "--split", "all", "--n-rot", "1", "--methods", "geometric",
                           "--json", str(res)]) == 0
