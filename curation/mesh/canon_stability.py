@@ -17,6 +17,8 @@ from the object to the floor (the object's up is ``-down``).
 import functools
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, cKDTree
 
 from curation import constants as K
@@ -122,9 +124,7 @@ def bilateral_side(points: np.ndarray, up: np.ndarray, steps: int = 60) -> tuple
     A yaw scan in ``steps`` steps over [0, 180) degrees; the front of a bilaterally symmetric object is
     perpendicular to the returned axis (its sign is not decided here).
     """
-    a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
-    a /= np.linalg.norm(a)
-    b = np.cross(up, a)
+    a, b = _plane_axes(up)
     q = points - points.mean(0)
     tree = cKDTree(q)
     best, best_r = a, np.inf
@@ -134,6 +134,13 @@ def bilateral_side(points: np.ndarray, up: np.ndarray, steps: int = 60) -> tuple
         if r < best_r:
             best, best_r = n, float(r)
     return best, best_r
+
+
+def _plane_axes(up: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit axes a, b (3,) spanning the plane normal to up (3,) unit, b = up x a."""
+    a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    return a, np.cross(up, a)
 
 
 def stable_prior(ups: np.ndarray, down: np.ndarray, floor: float = K.CANON_REST_FLOOR) -> np.ndarray:
@@ -187,9 +194,6 @@ def open_holes(vertices: np.ndarray, faces: np.ndarray) -> list[tuple[np.ndarray
     Area: the 2-D convex hull of the rim in its best-fit plane. At most CANON_HOLE_LOOPS loops (the longest)
     are looked at. Empty for a closed mesh.
     """
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     merged = _merged_edges(vertices, faces)
     if merged is None:
         return []
@@ -268,15 +272,12 @@ def solid_centroid(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray | None
     merged = _merged_edges(vertices, faces)
     if merged is None:
         return None
-    pos, ff, edges, at, count = merged
+    pos, ff, _, _, count = merged
     if (count != 2).any():
         return None
     m = len(ff)
-    e0 = ff.T.ravel()
-    forward = e0 == edges[:, 0]                # the face runs along its edge from the lower index
-    key = edges[:, 0] * len(pos) + edges[:, 1]
-    order = np.argsort(key, kind="stable")
-    if (forward[order[0::2]] == forward[order[1::2]]).any():     # the two faces of an edge run it the same way
+    directed = ff.T.ravel() * len(pos) + ff[:, [1, 2, 0]].T.ravel()
+    if len(np.unique(directed)) < 3 * m:       # the two faces of an edge run it the same way
         return None
     a, b, c = pos[ff[:, 0]], pos[ff[:, 1]], pos[ff[:, 2]]
     vol = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0       # signed volumes of the tetrahedra (origin, face)
@@ -310,9 +311,8 @@ def open_base(ups: np.ndarray, holes: list, points: np.ndarray) -> np.ndarray:
 
 def _footprint(points: np.ndarray, up: np.ndarray) -> float:
     """Area of the convex hull of points (n, 3) projected onto the plane normal to up (3,) unit."""
-    a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
-    a /= np.linalg.norm(a)
+    a, b = _plane_axes(up)
     try:
-        return max(float(ConvexHull(np.stack([points @ a, points @ np.cross(up, a)], 1)).volume), K.CANON_EPS)
+        return max(float(ConvexHull(np.stack([points @ a, points @ b], 1)).volume), K.CANON_EPS)
     except Exception:      # a degenerate projection (a line)
         return K.CANON_EPS

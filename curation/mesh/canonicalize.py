@@ -186,12 +186,12 @@ class Canonicalizer:
                 logits = 0.5 * (logits[:half] + logits[half:][:, MIRROR_PERM])
             logits = logits.reshape(s, len(frames), 24)
             out["learned"] = _log_softmax(logits.mean(0))
+        ups = option_rotations(frames)[:, :, 1]                               # (M, 24, 3) each option's up
         if self.cfg.rest_prior:
             step = max(1, len(pts) // K.CANON_HULL_POINTS)
             com = cs.solid_centroid(vertices, faces) if self.cfg.rest_com == "solid" else None
             metrics["solid_com"] = com is not None
             down, prob, height = cs.rest_poses(pts[::step], pts.mean(0) if com is None else com, nrm[::step])
-            ups = option_rotations(frames)[:, :, 1]
             weights = self._meta.get("cue_weights") if self.cfg.method != "geometric" else None
             if weights is not None:        # rest-pose cues weighed as the model was trained with them
                 out["rest"] = cs.rest_cues(ups, down, prob, height) @ np.asarray(weights, float)
@@ -205,8 +205,7 @@ class Canonicalizer:
             holes = cs.open_holes(vertices, faces)
             metrics["open_holes"] = len(holes)
             if holes:
-                ups6 = option_rotations(frames)[:, ::4, 1]                 # the 6 ups of each frame (4 fronts each)
-                cover = np.repeat(cs.open_base(ups6, holes, pts), 4, axis=1)
+                cover = np.repeat(cs.open_base(ups[:, ::4], holes, pts), 4, axis=1)   # 6 ups a frame, 4 fronts each
                 out["rest"] = out.get("rest", 0.0) + K.CANON_OPEN_BASE_WEIGHT * np.minimum(
                     1.0, cover / K.CANON_OPEN_BASE_FULL)
                 metrics["open_base"] = float(cover.max())

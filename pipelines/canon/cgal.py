@@ -23,7 +23,8 @@ on), the front projected square to it. The rearing elephant keeps its file up (3
 methods choose; that is the artist's up).
 Each mesh is turned so that up is +Y and front +Z (the canonical frame) and written as ``NAME.ply``;
 ``poses.json`` in OUT lists the files with no front (``validate --folder DIR --split all`` reads it).
-``--open-bottom F`` opens each mesh's base (``open_bottom``): the judge set of the open-base cue.
+``--open-bottom F`` opens each mesh's base (``procedural.open_bottom``, as the training augmentation does): the
+judge set of the open-base cue.
 """
 
 import argparse
@@ -34,6 +35,8 @@ from pathlib import Path
 
 import numpy as np
 import trimesh
+
+from pipelines.canon import procedural
 
 X, Y, Z = np.eye(3)
 # name -> (up, front or None), file frame
@@ -87,15 +90,6 @@ def canonical_rotation(up: np.ndarray, front: np.ndarray | None) -> np.ndarray:
     return r
 
 
-def open_bottom(v: np.ndarray, f: np.ndarray, fraction: float) -> np.ndarray:
-    """The faces (k, 3) of a canonical (+Y up) mesh left when those lying entirely in the lowest ``fraction`` of its
-    height are removed, as a turntable scan leaves its base open (``procedural.augment_mesh``'s open bottom, at a
-    fixed fraction); all of them when that would remove more than half."""
-    y = v[:, 1]
-    keep = ~(y[f] < y.min() + fraction * np.ptp(y)).all(axis=1)
-    return f[keep] if keep.sum() >= 0.5 * len(f) else f
-
-
 def extract(data_tar: Path, out: Path, bottom: float = 0.0) -> int:
     out.mkdir(parents=True, exist_ok=True)
     written = 0
@@ -113,7 +107,7 @@ def extract(data_tar: Path, out: Path, bottom: float = 0.0) -> int:
             r = canonical_rotation(up, front)
             v = v @ r.T
             if bottom > 0:
-                f = open_bottom(v, f, bottom)
+                f = procedural.open_bottom(v, f, bottom)
             trimesh.Trimesh(v, f, process=False).export(out / f"{name}.ply")
             written += 1
     (out / "poses.json").write_text(json.dumps(

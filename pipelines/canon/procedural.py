@@ -412,9 +412,14 @@ def augment_mesh(v: np.ndarray, f: np.ndarray, rng: np.random.Generator) -> tupl
     if rng.random() < 0.3:
         v = v + rng.normal(size=v.shape) * size * rng.uniform(0.003, 0.015)
     if rng.random() < 0.3:
-        y = v[:, 1]
-        cut = y.min() + np.ptp(y) * rng.uniform(0.01, 0.04)
-        keep = ~(y[f] < cut).all(axis=1)
-        if keep.sum() > 0.5 * len(f):
-            f = f[keep]
+        f = open_bottom(v, f, rng.uniform(0.01, 0.04))
     return v, f
+
+
+def open_bottom(v: np.ndarray, f: np.ndarray, fraction: float) -> np.ndarray:
+    """The faces (k, 3) of a canonical (+Y up) mesh left when those lying entirely in the lowest ``fraction`` of its
+    height are removed, as a turntable scan leaves its base open; all of them when that would not leave more than
+    half."""
+    y = v[:, 1]
+    keep = ~(y[f] < y.min() + np.ptp(y) * fraction).all(axis=1)
+    return f[keep] if keep.sum() > 0.5 * len(f) else f
