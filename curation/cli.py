@@ -1,4 +1,4 @@
-"""The ``curate`` command: synth, run, one, config, inspect, report, export.
+"""The ``curate`` command: synth, run, one, config, inspect, report, export, card.
 
 ``curate run`` starts a local Ray unless a cluster address is known (under
 ``ray job submit`` Ray sets ``RAY_ADDRESS``, and the run joins that cluster).
@@ -85,14 +85,41 @@ def cmd_report(args) -> int:
 
     f = funnel(read_ledger(args.output))
     print(as_json(f) if args.json else format_funnel(f))
+    if args.html:
+        from curation.report_html import write_html_report
+
+        path = write_html_report(args.output, args.html, source_thumbnails=not args.no_source_thumbnails)
+        print(f"wrote {path}", file=sys.stderr)
     return 0
 
 
 def cmd_export(args) -> int:
-    from curation.export import export_ultrashape
+    from curation.export import export_hunyuan21, export_ultrashape
 
-    n = export_ultrashape(args.output, args.to, clip=args.clip, val_fraction=args.val_fraction)
-    print(f"exported {n} objects to {args.to}")
+    command = ["curate", "export", args.output, "--to", args.to, "--format", args.format,
+               "--val-fraction", str(args.val_fraction)]
+    command += {"ultrashape": ["--seed", str(args.seed)] + ["--resample-with-replacement"] * args.resample_with_replacement
+                + ["--no-renders"] * args.no_renders, "hunyuan21": ["--clip", str(args.clip)]}[args.format]
+    if args.format == "ultrashape":
+        if args.clip:
+            raise ConfigError("--clip is for --format hunyuan21; the UltraShape loaders clip to tsdf_threshold")
+        n = export_ultrashape(args.output, args.to, val_fraction=args.val_fraction, seed=args.seed,
+                              resample=args.resample_with_replacement, renders=not args.no_renders,
+                              command=command)
+    else:
+        n = export_hunyuan21(args.output, args.to, clip=args.clip, val_fraction=args.val_fraction, command=command)
+    print(f"exported {n} objects to {args.to} ({args.format} layout)")
+    return 0
+
+
+def cmd_card(args) -> int:
+    from curation.card import dataset_card
+
+    text = dataset_card(args.output)
+    if args.to:
+        Path(args.to).write_text(text)
+    else:
+        print(text, end="")
     return 0
 
 
@@ -133,14 +160,28 @@ def build_parser() -> argparse.ArgumentParser:
     rp = sub.add_parser("report", help="the funnel table of an output folder")
     rp.add_argument("output")
     rp.add_argument("--json", action="store_true")
+    rp.add_argument("--html", metavar="FILE", help="also write a self-contained HTML report (plots, thumbnails, "
+                    "threshold explorer)")
+    rp.add_argument("--no-source-thumbnails", action="store_true",
+                    help="do not render rejected objects' sources for the HTML thumbnails")
     rp.set_defaults(fn=cmd_report)
 
-    e = sub.add_parser("export", help="write the layout the public UltraShape trainer reads")
+    e = sub.add_parser("export", help="write the layout a public trainer reads (UltraShape-1.0 or Hunyuan3D-2.1)")
     e.add_argument("output", help="a curate run output folder")
     e.add_argument("--to", required=True)
-    e.add_argument("--clip", type=float, default=0.0, help="clip the (negated) SDF to +-CLIP (0 = no clip)")
+    e.add_argument("--format", choices=("ultrashape", "hunyuan21"), default="ultrashape")
+    e.add_argument("--clip", type=float, default=0.0, help="hunyuan21: clip the (negated) SDF to +-CLIP (0 = no clip)")
     e.add_argument("--val-fraction", type=float, default=0.0)
+    e.add_argument("--resample-with-replacement", action="store_true",
+                   help="ultrashape: draw sets shorter than the loaders need with replacement (recorded in export.json)")
+    e.add_argument("--seed", type=int, default=0, help="ultrashape: seed of --resample-with-replacement")
+    e.add_argument("--no-renders", action="store_true", help="ultrashape: no render.json or views (VAE training only)")
     e.set_defaults(fn=cmd_export)
+
+    cd = sub.add_parser("card", help="a Markdown dataset card of an output folder")
+    cd.add_argument("output")
+    cd.add_argument("--to", metavar="FILE", help="write the card here (default: print it)")
+    cd.set_defaults(fn=cmd_card)
     return p
 
 

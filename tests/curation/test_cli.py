@@ -1,4 +1,4 @@
-"""The curate command: config, run (in-process), inspect with a picture, report, export to the UltraShape layout."""
+"""The curate command: config, run (in-process), inspect with a picture, report, export to the Hunyuan3D-2.1 layout."""
 
 import json
 
@@ -76,9 +76,9 @@ def test_report_json_counts_every_object(run_dir, capsys):
     assert {"load", "normalize", "repair", "sample"} <= set(f["seconds"])
 
 
-def test_export_writes_the_ultrashape_layout_with_positive_inside(run_dir, tmp_path):
-    to = tmp_path / "us"
-    assert main(["export", str(run_dir), "--to", str(to), "--clip", "0.01"]) == 0
+def test_export_writes_the_hunyuan21_layout_with_positive_inside(run_dir, tmp_path):
+    to = tmp_path / "hy"
+    assert main(["export", str(run_dir), "--to", str(to), "--format", "hunyuan21", "--clip", "0.01"]) == 0
     uids = json.loads((to / "train.json").read_text())
     assert len(uids) == 2 and "sphere-1" in uids
     data = np.load(to / "sphere-1" / "samples.npz")
