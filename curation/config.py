@@ -10,6 +10,7 @@ version and the package version; it keys resume and is stamped on every file.
 import dataclasses
 import hashlib
 import json
+import math
 import types
 import typing
 from pathlib import Path
@@ -17,6 +18,7 @@ from pathlib import Path
 import yaml
 
 from curation import __version__
+from curation import constants as C
 from curation.errors import ConfigError
 from curation.filters.geometry import GeometryFilterConfig
 from curation.filters.vae import VaeFilterConfig
@@ -68,6 +70,68 @@ _SCHEDULING_KEYS = {"engine.num_workers", "engine.cpus_per_worker", "engine.rows
                     "engine.object_memory_mb", "engine.ray_address", "engine.in_process", "vlm.concurrency",
                     "vlm.timeout_s", "vlm.api_key", "vlm.max_retries", "vlm.backoff_s", "vlm.cache_dir",
                     "render.threads", "sample.n_threads"}
+
+
+# Allowed values, checked when a config is loaded (``curate`` exits 2 naming the key and its range):
+# (lo, hi) inclusive for numbers (None = unbounded), a tuple of strings for choices. Every number must be finite.
+LIMITS: dict[str, tuple] = {
+    "load.max_bytes": (1, None), "load.max_faces": (1, None), "load.max_texture_size": (1, 16384),
+    "normalize.margin": (0.0, 0.5),
+    "repair.resolution": (32, 4096), "repair.max_hole_voxels": (0, C.REPAIR_MAX_HOLE),
+    "repair.thicken_voxels": (0.0, 4.0), "repair.max_crossings": (0, None), "repair.max_faces": (0, None),
+    "repair.metric_points": (1, 10_000_000),
+    "canonicalize.method": ("geometric", "learned", "ensemble"), "canonicalize.geometry": ("loaded", "repaired"),
+    "canonicalize.min_confidence": (0.0, 1.01), "canonicalize.on_low_confidence": ("flag", "reject"),
+    "canonicalize.learned_subsets": (1, 64), "canonicalize.rest_com": ("surface", "solid"),
+    "canonicalize.ensemble_front": ("learned", "combined"),
+    "geometry.up_axis": ("+x", "-x", "+y", "-y", "+z", "-z"), "geometry.voxel_resolution": (8, 1024),
+    "geometry.min_area": (0.0, None), "geometry.max_parts": (1, None), "geometry.max_scene_objects": (1, None),
+    "vae.n_points": (0, 10_000_000), "vae.grid_resolution": (8, 512), "vae.query_batch": (1, None),
+    "vae.n_eval_points": (1, 10_000_000), "vae.threads": (0, 256),
+    "render.n_views": (1, 256), "render.resolution": (8, 4096), "render.fov_deg": (1.0, 179.0),
+    "render.distance": (1.0, 1000.0), "render.backend": ("open3d", "blender"), "render.threads": (0, 256),
+    "vlm.concurrency": (1, 1024), "vlm.timeout_s": (0.001, None), "vlm.max_retries": (0, 100),
+    "vlm.backoff_s": (0.0, None), "vlm.response_format": ("json_schema", "json_object", "none"),
+    "vlm.max_tokens": (1, None), "vlm.min_quality": (1, 5),
+    "sample.n_surface_uniform": (1, 50_000_000), "sample.n_surface_curvature": (0, 50_000_000),
+    "sample.n_near_uniform": (0, 50_000_000), "sample.n_near_curvature": (0, 50_000_000),
+    "sample.n_space": (0, 50_000_000), "sample.near_clip": (0.0, 2.0), "sample.space_bound": (1.0, 2.0),
+    "sample.curvature_uniform_mix": (0.0, 1.0), "sample.sdf_band": (1e-4, 1.0),
+    "sample.sdf_grid_resolution": (8, 1024), "sample.sdf_rays": (1, 99), "sample.n_threads": (0, 256),
+    "engine.num_workers": (0, None), "engine.cpus_per_worker": (0.01, None), "engine.rows_per_shard": (1, 100_000),
+    "engine.object_timeout_s": (0.1, None), "engine.object_memory_mb": (64.0, None), "engine.max_attempts": (1, 100),
+}
+
+
+def validate(cfg) -> None:
+    """ConfigError for the first value outside ``LIMITS`` (or a non-finite number anywhere)."""
+    def walk(obj, prefix):
+        for f in dataclasses.fields(obj):
+            key, value = f"{prefix}{f.name}", getattr(obj, f.name)
+            if dataclasses.is_dataclass(value):
+                walk(value, f"{key}.")
+                continue
+            _check_value(key, value, LIMITS.get(key))
+    walk(cfg, "")
+    if cfg.sample.sdf_rays % 2 == 0:
+        raise ConfigError(f"sample.sdf_rays must be odd (a majority vote), got {cfg.sample.sdf_rays}")
+
+
+def _check_value(key: str, value, limit) -> None:
+    items = value if isinstance(value, tuple) else (value,)
+    for v in items:
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"{key} must be a finite number, got {v!r}")
+        if limit is None:
+            continue
+        if isinstance(limit[0], str):
+            if v not in limit:
+                raise ConfigError(f"{key} must be one of {', '.join(limit)}; got {v!r}")
+            continue
+        lo, hi = limit
+        if (lo is not None and v < lo) or (hi is not None and v > hi):
+            allowed = f"{lo} to {hi}" if hi is not None else f"at least {lo}"
+            raise ConfigError(f"{key} must be {allowed}; got {v!r}")
 
 
 def _build(cls, data: dict, where: str):
@@ -139,13 +203,22 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str
         p = Path(path)
         if not p.is_file():
             raise ConfigError(f"config file {str(p)!r} does not exist")
-        data = yaml.safe_load(p.read_text()) or {}
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"config file {str(p)!r} is not valid YAML: {e}") from None
     for item in overrides:
         if "=" not in item:
             raise ConfigError(f"--set takes key=value (for example repair.resolution=512), got {item!r}")
         key, raw = item.split("=", 1)
-        _set_dotted(data, key.strip(), yaml.safe_load(raw) if raw.strip() else "")
-    return _build(RunConfig, data, "")
+        try:
+            value = yaml.safe_load(raw) if raw.strip() else ""
+        except yaml.YAMLError as e:
+            raise ConfigError(f"--set {key.strip()}: {raw!r} is not a YAML value ({e})") from None
+        _set_dotted(data, key.strip(), value)
+    cfg = _build(RunConfig, data, "")
+    validate(cfg)
+    return cfg
 
 
 def to_dict(cfg) -> dict:

@@ -14,6 +14,7 @@ COMPANION_EXTENSIONS = (".bin", ".mtl", ".png", ".jpg", ".jpeg", ".ktx2", ".webp
 ZERO_AREA_REL = 1e-12       # a face is zero-area when |cross| <= this * (largest bbox side)^2 (counted, kept)
 DEFAULT_BASE_COLOR = (0.8, 0.8, 0.8, 1.0)  # RGBA of geometry with no material
 MAX_TEXTURE_PIXELS = 8192 * 8192  # larger base-color textures are skipped (decoding them costs GBs)
+MAX_ABS_COORD = 1e15        # source units: a larger |coordinate| is a broken file (extents and areas overflow)
 
 # --- normalize --------------------------------------------------------------
 MIN_EXTENT = 1e-12          # source units: a bounding box smaller than this on every axis is zero

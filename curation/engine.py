@@ -12,8 +12,6 @@ one operator on purpose: the working mesh and 1.9M sample points never cross
 the object store between stages, and a worker sets its stages up once.
 """
 
-import csv
-import json
 import logging
 import os
 import pickle
@@ -23,64 +21,14 @@ from pathlib import Path
 import numpy as np
 
 from curation import config as cfgmod
-from curation.constants import MESH_EXTENSIONS
+from curation import ids
 from curation.errors import ConfigError
+from curation.inputs import discover_inputs
 from curation.sink import check_complete, plan, read_ledger, reconcile, retry_set, write_block
 from curation.stages import Record, build_stages, segments
 from curation.worker import Supervisor
 
 RESERVED_CPUS = 0.2  # left free for read and sink tasks: a plan whose actors claim every CPU hangs
-
-
-# --------------------------------------------------------------------------
-# Inputs
-# --------------------------------------------------------------------------
-
-
-def discover_inputs(path: str | Path) -> list[dict]:
-    """Input objects of a folder (every mesh file, recursively) or a manifest (Parquet, CSV, JSONL).
-
-    A manifest needs a ``uri`` column (relative URIs resolve against the
-    manifest's folder) and may have ``uid`` and ``license``.
-    """
-    p = Path(path)
-    if p.is_dir():
-        files = sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in MESH_EXTENSIONS
-                       and not any(part.startswith(".") for part in f.relative_to(p).parts))
-        return [{"uri": str(f.resolve()), "uid": None, "license": None} for f in files]
-    if not p.is_file():
-        raise ConfigError(f"--input {str(p)!r}: no such file or folder")
-    rows = _read_manifest(p)
-    if not rows or "uri" not in rows[0]:
-        raise ConfigError(f"manifest {p} needs a 'uri' column (optionally 'uid', 'license')")
-    out, seen = [], set()
-    for r in rows:
-        uri = str(r["uri"])
-        if "://" not in uri and not os.path.isabs(uri):
-            uri = str((p.parent / uri).resolve())
-        if uri in seen:
-            continue
-        seen.add(uri)
-        out.append({"uri": uri, "uid": _str_or_none(r.get("uid")), "license": _str_or_none(r.get("license"))})
-    return out
-
-
-def _read_manifest(p: Path) -> list[dict]:
-    suffix = p.suffix.lower()
-    if suffix == ".parquet":
-        import pyarrow.parquet as pq
-
-        return pq.read_table(p).to_pylist()
-    if suffix == ".csv":
-        with open(p, newline="") as fh:
-            return list(csv.DictReader(fh))
-    if suffix in (".jsonl", ".json"):
-        return [json.loads(line) for line in p.read_text().splitlines() if line.strip()]
-    raise ConfigError(f"manifest {p}: use .parquet, .csv or .jsonl")
-
-
-def _str_or_none(v):
-    return None if v is None or (isinstance(v, float) and np.isnan(v)) or v == "" else str(v)
 
 
 # --------------------------------------------------------------------------
@@ -198,12 +146,18 @@ def run(cfg, input_path: str, output: str, log=print) -> dict:
     build_stages(cfg)  # validate before anything starts
     out = Path(output).resolve()
     fp = prepare_output(out, cfg)
-    inputs = discover_inputs(input_path)
+    notes: list[str] = []
+    inputs = discover_inputs(input_path, exclude=out, notes=notes)
+    for note in notes:
+        log(note)
     cur = reconcile(out, fp, dedup=cfg.engine.dedup)
     todo, skipped = plan(inputs, cur, cfg.engine.max_attempts)
     reconcile(out, fp, retry=retry_set(todo, cur))
-    log(f"inputs: {len(inputs)}  to run: {len(todo)}  already final: {skipped['final']}  "
-        f"out of attempts: {skipped['out_of_attempts']}  fingerprint: {fp}")
+    refused = [t for t in todo if t.get("reject")]
+    todo = [t for t in todo if not t.get("reject")]
+    log(f"inputs: {len(inputs)}  to run: {len(todo)}  refused before running: {len(refused)}  "
+        f"already final: {skipped['final']}  out of attempts: {skipped['out_of_attempts']}  fingerprint: {fp}")
+    _record_refused(refused, out, fp, cfg.engine.rows_per_shard * 64)
     t0 = time.monotonic()
     error = None
     try:
@@ -317,8 +271,23 @@ def _default_workers(cpus: float, per_worker: float) -> int:
     return max(1, int((cpus - RESERVED_CPUS) // per_worker))
 
 
+def _record_refused(items: list[dict], out: Path, fp: str, block: int) -> None:
+    """Inputs refused before running (``item["reject"]``) get their rejected rows, ``block`` per ledger part."""
+    for k in range(0, len(items), block):
+        recs = []
+        for item in items[k:k + block]:
+            rec = _record(item)
+            rec.decide(*item["reject"])
+            recs.append(rec)
+        write_block(recs, out, fp, keep_meshes=False)
+
+
 def _record_lost(todo: list[dict], out: Path, fp: str, message: str) -> None:
-    """An input that was run but has no ledger row (a node, the sink or the cluster died) gets an error.lost row."""
+    """An input that was run but has no ledger row (a node, the sink or the cluster died) gets an error.lost row.
+
+    Written in small blocks, so that one row the sink cannot store costs only its own block (which is
+    then written row by row), never the bookkeeping of the rest.
+    """
     tbl = read_ledger(out)
     have = set(tbl.column("source_uri").to_pylist()) if tbl is not None else set()
     lost = []
@@ -327,13 +296,13 @@ def _record_lost(todo: list[dict], out: Path, fp: str, message: str) -> None:
             rec = _record(item)
             rec.decide("error.lost", message)
             lost.append(rec)
-    if lost:
-        write_block(lost, out, fp, keep_meshes=False)
+    for k in range(0, len(lost), 256):
+        write_block(lost[k:k + 256], out, fp, keep_meshes=False)
 
 
 def run_one(cfg, path: str, isolate: bool = True) -> Record:
     """One object through the chain (no Ray); isolated in a worker process unless ``isolate`` is False."""
-    rec = Record(source_uri=str(Path(path).resolve()))
+    rec = Record(source_uri=ids.source_uri(os.path.abspath(path)))
     if isolate:
         sup = Supervisor(cfg)
         try:

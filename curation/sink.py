@@ -19,6 +19,7 @@ import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
+from curation.ids import file_stem, printable
 from curation.stages import Record, info_json
 from schemas import io as sio
 from schemas.ledger import FINAL_STATUSES
@@ -49,41 +50,79 @@ def samples_row(rec: Record, fingerprint: str) -> dict:
 def ledger_row(rec: Record, fingerprint: str, shard: str | None) -> dict:
     seconds = {k: float(v) for k, v in rec.seconds.items() if k != "total"}
     total = rec.seconds.get("total", sum(seconds.values()))
-    return dict(uid=rec.uid, sha256=rec.sha256, source_uri=rec.source_uri, license=rec.license,
-                status=rec.status, reason=rec.reason, message=rec.message or None, attempts=int(rec.attempts),
+    text = _text
+    return dict(uid=text(rec.uid), sha256=rec.sha256, source_uri=text(rec.source_uri), license=text(rec.license),
+                status=rec.status, reason=rec.reason, message=text(rec.message) or None, attempts=int(rec.attempts),
                 config_fingerprint=fingerprint, shard=shard if rec.status == "accepted" else None,
                 finished_at=_now(), seconds_total=float(total), seconds=seconds,
-                metrics={k: float(v) for k, v in rec.metrics.items() if np.isfinite(v)},
-                info=info_json(rec), peak_rss_mb=rec.peak_rss_mb, worker=rec.worker or None)
+                metrics={text(k): float(v) for k, v in rec.metrics.items() if np.isfinite(v)},
+                info=text(info_json(rec)), peak_rss_mb=rec.peak_rss_mb, worker=text(rec.worker) or None)
+
+
+def _text(v):
+    """A string Parquet can store (undecodable bytes escaped), or None."""
+    return None if v is None else printable(str(v))
+
+
+def _storable(tbl: pa.Table) -> pa.Table:
+    """``tbl`` itself, or ValueError naming the first required column it leaves empty (Parquet would refuse it)."""
+    for f in tbl.schema:
+        if not f.nullable and tbl.column(f.name).null_count:
+            raise ValueError(f"required column {f.name!r} is empty")
+    return tbl
+
+
+def _minimal_row(rec: Record, fingerprint: str, error: Exception) -> dict:
+    """The ledger row of a record whose full row cannot be stored: its key, a failed verdict, the reason."""
+    return dict(uid=_text(rec.uid), sha256=rec.sha256 if isinstance(rec.sha256, str) else None,
+                source_uri=_text(rec.source_uri), license=_text(rec.license), status="failed",
+                reason="error.crashed", message=_text(f"sink: the row could not be stored ({type(error).__name__}: "
+                                                      f"{error})")[:2000],
+                attempts=int(rec.attempts or 1), config_fingerprint=fingerprint, shard=None, finished_at=_now(),
+                seconds_total=0.0, seconds={}, metrics={}, info="{}", peak_rss_mb=None, worker=None)
+
+
+def _ledger_table(records: list[Record], fingerprint: str, shard: str | None) -> pa.Table:
+    """The ledger part of a block; a row that does not convert is replaced by its minimal failed row."""
+    rows = []
+    for r in records:
+        try:
+            row = ledger_row(r, fingerprint, shard)
+            _storable(sio.to_table([row], "ledger"))
+        except Exception as e:  # noqa: BLE001 - one unstorable row must not cost the block its rows
+            row = _minimal_row(r, fingerprint, e)   # (accepted rows were checked before their shard was written)
+        rows.append(row)
+    return sio.to_table(rows, "ledger")
 
 
 def write_block(records: list[Record], out_dir: str | Path, fingerprint: str, keep_meshes: bool = True) -> list[dict]:
     """Write one block's meshes, samples shard and ledger part; return the ledger rows."""
     out = Path(out_dir)
     part = f"part-{_now():%Y%m%dT%H%M%S}-{uuid.uuid4().hex[:12]}.parquet"
-    accepted = [r for r in records if r.status == "accepted"]
-    rows = []
-    for r in accepted:
-        try:
+    shard = f"{SAMPLES}/{part}"
+    tables = []
+    for r in (r for r in records if r.status == "accepted"):
+        try:   # every accepted row is converted alone first, so one that cannot be stored fails alone
+            ledger_row(r, fingerprint, shard)
             if keep_meshes and r.vertices is not None:
                 r.out["mesh_path"] = write_mesh(out, r.uid, r.vertices, r.faces)
-            rows.append(samples_row(r, fingerprint))
+            tables.append(_storable(sio.to_table([samples_row(r, fingerprint)], "samples")))
         except Exception as e:  # noqa: BLE001 - a record the sink cannot store fails alone
             r.decide("error.crashed", f"sink: {type(e).__name__}: {e}")
-    accepted = [r for r in accepted if r.status == "accepted"]
-    shard = f"{SAMPLES}/{part}" if accepted else None
-    if accepted:
-        sio.write_table(sio.to_table(rows, "samples"), out / shard, "samples", fingerprint, row_group_size=1)
-    lrows = [ledger_row(r, fingerprint, shard) for r in records]
-    sio.write_table(sio.to_table(lrows, "ledger"), out / LEDGER / part, "ledger", fingerprint, row_group_size=4096)
-    return lrows
+    if tables:
+        sio.write_table(pa.concat_tables(tables), out / shard, "samples", fingerprint, row_group_size=1)
+    else:
+        shard = None
+    table = _ledger_table(records, fingerprint, shard)
+    sio.write_table(table, out / LEDGER / part, "ledger", fingerprint, row_group_size=4096)
+    return table.to_pylist()
 
 
 def write_mesh(out: Path, uid: str, vertices: np.ndarray, faces: np.ndarray) -> str:
     """Binary PLY of the watertight mesh (normalized frame); returns its path relative to ``out``."""
     import trimesh
 
-    rel = f"{MESHES}/{uid}.ply"
+    rel = f"{MESHES}/{file_stem(uid)}.ply"
     path = out / rel
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
@@ -189,7 +228,8 @@ def _drop_duplicate_meshes(out: Path, cur: pa.Table, superseded: pa.Table) -> No
     """Delete the kept mesh file of a rejected duplicate unless an accepted row shares its uid."""
     kept = set(cur.filter(pc.equal(cur.column("status"), "accepted")).column("uid").to_pylist())
     for uid in set(superseded.column("uid").to_pylist()) - kept:
-        (out / MESHES / f"{uid}.ply").unlink(missing_ok=True)
+        if uid:
+            (out / MESHES / f"{file_stem(uid)}.ply").unlink(missing_ok=True)
 
 
 def _concat(a, b):

@@ -140,11 +140,15 @@ class LoadStage(Stage):
     name = "load"
 
     def run(self, record):
+        from curation.ids import local_path
         from curation.mesh.load import load_mesh, sha256_file
+        from curation.mesh.load_checks import check_file
 
-        record.sha256 = sha256_file(record.source_uri)
+        path = local_path(record.source_uri)
+        check_file(path, self.cfg.load.max_bytes)  # refused by size before a single byte is hashed
+        record.sha256 = sha256_file(path)
         record.uid = record.uid or record.sha256
-        asset, metrics = load_mesh(record.source_uri, self.cfg.load)
+        asset, metrics = load_mesh(path, self.cfg.load)
         record.add_metrics(self.name, metrics)
         for k, v in (asset.info or {}).items():
             record.info[f"load.{k}"] = v if isinstance(v, (str, int, float, bool, list, dict)) else str(v)
@@ -345,6 +349,9 @@ class VlmFilterStage(FilterStage):
         grid = record.out.get("_vlm_grid") or vlm_grid(record, self.cfg)
         return self._judge.score(grid, record.sha256)
 
+    def decide(self, scores):
+        return self._judge.decide(scores)
+
     def run_batch(self, records: list[Record]) -> list[Record]:
         """Judge many objects at once (bounded by ``vlm.concurrency``); same bookkeeping as ``__call__``."""
         from concurrent.futures import ThreadPoolExecutor
@@ -362,9 +369,6 @@ def vlm_grid(record: Record, cfg: RunConfig) -> bytes:
     cams = render.orbit_cameras(4, distance=cfg.render.distance)
     images = render.render_views(v, f, cams, cfg.render.fov_deg, cfg.render.resolution, asset=asset, cfg=cfg.render)
     return render.grid_image(images, ["front", "right", "back", "left"])
-
-    def decide(self, scores):
-        return self._judge.decide(scores)
 
 
 class SampleStage(Stage):
@@ -413,6 +417,8 @@ def build_stages(cfg: RunConfig, names: tuple[str, ...] | list[str] | None = Non
     stages = [resolve_stage(n)(cfg) for n in cfg.engine.stages]
     if not stages or stages[0].name != "load":
         raise ConfigError("engine.stages must start with 'load'")
+    if not any(isinstance(s, SampleStage) or ":" in n for s, n in zip(stages, cfg.engine.stages)):
+        raise ConfigError("engine.stages must include 'sample': an accepted object's samples row comes from it")
     skipped = [s.name for s in stages if not s.is_enabled()]  # reported on every record, whatever the segment
     if names is not None:
         stages = [s for s, n in zip(stages, cfg.engine.stages) if n in names]

@@ -22,7 +22,7 @@ A run's output folder holds:
 | `samples/part-*.parquet` | the **samples** table: one row per accepted object (the training data) |
 | `ledger/part-*.parquet` | the **ledger**: exactly one current row per input object, whatever happened |
 | `history/` | superseded ledger rows (earlier attempts of retried objects) and orphaned shards |
-| `meshes/<uid>.ply` | the watertight mesh that was sampled, normalized frame (when `engine.keep_meshes`) |
+| `meshes/<name>.ply` | the watertight mesh that was sampled, normalized frame (when `engine.keep_meshes`); `<name>` is the uid when it is a plain name (`[A-Za-z0-9][A-Za-z0-9._-]{0,127}`), else `id-` + the first 32 hex digits of the uid's sha256 (`curation.ids.file_stem`); the samples row's `mesh_path` names it |
 | `config.yaml`, `fingerprint.txt` | the resolved run config and its fingerprint |
 
 Every Parquet file carries key-value metadata `schema_version`, `config_fingerprint`,
@@ -43,8 +43,21 @@ Every Parquet file carries key-value metadata `schema_version`, `config_fingerpr
 - **Ordering.** `surface_points[:n_surface_uniform]` are area-uniform, the rest curvature-weighted, as
   UltraShape's trainer expects. `sdf_near_uniform_*`: the first half uses sigma 0.005, the second 0.05;
   `sdf_near_curvature_*`: six equal consecutive groups with sigma 0.001, 0.003, 0.006, 0.01, 0.02, 0.04.
+- **Source keys.** `source_uri` is the input's absolute path, or for a manifest line that could not be read
+  `<manifest>#L<line>`. A path that is not valid UTF-8 is stored as a `file://` URI with its raw bytes
+  percent-encoded (RFC 8089), which `curation.ids.local_path` turns back into the same bytes.
 - **Encoding.** zstd; float arrays BYTE_STREAM_SPLIT without dictionary; one row group per object.
 """
+
+
+RULE = """Which kind a verdict is follows one rule: **`failed` only for what may succeed on a retry of the same
+bytes** -- a timeout, memory pressure, a crash of the worker or of a native library, a stage's unexpected exception,
+an endpoint or storage error, a result lost with a node (the `error.*` codes; retried on the next run up to
+`engine.max_attempts`). **Every defect of the file itself, or of how it was handed in, is `rejected` (final)** with
+the specific code below: a file that does not parse, holds no triangles, is too large, has coordinates that
+overflow, names companions outside its folder; a symlink or special file in an input folder, a manifest line that
+does not parse, a repeated uid (`input.*`). A parser that raises on a file (including `RecursionError` and
+`OverflowError`) is the file's defect (`load.corrupt`); `MemoryError` is memory pressure (`error.memory`)."""
 
 
 def _table(fields) -> list[str]:
@@ -57,8 +70,7 @@ def _table(fields) -> list[str]:
 
 def render() -> str:
     lines = [INTRO, "## samples", "", *_table(samples.FIELDS), "", "## ledger", "", *_table(ledger.FIELDS), "",
-             "## Reason codes", "", "`error.*` codes make the object `failed` (retried on the next run up to "
-             "`engine.max_attempts`); every other code makes it `rejected` (final).", "",
+             "## Reason codes", "", RULE, "",
              "| code | status | meaning |", "| --- | --- | --- |"]
     lines += [f"| `{c}` | {status_for(c)} | {m} |" for c, m in REASONS.items()]
     return "\n".join(lines) + "\n"

@@ -6,8 +6,13 @@ public contract: never rename one; add a new one and retire the old.
 
 Prefixes: ``load.*`` (reading the file), ``normalize.*``, ``repair.*``,
 ``canonicalize.*``, ``filter.<gate>.*`` (quality gates), ``render.*``,
-``sample.*``, ``dedup.*`` (exact duplicates, decided when the run ends), ``error.*`` (crashes, timeouts, memory, endpoint failures: the
-object is ``failed`` and retried on the next run).
+``sample.*``, ``dedup.*`` (exact duplicates, decided when the run ends), ``input.*`` (a folder
+entry or manifest line refused before anything runs), ``error.*`` (crashes, timeouts, memory,
+endpoint failures: the object is ``failed`` and retried on the next run).
+
+The rule for the kind (stated in full in ``schemas/docs.py``'s ``RULE``): ``failed`` only for
+what may succeed on a retry of the same bytes; every defect of the file, or of how it was handed
+in, is ``rejected`` (final) with its specific code.
 """
 
 REASONS: dict[str, str] = {
@@ -26,6 +31,13 @@ REASONS: dict[str, str] = {
     "load.degenerate": "all triangles have zero area after merging vertices",
     "load.unsupported_primitive": "the glTF's only triangles are TRIANGLE_FAN primitives, which are not decoded",
     "load.unsupported_extension": "the glTF needs a decoder the loader lacks (meshopt, normalized quantized positions)",
+    "load.extreme_coordinates": "a vertex coordinate beyond 1e15 in magnitude: extents and areas would overflow",
+    "load.unsupported_scheme": "the URI's scheme (s3://, http://, ...) is not read by this version: local paths only",
+    # --- input (refused before running: the folder entry or manifest line itself) ---------------
+    "input.symlink": "a symlink inside an input folder: not followed, never read",
+    "input.special_file": "a FIFO, socket, device or other non-regular file: never read",
+    "input.bad_manifest_row": "a manifest line that does not parse, or has an empty or missing uri",
+    "input.duplicate_uid": "another manifest line of this run has the same uid (the first one is run)",
     # --- normalize ----------------------------------------------------------
     "normalize.zero_extent": "the bounding box has zero size on every axis",
     # --- repair -------------------------------------------------------------

@@ -266,10 +266,11 @@ class VlmJudge:
             return list(pool.map(one, items))
 
     def decide(self, scores: dict) -> Reject | None:
-        """The first failing rule (flags first, then quality) as a Reject; None if all pass or score-only."""
+        """The first failing rule (flags first, then quality) as a Reject; None if all pass.
+
+        Score-only mode is the stage's business: it records the verdict as ``vlm.would_reject``.
+        """
         cfg = self.cfg
-        if cfg.score_only:
-            return None
         for flag, on in (("primitive", cfg.reject_primitive), ("ground_plane", cfg.reject_ground_plane),
                          ("noisy_scan", cfg.reject_noisy_scan), ("fragmented", cfg.reject_fragmented)):
             if on and scores.get(f"vlm_{flag}"):

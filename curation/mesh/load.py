@@ -57,8 +57,9 @@ def load_mesh(path: str, cfg: LoadConfig) -> tuple[Asset, dict]:
         data = fh.read()
     folder = os.path.dirname(os.path.abspath(path))
     info = {"format": fmt, "format_detail": fmt, "draco": False, "skinned": False}
-    header = check_header(data, fmt, folder, info, cfg.max_faces)
-    parts = _parse_parts(data, fmt, folder, info, cfg.max_faces, header)
+    budget = cfg.max_bytes - n_bytes     # what companions (buffers, images, .mtl, textures) may add
+    header = check_header(data, fmt, folder, info, cfg.max_faces, budget)
+    parts = _parse_parts(data, fmt, folder, info, cfg.max_faces, header, budget)
     asset, metrics = _assemble(parts, cfg, info)
     metrics.update(bytes=n_bytes, n_nodes=len(header.get("nodes", [])) if header else 1,
                    n_skipped_primitives=_count_fans(header))
@@ -83,15 +84,16 @@ class _Part:
     material: object = None
 
 
-def _parse_parts(data: bytes, fmt: str, folder: str, info: dict, max_faces: int, header: dict | None = None) -> list:
+def _parse_parts(data: bytes, fmt: str, folder: str, info: dict, max_faces: int, header: dict | None = None,
+                 budget: int | None = None) -> list:
     """Parse bytes into world-space parts, or Reject load.corrupt / load.no_triangles / load.empty."""
     try:
         fast = _parse_off_triangles(data) if fmt == "off" else None
         parts, n_other = (([fast], 0) if fast is not None else _parse_ply(data, info) if fmt == "ply"
-                          else _parse_trimesh(data, fmt, folder, info, max_faces, header))
-    except Reject:
-        raise
-    except Exception as exc:  # any parser failure is the file's fault
+                          else _parse_trimesh(data, fmt, folder, info, max_faces, header, budget))
+    except (Reject, MemoryError):
+        raise   # MemoryError: memory pressure may pass on a retry (error.memory), it is not the file's defect
+    except Exception as exc:  # any parser failure is the file's fault (RecursionError, OverflowError included)
         raise Reject("load.corrupt", f"{type(exc).__name__}: {str(exc)[:200]}") from None
     if not any(len(p.faces) for p in parts):
         if n_other or any(len(p.vertices) for p in parts):
@@ -118,7 +120,7 @@ def _parse_off_triangles(data: bytes) -> "_Part | None":
 
 
 def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict, max_faces: int,
-                   header: dict | None = None) -> tuple[list, int]:
+                   header: dict | None = None, budget: int | None = None) -> tuple[list, int]:
     """Parse with trimesh through a folder-confined resolver; flatten the scene graph.
 
     Instanced faces are counted before any instance is transformed, so a scene that
@@ -129,7 +131,7 @@ def _parse_trimesh(data: bytes, fmt: str, folder: str, info: dict, max_faces: in
     vertices are used as stored."""
     import trimesh
 
-    resolver = FolderResolver(folder, info)
+    resolver = FolderResolver(folder, info, budget)
     scene = trimesh.load(io.BytesIO(data), file_type=fmt, resolver=resolver,
                          force="scene", process=False)
     if fmt == "stl":
@@ -257,6 +259,9 @@ def _assemble(parts: list, cfg: LoadConfig, info: dict) -> tuple[Asset, dict]:
     vertices = np.concatenate([p.vertices for p in parts])
     if not np.isfinite(vertices).all():
         raise Reject("load.non_finite", f"{int((~np.isfinite(vertices)).sum())} non-finite coordinates")
+    if len(vertices) and np.abs(vertices).max() > C.MAX_ABS_COORD:
+        raise Reject("load.extreme_coordinates", f"|coordinate| up to {np.abs(vertices).max():.3g} "
+                     f"> {C.MAX_ABS_COORD:g}: the extent and areas would overflow")
     if any(len(p.faces) and (p.faces.min() < 0 or p.faces.max() >= len(p.vertices)) for p in parts):
         raise Reject("load.corrupt", "face index out of range")
     n_collapsed = _guard_collapsed(parts, info)
@@ -368,7 +373,7 @@ def _appearance(parts: list, cfg: LoadConfig, info: dict) -> tuple:
         key = id(p.material) if p.material is not None else None
         if key not in index:
             index[key] = len(materials)
-            materials.append(_material(p.material, cfg))
+            materials.append(_material(p.material, cfg, info))
         per_face.append(np.full(len(p.faces), index[key], np.int32))
     has_uv = any(p.uv is not None for p in parts)
     face_uv = np.concatenate([p.uv[p.faces] if p.uv is not None else
@@ -377,7 +382,7 @@ def _appearance(parts: list, cfg: LoadConfig, info: dict) -> tuple:
     return face_uv, np.concatenate(per_face), materials
 
 
-def _material(source, cfg: LoadConfig) -> Material:
+def _material(source, cfg: LoadConfig, info: dict | None = None) -> Material:
     """A Material from a trimesh material, an RGBA color (uint8 or float), or None (grey)."""
     if source is None:
         return Material(np.array(C.DEFAULT_BASE_COLOR, np.float32))
@@ -393,6 +398,10 @@ def _material(source, cfg: LoadConfig) -> Material:
         color = _rgba(factor) if factor is not None else np.ones(4, np.float32)
         image = getattr(source, "baseColorTexture", None)
     texture = _texture(image, cfg.max_texture_size) if cfg.load_textures else None
+    if image is not None and texture is None and cfg.load_textures and info is not None:
+        size = f"{getattr(image, 'width', '?')}x{getattr(image, 'height', '?')}"
+        info.setdefault("dropped", []).append(f"texture of material {name[:60]!r} ({size}: too many pixels "
+                                              "or undecodable)")
     return Material(color, texture, name)
 
 

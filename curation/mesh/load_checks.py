@@ -10,6 +10,7 @@ and ``..`` escapes are refused with ``load.external_uri`` and never opened or fe
 import json
 import os
 import re
+import stat
 import struct
 import urllib.parse
 
@@ -23,13 +24,20 @@ _MESHOPT = ("EXT_meshopt_compression", "KHR_meshopt_compression")  # trimesh rea
 
 
 def check_file(path: str, max_bytes: int) -> tuple[str, int]:
-    """(format, size in bytes) or Reject: not_found, unsupported_format, too_large, empty."""
-    if not os.path.isfile(path):
-        raise Reject("load.not_found", path)
+    """(format, size in bytes) or Reject: not_found, special_file, unsupported_format, too_large, empty.
+
+    Only ``stat`` is called: nothing is opened before the size is known to be within ``max_bytes``.
+    """
+    try:
+        st = os.stat(path)
+    except OSError as e:   # absent, a dangling link, a symlink loop (ELOOP), a name too long
+        raise Reject("load.not_found", f"{path}: {e.strerror}") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise Reject("input.special_file", f"{path}: not a regular file")
     ext = os.path.splitext(path)[1].lower()
     if ext not in C.MESH_EXTENSIONS:
         raise Reject("load.unsupported_format", ext or "no extension")
-    size = os.path.getsize(path)
+    size = st.st_size
     if size > max_bytes:
         raise Reject("load.too_large", f"{size} bytes > max_bytes {max_bytes}")
     if size == 0:
@@ -48,26 +56,33 @@ def _gltf_json(data: bytes, fmt: str) -> dict:
         return json.loads(data[20:20 + chunk_len])
     except (ValueError, struct.error, UnicodeDecodeError) as exc:
         raise Reject("load.corrupt", f"glTF header: {exc}") from None
+    except RecursionError:   # JSON nested thousands deep: the file's defect, not a crash
+        raise Reject("load.corrupt", "glTF header: JSON nested too deeply") from None
 
 
-def check_header(data: bytes, fmt: str, folder: str, info: dict, max_faces: int) -> dict | None:
+def check_header(data: bytes, fmt: str, folder: str, info: dict, max_faces: int,
+                 budget: int | None = None) -> dict | None:
     """All pre-parse checks of the file's contents; returns the glTF JSON (None for other formats).
 
     A glTF whose JSON has the wrong structure (a list where an object belongs, a string
     count, ...) is Reject load.corrupt here rather than an exception deep in a parser.
+    ``budget``: bytes its companions (buffers, images, data URIs) may add (None: no limit).
     """
     try:
-        header = check_gltf(data, fmt, folder, info) if fmt in ("glb", "gltf") else None
+        header = check_gltf(data, fmt, folder, info, budget) if fmt in ("glb", "gltf") else None
         check_declared_faces(data, fmt, header, max_faces)
     except (TypeError, AttributeError, KeyError, IndexError, ValueError) as exc:
         raise Reject("load.corrupt", f"glTF structure: {type(exc).__name__}: {str(exc)[:160]}") from None
     return header
 
 
-def check_gltf(data: bytes, fmt: str, folder: str, info: dict) -> dict:
-    """Vet a glTF before parsing: URIs confined to ``folder``, buffers present, decodable, modes."""
+def check_gltf(data: bytes, fmt: str, folder: str, info: dict, budget: int | None = None) -> dict:
+    """Vet a glTF before parsing: URIs confined to ``folder``, buffers present, companions within
+    ``budget`` bytes, decodable, modes."""
     header = _gltf_json(data, fmt)
-    _check_uris(header, folder)
+    if not isinstance(header, dict):
+        raise Reject("load.corrupt", f"glTF header: a JSON {type(header).__name__}, not an object")
+    _check_uris(header, folder, budget)
     prims = [p for m in header.get("meshes", []) for p in m.get("primitives", [])]
     used = set(header.get("extensionsUsed", [])) | set(header.get("extensionsRequired", []))
     info.update(draco=_DRACO in used or any(_DRACO in p.get("extensions", {}) for p in prims),
@@ -83,16 +98,26 @@ def check_gltf(data: bytes, fmt: str, folder: str, info: dict) -> dict:
     return header
 
 
-def _check_uris(header: dict, folder: str) -> None:
-    """Every buffer/image URI is data: or a path inside ``folder``; buffers must exist."""
+def _check_uris(header: dict, folder: str, budget: int | None = None) -> None:
+    """Every buffer/image URI is data: or a path inside ``folder``; buffers must exist; and all of them
+    together (files by their size, data URIs by their length) fit in ``budget`` bytes."""
+    total = 0
     for kind in ("buffers", "images"):
         for item in header.get(kind, []):
             uri = item.get("uri")
-            if uri is None or uri.startswith("data:"):
+            if uri is None:
+                continue
+            if uri.startswith("data:"):
+                total += len(uri)
                 continue
             target = resolve_inside(folder, uri)
             if kind == "buffers" and not os.path.isfile(target):
                 raise Reject("load.missing_resource", f"buffer {uri!r} not found")
+            if os.path.isfile(target):
+                total += os.path.getsize(target)
+    if budget is not None and total > budget:
+        raise Reject("load.too_large", f"companion buffers and images hold {total} bytes; with the file "
+                     f"that is over load.max_bytes")
 
 
 def _check_decodable(header: dict, used: set, prims: list) -> None:
@@ -169,10 +194,15 @@ def stl_binary_count(data: bytes) -> int | None:
 
 
 class FolderResolver:
-    """trimesh resolver reading companion files only inside one folder (see resolve_inside)."""
+    """trimesh resolver reading companion files only inside one folder (see resolve_inside).
 
-    def __init__(self, folder: str, info: dict):
+    ``budget`` bounds the bytes all companions may add (shared with namespaced children): a
+    companion that would pass it is not read; it is listed in ``info["dropped"]`` instead.
+    """
+
+    def __init__(self, folder: str, info: dict, budget: int | None = None):
         self.folder, self.info = folder, info
+        self._left = [budget]   # one counter shared by namespaced resolvers
 
     def get(self, name: str) -> bytes:
         try:
@@ -183,6 +213,12 @@ class FolderResolver:
         if not os.path.isfile(target):
             self.info.setdefault("missing", []).append(name[:120])
             raise FileNotFoundError(name)
+        size = os.path.getsize(target)
+        if self._left[0] is not None:
+            if size > self._left[0]:
+                self.info.setdefault("dropped", []).append(f"{name[:120]} ({size} bytes: over load.max_bytes)")
+                raise FileNotFoundError(f"{name}: over the byte budget")
+            self._left[0] -= size
         with open(target, "rb") as fh:
             return fh.read()
 
@@ -196,7 +232,9 @@ class FolderResolver:
 
     def namespaced(self, namespace: str) -> "FolderResolver":
         resolve_inside(self.folder, namespace)
-        return FolderResolver(os.path.join(self.folder, namespace), self.info)
+        child = FolderResolver(os.path.join(self.folder, namespace), self.info)
+        child._left = self._left
+        return child
 
     def write(self, name, data):
         raise PermissionError("the loader never writes")

@@ -78,7 +78,7 @@ def test_empty_render_is_rejected_by_rules(server, grids):
     assert s["vlm_quality"] == 1
     assert judge.decide(s).code == "filter.vlm.fragmented"
     assert _judge(server, reject_fragmented=False).decide(s).code == "filter.vlm.low_quality"
-    assert _judge(server, score_only=True).decide(s) is None
+    assert _judge(server, score_only=True).decide(s).code == "filter.vlm.fragmented"  # the stage keeps it (would_reject)
 
 
 @pytest.mark.parametrize("flag", ["primitive", "ground_plane", "noisy_scan", "fragmented"])
