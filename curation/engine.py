@@ -169,7 +169,11 @@ def run(cfg, input_path: str, output: str, log=print) -> dict:
     except Exception as e:  # noqa: BLE001 - the cluster died under us: account for every object, then say so
         error = f"{type(e).__name__}: {str(e)[:500]}"
         log(f"engine error, unfinished objects are recorded as error.lost (rerun to retry them): {error}")
-    _record_lost(todo, out, fp, f"no result reached the sink ({error})" if error else "no result reached the sink")
+    try:
+        _record_lost(todo, out, fp, f"no result reached the sink ({error})" if error else "no result reached the sink")
+    except Exception as e:  # noqa: BLE001 - the output storage itself failed: say so; a rerun retries what is missing
+        error = (error + "; " if error else "") + f"recording lost objects failed: {type(e).__name__}: {str(e)[:300]}"
+        log(f"engine error: {error}")
     reconcile(out, fp, dedup=cfg.engine.dedup)
     check = check_complete(out, inputs)
     check["engine_error"] = error

@@ -11,8 +11,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pyarrow.parquet as pq
 import pytest
+import trimesh
 
 from curation import ids
 from curation.cli import main
@@ -147,6 +149,8 @@ MANIFEST_CASES = {
     "bad_json": ('{"uri": "a.obj", ', ("rejected", "input.bad_manifest_row")),
     "json_list": ("[1, 2]", ("rejected", "input.bad_manifest_row")),
     "unsupported_ext": ({"uri": "notes.txt"}, ("rejected", "load.unsupported_format")),
+    "dedup_kept": ({"uri": "h.obj", "uid": "../../victim"}, ("accepted", None)),
+    "dedup_copy": ({"uri": "i.obj", "uid": "../../victim_copy"}, ("rejected", "dedup.exact")),
 }
 
 BAD_CONFIG = [("repair.resolution=8", "repair.resolution must be 32 to 4096"),
@@ -168,6 +172,10 @@ def manifest_run(tmp_path_factory):
     for k, name in enumerate("abcdefg"):
         (src / f"{name}.obj").write_bytes(hostile.mesh_bytes("obj", meshes.box((1.0, 0.4 + 0.05 * k, 0.3))))
     (src / "notes.txt").write_text("not a mesh")
+    twin = hostile.mesh_bytes("obj", meshes.box((0.9, 0.9, 0.2)))
+    (src / "h.obj").write_bytes(twin)
+    (src / "i.obj").write_bytes(twin)           # same bytes: dedup rejects i.obj and cleans up its mesh
+    (base / "victim_copy.ply").write_text("must survive the dedup clean-up")
     lines, line_of = [], {}
     for key, (row, _) in MANIFEST_CASES.items():
         lines.append(row if isinstance(row, str) else json.dumps(row))
@@ -255,3 +263,85 @@ def test_curate_one_on_a_symlink_loop_reports_instead_of_a_traceback(tmp_path):
     assert res.returncode == 0, res.stderr
     assert json.loads(res.stdout)["reason"] == "load.not_found"
     assert "Traceback" not in res.stderr
+
+
+# --------------------------------------------------------------------------
+# The sink and the loader's byte budget
+# --------------------------------------------------------------------------
+
+
+def _accepted_record(name: str, **out):
+    from curation.stages import Record
+    from curation.mesh.sample import SampleConfig, sample_object
+
+    v, f = meshes.icosphere(2)
+    cfg = SampleConfig(n_surface_uniform=200, n_surface_curvature=200, n_near_uniform=200, n_near_curvature=60,
+                       n_space=200, sdf_grid_resolution=32)
+    arrays, _ = sample_object(v * 0.9, f, cfg, 0)
+    rec = Record(source_uri=f"/data/{name}", uid=name, sha256="0" * 64, status="accepted",
+                 center=[0.0, 0.0, 0.0], scale=1.0, vertices=v * 0.9, faces=f)
+    rec.out.update(arrays, n_vertices=len(v), n_faces=len(f), n_components=1, area=1.0, volume=1.0,
+                   was_watertight=True, n_vertices_in=len(v), n_faces_in=len(f), **out)
+    return rec
+
+
+def test_one_record_the_sink_cannot_store_fails_alone_and_odd_strings_are_escaped(tmp_path):
+    import numpy as np
+
+    from curation.sink import write_block
+    from curation.stages import Record
+
+    good = _accepted_record("good")
+    bad = _accepted_record("bad")
+    del bad.out["n_surface_uniform"]                 # a required column left empty
+    odd = Record(source_uri=os.fsdecode(b"/data/\xff\xfe.obj"), uid=os.fsdecode(b"u\xff"))
+    odd.decide("load.corrupt", os.fsdecode(b"bad bytes \xc3\x28 in the message"))
+    odd.info["load.name"] = os.fsdecode(b"\xff")
+    odd.metrics["load.bytes"] = float("nan")
+    rows = {r["uid"]: r for r in write_block([good, bad, odd], tmp_path, "f" * 16)}
+    assert rows["good"]["status"] == "accepted" and rows["good"]["shard"]
+    assert (rows["bad"]["status"], rows["bad"]["reason"]) == ("failed", "error.crashed")
+    assert "n_surface_uniform" in rows["bad"]["message"]
+    stored = {r["uid"]: r for r in read_ledger(tmp_path).to_pylist()}
+    assert set(stored) == {"good", "bad", "u\\xff"}
+    assert stored["u\\xff"]["reason"] == "load.corrupt" and "\\xc3(" in stored["u\\xff"]["message"]
+    shard_uids = pq.read_table(tmp_path / rows["good"]["shard"], columns=["uid"]).column("uid").to_pylist()
+    assert shard_uids == ["good"]
+    assert np.isfinite(list(dict(stored["good"]["metrics"]).values()) or [0]).all()
+
+
+def test_companions_count_against_max_bytes_and_dropped_textures_are_recorded(tmp_path):
+    from PIL import Image
+
+    from curation.errors import Reject
+    from curation.mesh.load import LoadConfig, load_mesh
+
+    v, f = meshes.box()
+    tm = trimesh.Trimesh(v, f, process=False)
+    uv = np.random.default_rng(0).random((len(v), 2))
+    tm.visual = trimesh.visual.TextureVisuals(uv=uv, image=Image.new("RGB", (256, 256), (200, 40, 40)))
+    d = tmp_path / "tex"
+    d.mkdir()
+    tm.export(d / "box.obj")
+    tex = [p for p in d.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg")]
+    assert tex, sorted(p.name for p in d.iterdir())
+    main_size = (d / "box.obj").stat().st_size
+    mtl_size = sum(p.stat().st_size for p in d.iterdir() if p.suffix == ".mtl")
+    asset, _ = load_mesh(str(d / "box.obj"), LoadConfig(max_bytes=main_size + mtl_size + 10))
+    assert any("over load.max_bytes" in x for x in asset.info["dropped"])          # the texture did not fit
+    assert all(m.texture is None for m in asset.materials)
+    asset, _ = load_mesh(str(d / "box.obj"), LoadConfig())
+    assert "dropped" not in asset.info and any(m.texture is not None for m in asset.materials)
+    gltf = tmp_path / "data_uri.gltf"
+    gltf.write_bytes(hostile.gltf_with_buffer("data:application/octet-stream;base64," + "A" * 4000))
+    with pytest.raises(Reject) as err:
+        load_mesh(str(gltf), LoadConfig(max_bytes=gltf.stat().st_size + 100))
+    assert err.value.code == "load.too_large"
+
+
+def test_only_the_documented_error_codes_are_retried():
+    from schemas.reasons import status_for
+
+    retryable = {"error.crashed", "error.timeout", "error.memory", "error.vlm_endpoint", "error.lost"}
+    assert {c for c in REASONS if status_for(c) == "failed"} == retryable
+    assert all(status_for(c) == "rejected" for c in REASONS if c.startswith(("load.", "input.", "filter.")))
