@@ -54,12 +54,18 @@ def stage_of(reason: str | None) -> str:
 
 
 def funnel_steps(rows: list[dict], stages: list[str]) -> list[tuple[str, int]]:
-    """[(step, objects left after it)], from ``inputs`` through each stage, dedup and errors, to ``accepted``."""
-    removed = {}
+    """[(step, objects left after it)], from ``inputs`` through each stage that ran, dedup and errors, to ``accepted``.
+
+    ``rows``: ledger rows as dicts; ``stages``: ``engine.stages`` in order. A rejection is charged to
+    the step its reason code names (:func:`stage_of`); ``error.*`` failures to ``errors``.
+    """
+    removed, ran = {}, set()
     for r in rows:
+        ran.update(k for k, _ in (r["seconds"] or []))
         if r["status"] != "accepted":
             removed[stage_of(r["reason"])] = removed.get(stage_of(r["reason"]), 0) + 1
-    order = [s for s in stages if s in removed or ":" not in s] + ["dedup", "errors"]
+    stages = [s for s in stages if s in removed or s in ran]  # a stage no object ran (disabled) is left out
+    order = stages + ["dedup", "errors"]
     order += sorted(k for k in removed if k not in order)
     left, steps = len(rows), [("inputs", len(rows))]
     for s in order:
@@ -132,7 +138,8 @@ def rejected_thumbnails(rows: list[dict], cfg, per_reason: int = THUMBS_PER_REAS
         if r["status"] == "accepted" or len(out.setdefault(r["reason"], [])) >= per_reason:
             continue
         uri, note = None, r["message"] or ""
-        if render_sources and not (r["reason"] or "").startswith("load."):
+        # no source render for load.* (no geometry) nor failed objects (their source may crash or hang a process)
+        if render_sources and r["status"] == "rejected" and not (r["reason"] or "").startswith("load."):
             try:
                 uri = source_thumbnail(r["source_uri"], cfg)
             except Exception as exc:  # a report must not die on one unreadable source

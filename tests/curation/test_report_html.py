@@ -148,3 +148,17 @@ def test_the_threshold_explorer_counts_from_the_ledger_and_moves(report, browser
         assert moved == pytest.approx(t)
     assert counts[0] != counts[1]
     assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
+
+
+def test_the_funnel_accounts_for_every_object_without_a_browser(report):
+    from curation.report_html import funnel_steps
+
+    out, _ = report
+    rows = read_ledger(out).to_pylist()
+    steps = funnel_steps(rows, list(load_config(None).engine.stages))  # the default list, with stages not run here
+    counts = [n for _, n in steps]
+    assert steps[0] == ("inputs", len(rows)) and steps[-1] == ("accepted", sum(r["status"] == "accepted" for r in rows))
+    assert all(a >= b for a, b in zip(counts, counts[1:]))
+    assert counts[-2] == counts[-1], "after the last step only the accepted objects are left"
+    assert "vae" in dict(steps) and "canonicalize" not in dict(steps) and "vlm" not in dict(steps), \
+        "a stage no object ran is left out"
