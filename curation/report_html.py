@@ -83,8 +83,9 @@ def gate_scores(rows: list[dict], cfg) -> list[dict]:
         scored = [[r["uid"] or r["source_uri"], m[metric], r["status"], r["reason"]]
                   for r in rows if (m := r["metrics"]) and metric in m]
         if scored:
-            out.append({"metric": metric, "key": f"{section}.{key}", "threshold": float(getattr(getattr(cfg, section),
-                        key)), "op": op, "reason": code, "objects": scored})
+            sec = getattr(cfg, section)
+            out.append({"metric": metric, "key": f"{section}.{key}", "threshold": float(getattr(sec, key)), "op": op,
+                        "reason": code, "score_only": bool(getattr(sec, "score_only", False)), "objects": scored})
     return out
 
 
@@ -199,7 +200,8 @@ def _gate_fig(g: dict):
     for dash, color in (("dash", "#d62828"), ("dot", "#1d71f2")):  # shapes[0]: the run's; shapes[1]: the explorer's
         fig.add_shape(type="line", x0=g["threshold"], x1=g["threshold"], y0=0, y1=1, yref="paper",
                       line=dict(color=color, dash=dash, width=2))
-    fig.update_layout(title=f"{g['metric']} (passes when {g['op']} {g['key']} = {g['threshold']:g})", height=280,
+    mode = ", score-only: recorded, not enforced" if g["score_only"] else ""
+    fig.update_layout(title=f"{g['metric']} (passes when {g['op']} {g['key']} = {g['threshold']:g}{mode})", height=280,
                       bargap=0.05)
     return fig
 
@@ -269,18 +271,19 @@ def build_html(run_dir: str, source_thumbnails: bool = True) -> str:
     for reason, items in rejected_thumbnails(rows, cfg, render_sources=source_thumbnails).items():
         parts += [f"<h3>{html.escape(str(reason))}</h3><div class='grid'>", "".join(_thumb(*t) for t in items),
                   "</div>"]
-    parts.append("</section><section id='gates'><h2>Gate scores</h2>")
-    parts += [_div(_gate_fig(g), f"plot-gate-{i}") for i, g in enumerate(gates)] or ["<p>no gate scores stored</p>"]
-    parts.append("</section>")
+    parts.append("</section><section id='gates'><h2>Gate scores and the threshold explorer</h2>")
     if gates:
         opts = "".join(f"<option value='{i}'>{html.escape(g['metric'])} ({html.escape(g['key'])})</option>"
                        for i, g in enumerate(gates))
-        parts.append(f"<section id='explorer'><h2>Threshold explorer</h2><p><select id='explorer-gate'>{opts}"
+        parts.append(f"<div id='explorer'><p><select id='explorer-gate'>{opts}"
                      "</select> threshold <input id='explorer-slider' type='range'> "
                      "<input id='explorer-threshold' type='number' step='any'></p><p class='big'>"
                      "<span id='explorer-keep'></span> of <span id='explorer-scored'></span> scored objects pass "
                      "(at the run's threshold: <span id='explorer-keep-run'></span>); "
-                     "<span id='explorer-flip-count'></span> flip:</p><ul id='explorer-flips'></ul></section>")
+                     "<span id='explorer-flip-count'></span> flip:</p><ul id='explorer-flips'></ul>"
+                     "<p class='meta'>red dashed: the run's threshold; blue dotted: the explorer's</p></div>")
+    parts += [_div(_gate_fig(g), f"plot-gate-{i}") for i, g in enumerate(gates)] or ["<p>no gate scores stored</p>"]
+    parts.append("</section>")
     parts += ["<section id='licenses'><h2>Licenses</h2>", _div(_licenses_fig(lic), "plot-licenses"),
               _table(["license", "inputs", "accepted"], [[k, *v] for k, v in sorted(lic.items())]), "</section>"]
     data = json.dumps(gates, allow_nan=False).replace("</", "<\\/")
@@ -303,7 +306,8 @@ td,th{border:1px solid #ddd;padding:3px 8px;text-align:left;font-size:13px}.grid
 figure{margin:0;width:136px;text-align:center}figure img{width:128px;height:128px;background:#f3f3f3;
 border:1px solid #ddd}.noimg{width:128px;height:128px;line-height:128px;background:#eee;color:#888;font-size:12px}
 figcaption{font-size:11px;overflow-wrap:anywhere}.big{font-size:18px}#explorer-slider{width:320px;vertical-align:middle}
-#explorer-flips{font-family:monospace;font-size:12px;max-height:240px;overflow:auto}"""
+#explorer-flips{font-family:monospace;font-size:12px;max-height:160px;overflow:auto;margin:0}
+#explorer{position:sticky;top:0;z-index:10;background:#fff;border-bottom:1px solid #ccc;padding:4px 0}"""
 
 _JS = r"""
 (function () {
