@@ -40,13 +40,29 @@ def cmd_synth(args) -> int:
     return 0
 
 
+def _read_uids(path: str | None) -> list[str] | None:
+    """The ids of a ``--uids`` file: one a line; blank lines and lines starting with ``#`` skipped."""
+    if path is None:
+        return None
+    try:
+        text = Path(path).read_text(encoding="utf-8-sig")
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"--uids {path!r}: cannot read it ({e})") from None
+    uids = [s for s in (line.strip() for line in text.splitlines()) if s and not s.startswith("#")]
+    if not uids:
+        raise ConfigError(f"--uids {path!r} lists no id; give one uid per line")
+    return uids
+
+
 def cmd_run(args) -> int:
     from curation import engine
     from curation.report import format_funnel, funnel
     from curation.sink import read_ledger
 
+    if args.limit is not None and args.limit < 1:
+        raise ConfigError(f"--limit {args.limit}: give a positive number of inputs")
     cfg = _config(args)
-    check = engine.run(cfg, args.input, args.output)
+    check = engine.run(cfg, args.input, args.output, uids=_read_uids(args.uids), limit=args.limit)
     print()
     print(format_funnel(funnel(read_ledger(args.output))))
     ok = not (check["missing"] or check["duplicated"] or check["shard_duplicates"] or check["accepted_not_in_shards"]
@@ -98,8 +114,11 @@ def cmd_export(args) -> int:
 
     command = ["curate", "export", args.output, "--to", args.to, "--format", args.format,
                "--val-fraction", str(args.val_fraction)]
-    command += {"ultrashape": ["--seed", str(args.seed)] + ["--resample-with-replacement"] * args.resample_with_replacement
-                + ["--no-renders"] * args.no_renders, "hunyuan21": ["--clip", str(args.clip)]}[args.format]
+    if args.format == "ultrashape":
+        command += ["--seed", str(args.seed)] + ["--resample-with-replacement"] * args.resample_with_replacement
+        command += ["--no-renders"] * args.no_renders
+    else:
+        command += ["--clip", str(args.clip)]
     if args.format == "ultrashape":
         if args.clip:
             raise ConfigError("--clip is for --format hunyuan21; the UltraShape loaders clip to tsdf_threshold")
@@ -139,6 +158,9 @@ def build_parser() -> argparse.ArgumentParser:
             r.add_argument("--input", required=True, help="a folder of meshes, or a manifest (.parquet/.csv/.jsonl)")
             r.add_argument("--output", required=True)
             r.add_argument("--in-process", action="store_true", help="run without Ray (debugging)")
+            r.add_argument("--uids", metavar="FILE", help="run only the inputs whose uid (or uri, or manifest "
+                           "sha256) is listed in FILE, one a line (lines starting with '#' are skipped)")
+            r.add_argument("--limit", type=int, metavar="N", help="run at most the first N (selected) inputs")
         else:
             r.add_argument("path")
             r.add_argument("--no-isolate", action="store_true", help="run in this process (for a debugger)")
@@ -170,10 +192,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("output", help="a curate run output folder")
     e.add_argument("--to", required=True)
     e.add_argument("--format", choices=("ultrashape", "hunyuan21"), default="ultrashape")
-    e.add_argument("--clip", type=float, default=0.0, help="hunyuan21: clip the (negated) SDF to +-CLIP (0 = no clip)")
+    e.add_argument("--clip", type=float, default=0.0,
+                   help="hunyuan21: clip the (negated) SDF to +-CLIP (0 = no clip)")
     e.add_argument("--val-fraction", type=float, default=0.0)
     e.add_argument("--resample-with-replacement", action="store_true",
-                   help="ultrashape: draw sets shorter than the loaders need with replacement (recorded in export.json)")
+                   help="ultrashape: draw sets shorter than the loaders need with replacement (in export.json)")
     e.add_argument("--seed", type=int, default=0, help="ultrashape: seed of --resample-with-replacement")
     e.add_argument("--no-renders", action="store_true", help="ultrashape: no render.json or views (VAE training only)")
     e.set_defaults(fn=cmd_export)
