@@ -162,3 +162,26 @@ def test_the_funnel_accounts_for_every_object_without_a_browser(report):
     assert counts[-2] == counts[-1], "after the last step only the accepted objects are left"
     assert "vae" in dict(steps) and "canonicalize" not in dict(steps) and "vlm" not in dict(steps), \
         "a stage no object ran is left out"
+
+
+def test_a_run_without_renders_or_gates_still_gets_a_complete_page(tmp_path, browser):
+    import trimesh
+
+    from tests import meshes
+
+    src = tmp_path / "in"
+    src.mkdir()
+    trimesh.Trimesh(*meshes.icosphere(2), process=False).export(src / "sphere.obj")
+    (src / "lines.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nl 2 3\n")
+    out, page = tmp_path / "out", tmp_path / "r.html"
+    args = ["run", "--input", str(src), "--output", str(out), "--in-process"]
+    for s in ("sample.n_surface_uniform=500", "sample.n_surface_curvature=500", "sample.n_near_uniform=500",
+              "sample.n_near_curvature=600", "sample.n_space=500", "repair.resolution=64",
+              "engine.stages=load,normalize,repair,sample"):
+        args += ["--set", s]
+    assert main(args) == 0
+    assert main(["report", str(out), "--html", str(page)]) == 0
+    text = page.read_text()
+    assert "no stored renders" in text and "no gate scores stored" in text and "load.no_triangles" in text
+    _open(browser, page)
+    assert not [e for e in browser.get_log("browser") if e["level"] == "SEVERE"]
