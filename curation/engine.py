@@ -56,7 +56,8 @@ def prepare_output(out: Path, cfg) -> str:
 
 def _record(item: dict) -> Record:
     return Record(source_uri=item["uri"], uid=item.get("uid"), license=item.get("license"),
-                  attempts=int(item.get("attempts", 1)))
+                  attempts=int(item.get("attempts", 1)), source=item.get("source"),
+                  expected_sha256=item.get("sha256"))
 
 
 class ObjectRunner:
@@ -141,13 +142,14 @@ def write_sink(batch: dict, out_dir: str, fingerprint: str, keep_meshes: bool) -
 # --------------------------------------------------------------------------
 
 
-def run(cfg, input_path: str, output: str, log=print) -> dict:
-    """Run the funnel over ``input_path`` into ``output``; returns the completeness check and timings."""
+def run(cfg, input_path: str, output: str, log=print, uids: list[str] | None = None, limit: int | None = None) -> dict:
+    """Run the funnel over ``input_path`` into ``output``; returns the completeness check and timings.
+    ``uids``/``limit``: run only the inputs with these uids (or uris), and at most the first ``limit``."""
     build_stages(cfg)  # validate before anything starts
     out = Path(output).resolve()
     fp = prepare_output(out, cfg)
     notes: list[str] = []
-    inputs = discover_inputs(input_path, exclude=out, notes=notes)
+    inputs = discover_inputs(input_path, exclude=out, notes=notes, uids=uids, limit=limit)
     for note in notes:
         log(note)
     cur = reconcile(out, fp, dedup=cfg.engine.dedup)
@@ -230,6 +232,7 @@ def _run_ray(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
     ctx.print_on_execution_start = False
     n = cfg.engine.num_workers or _default_workers(ray.cluster_resources().get("CPU", 1), cfg.engine.cpus_per_worker)
     items = [{"uri": t["uri"], "uid": t.get("uid") or "", "license": t.get("license") or "",
+              "source": t.get("source") or "", "sha256": t.get("sha256") or "",
               "attempts": int(t["attempts"])} for t in todo]
     ds = ray.data.from_items(items, override_num_blocks=min(len(items), max(1, 4 * n)))
     segs = segments(cfg)

@@ -42,17 +42,25 @@ from curation.errors import ConfigError
 LOCAL_SCHEMES = ("", "file")
 
 
-def discover_inputs(path: str | Path, exclude: str | Path | None = None, notes: list | None = None) -> list[dict]:
+def discover_inputs(path: str | Path, exclude: str | Path | None = None, notes: list | None = None,
+                    uids: list[str] | None = None, limit: int | None = None) -> list[dict]:
     """Input items of a folder or a manifest: ``uri``, ``uid``, ``license`` and, for inputs refused
-    before running, ``reject`` = (code, message). ``exclude``: a folder never read (the output).
+    before running, ``reject`` = (code, message); Objaverse inputs add ``source`` and ``sha256``
+    (``curation/objaverse.py``). ``exclude``: a folder never read (the output). ``uids``/``limit``:
+    keep the items whose uid (or uri) is listed, then the first ``limit`` of them.
     Human-readable remarks (skipped entries, repeated uris) are appended to ``notes``."""
+    from curation import objaverse
+
     notes = notes if notes is not None else []
     p = Path(path)
+    layout = objaverse.layout(p)
+    if layout is not None:
+        return objaverse.discover(p, layout, notes, uids=uids, limit=limit)
     if p.is_dir():
-        return discover_folder(p, exclude, notes)
+        return objaverse.select(discover_folder(p, exclude, notes), uids, limit, notes)
     if not p.is_file():
         raise ConfigError(f"--input {str(p)!r}: no such file or folder")
-    return discover_manifest(p, notes)
+    return objaverse.select(discover_manifest(p, notes), uids, limit, notes)
 
 
 # --------------------------------------------------------------------------

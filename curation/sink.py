@@ -40,7 +40,7 @@ def samples_row(rec: Record, fingerprint: str) -> dict:
             row[k] = np.asarray(row[k], dtype=np.float16)
         elif k.endswith("_points"):
             row[k] = np.asarray(row[k], dtype=np.float32)
-    row.update(uid=rec.uid, sha256=rec.sha256, source_uri=rec.source_uri, license=rec.license,
+    row.update(uid=rec.uid, sha256=rec.sha256, source_uri=rec.source_uri, license=rec.license, source=_text(rec.source),
                config_fingerprint=fingerprint, center=[float(x) for x in rec.center], scale=float(rec.scale),
                rotation=[float(x) for x in np.asarray(rec.rotation).reshape(-1)])
     row.setdefault("canonical_method", "none")
@@ -52,7 +52,8 @@ def ledger_row(rec: Record, fingerprint: str, shard: str | None) -> dict:
     total = rec.seconds.get("total", sum(seconds.values()))
     text = _text
     return dict(uid=text(rec.uid), sha256=rec.sha256, source_uri=text(rec.source_uri), license=text(rec.license),
-                status=rec.status, reason=rec.reason, message=text(rec.message) or None, attempts=int(rec.attempts),
+                source=text(rec.source), status=rec.status, reason=rec.reason, message=text(rec.message) or None,
+                attempts=int(rec.attempts),
                 config_fingerprint=fingerprint, shard=shard if rec.status == "accepted" else None,
                 finished_at=_now(), seconds_total=float(total), seconds=seconds,
                 metrics={text(k): float(v) for k, v in rec.metrics.items() if np.isfinite(v)},
@@ -75,7 +76,8 @@ def _storable(tbl: pa.Table) -> pa.Table:
 def _minimal_row(rec: Record, fingerprint: str, error: Exception) -> dict:
     """The ledger row of a record whose full row cannot be stored: its key, a failed verdict, the reason."""
     return dict(uid=_text(rec.uid), sha256=rec.sha256 if isinstance(rec.sha256, str) else None,
-                source_uri=_text(rec.source_uri), license=_text(rec.license), status="failed",
+                source_uri=_text(rec.source_uri), license=_text(rec.license),
+                source=_text(rec.source), status="failed",
                 reason="error.crashed", message=_text(f"sink: the row could not be stored ({type(error).__name__}: "
                                                       f"{error})")[:2000],
                 attempts=int(rec.attempts or 1), config_fingerprint=fingerprint, shard=None, finished_at=_now(),

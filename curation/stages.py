@@ -43,6 +43,8 @@ class Record:
     license: str | None = None
     attempts: int = 1
     sha256: str | None = None
+    source: str | None = None            # where the object comes from (Objaverse: sketchfab, github, ...)
+    expected_sha256: str | None = None   # the manifest's sha256: load rejects other bytes (load.checksum_mismatch)
     status: str = PENDING
     reason: str | None = None
     message: str = ""
@@ -148,6 +150,9 @@ class LoadStage(Stage):
         check_file(path, self.cfg.load.max_bytes)  # refused by size before a single byte is hashed
         record.sha256 = sha256_file(path)
         record.uid = record.uid or record.sha256
+        if record.expected_sha256 and record.sha256 != record.expected_sha256.lower():
+            raise Reject("load.checksum_mismatch", f"the file's sha256 is {record.sha256}; "
+                         f"the manifest gives {record.expected_sha256[:64]}")
         asset, metrics = load_mesh(path, self.cfg.load)
         record.add_metrics(self.name, metrics)
         for k, v in (asset.info or {}).items():

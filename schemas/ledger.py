@@ -19,6 +19,8 @@ FIELDS: list[tuple[pa.Field, str]] = [
     (pa.field("sha256", pa.string()), "sha256 (hex) of the source bytes; null if unreadable"),
     (pa.field("source_uri", pa.string(), nullable=False), "the input as given: the ledger's key"),
     (pa.field("license", pa.string()), "license from the manifest"),
+    (pa.field("source", pa.string()), "where the object comes from (Objaverse: sketchfab, github, thingiverse, "
+                                      "smithsonian); null when the input does not say"),
     (pa.field("status", pa.string(), nullable=False), "accepted | rejected | failed"),
     (pa.field("reason", pa.string()), "dotted reason code (null when accepted); see the reason table"),
     (pa.field("message", pa.string()), "human-readable detail for the reason"),

@@ -32,6 +32,7 @@ REASONS: dict[str, str] = {
     "load.unsupported_primitive": "the glTF's only triangles are TRIANGLE_FAN primitives, which are not decoded",
     "load.unsupported_extension": "the glTF needs a decoder the loader lacks (meshopt, normalized quantized positions)",
     "load.extreme_coordinates": "a vertex coordinate beyond 1e15 in magnitude: extents and areas would overflow",
+    "load.checksum_mismatch": "the file's bytes do not hash to the sha256 its manifest gives (a corrupt or wrong copy)",
     "load.unsupported_scheme": "the URI's scheme (s3://, http://, ...) is not read by this version: local paths only",
     # --- input (refused before running: the folder entry or manifest line itself) ---------------
     "input.symlink": "a symlink inside an input folder: not followed, never read",

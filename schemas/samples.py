@@ -31,6 +31,8 @@ FIELDS: list[tuple[pa.Field, str]] = [
     (pa.field("sha256", pa.string(), nullable=False), "sha256 (hex) of the source file's bytes"),
     (pa.field("source_uri", pa.string(), nullable=False), "the input path or URI as given"),
     (pa.field("license", pa.string()), "license string from the manifest (null when unknown)"),
+    (pa.field("source", pa.string()), "where the object comes from (Objaverse: sketchfab, github, thingiverse, "
+                                      "smithsonian); null when the input does not say"),
     (pa.field("config_fingerprint", pa.string(), nullable=False), "fingerprint of the run config that made the row"),
     (pa.field("center", pa.list_(pa.float64(), 3), nullable=False), "(3,) source-frame bounding-box centre, source units"),
     (pa.field("scale", pa.float64(), nullable=False), "source units -> normalized units factor"),
