@@ -166,8 +166,9 @@ def _div(fig, div_id: str) -> str:
 def _funnel_fig(steps):
     import plotly.graph_objects as go
 
-    return go.Figure(go.Funnel(y=[s for s, _ in steps], x=[n for _, n in steps], textinfo="value+percent initial"),
-                     layout=dict(title="objects left after each step", height=80 + 34 * len(steps)))
+    return go.Figure(go.Funnel(y=[s for s, _ in steps], x=[n for _, n in steps], textinfo="value+percent initial",
+                               textposition="inside", textfont=dict(size=14), marker_color="#457b9d"),
+                     layout=dict(title="objects left after each step", height=100 + 40 * len(steps)))
 
 
 def _reasons_fig(by_reason: dict):
