@@ -13,7 +13,8 @@ repair:
   max_hole_voxels: 6
   thicken_voxels: 1.0
   max_crossings: 10000000
-  max_faces: 0
+  max_faces: 400000
+  max_deviation_voxels: 2.0
   require_watertight: true
   quality_metrics: true
   metric_points: 30000
@@ -153,3 +154,5 @@ engine:
   dedup: true
   ray_address: ''
   in_process: false
+  sink_memory_mb: 1536.0
+  progress_every_s: 10.0

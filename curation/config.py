@@ -49,6 +49,8 @@ class EngineConfig:
     dedup: bool = True                # identical file bytes (sha256): one accepted, the rest rejected dedup.exact
     ray_address: str = ""             # "" = RAY_ADDRESS or a local Ray; "local" forces a new local Ray
     in_process: bool = False          # run without Ray (debugging, tests)
+    sink_memory_mb: float = 1536.0    # memory Ray reserves for each sink task (a block of rows_per_shard samples rows)
+    progress_every_s: float = 10.0    # a progress line this often when the output is not a terminal
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,7 +71,7 @@ class RunConfig:
 _SCHEDULING_KEYS = {"engine.num_workers", "engine.cpus_per_worker", "engine.rows_per_shard", "engine.object_timeout_s",
                     "engine.object_memory_mb", "engine.ray_address", "engine.in_process", "vlm.concurrency",
                     "vlm.timeout_s", "vlm.api_key", "vlm.max_retries", "vlm.backoff_s", "vlm.cache_dir",
-                    "render.threads", "sample.n_threads"}
+                    "render.threads", "sample.n_threads", "engine.sink_memory_mb", "engine.progress_every_s"}
 
 
 # Allowed values, checked when a config is loaded (``curate`` exits 2 naming the key and its range):
@@ -79,7 +81,7 @@ LIMITS: dict[str, tuple] = {
     "normalize.margin": (0.0, 0.5),
     "repair.resolution": (32, 4096), "repair.max_hole_voxels": (0, C.REPAIR_MAX_HOLE),
     "repair.thicken_voxels": (0.0, 4.0), "repair.max_crossings": (0, None), "repair.max_faces": (0, None),
-    "repair.metric_points": (1, 10_000_000),
+    "repair.max_deviation_voxels": (0.0, 64.0), "repair.metric_points": (1, 10_000_000),
     "canonicalize.method": ("geometric", "learned", "ensemble"), "canonicalize.geometry": ("loaded", "repaired"),
     "canonicalize.min_confidence": (0.0, 1.01), "canonicalize.on_low_confidence": ("flag", "reject"),
     "canonicalize.learned_subsets": (1, 64), "canonicalize.rest_com": ("surface", "solid"),
@@ -100,6 +102,7 @@ LIMITS: dict[str, tuple] = {
     "sample.sdf_grid_resolution": (8, 1024), "sample.sdf_rays": (1, 99), "sample.n_threads": (0, 256),
     "engine.num_workers": (0, None), "engine.cpus_per_worker": (0.01, None), "engine.rows_per_shard": (1, 100_000),
     "engine.object_timeout_s": (0.1, None), "engine.object_memory_mb": (64.0, None), "engine.max_attempts": (1, 100),
+    "engine.sink_memory_mb": (0.0, None), "engine.progress_every_s": (0.1, None),
 }
 
 

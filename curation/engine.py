@@ -24,11 +24,15 @@ from curation import config as cfgmod
 from curation import ids
 from curation.errors import ConfigError
 from curation.inputs import discover_inputs
-from curation.sink import check_complete, plan, read_ledger, reconcile, retry_set, write_block
+from curation.progress import Progress
+from curation.sink import (COMPACT_EVERY_FILES, check_complete, compact_ledger, plan, read_ledger, reconcile,
+                           retry_set, write_block)
 from curation.stages import Record, build_stages, segments
 from curation.worker import Supervisor
 
 RESERVED_CPUS = 0.2  # left free for read and sink tasks: a plan whose actors claim every CPU hangs
+BLOCK_ITEMS = 32     # most objects in one input block (see _run_ray)
+SINK_TASKS_PER_WORKER = 0.25   # concurrent sink tasks per CPU worker (at least 2)
 
 
 # --------------------------------------------------------------------------
@@ -67,12 +71,17 @@ class ObjectRunner:
     records pickled by the previous segment (``payload``).
     """
 
-    def __init__(self, cfg, names, final: bool):
+    def __init__(self, cfg, names, final: bool, counter=None):
         self._sup = Supervisor(cfg, names, final)
         self._final = final
+        self._counter = counter if final else None
 
     def __call__(self, batch: dict) -> dict:
-        out = [_pass_on(self._sup.process(rec), self._final) for rec in _records(batch)]
+        out = []
+        for rec in _records(batch):
+            rec = _pass_on(self._sup.process(rec), self._final)
+            _count(self._counter, [rec])
+            out.append(rec)
         return _rows(out)
 
     def __del__(self):
@@ -85,14 +94,17 @@ class ObjectRunner:
 class IoRunner:
     """Ray Data callable class for an "io" segment (network-bound gates): many objects at once, in-process."""
 
-    def __init__(self, cfg, names, final: bool):
+    def __init__(self, cfg, names, final: bool, counter=None):
         self._stages, self._skipped = build_stages(cfg, names)
         for s in self._stages:
             s.setup()
         self._final = final
+        self._counter = counter if final else None
 
     def __call__(self, batch: dict) -> dict:
-        return _rows(self.process_records(_records(batch)))
+        records = self.process_records(_records(batch))
+        _count(self._counter, records)
+        return _rows(records)
 
     def process_records(self, records: list[Record]) -> list[Record]:
         for stage in self._stages:
@@ -103,6 +115,26 @@ class IoRunner:
                     r.status = "accepted"
                 r.strip()
         return [_pass_on(r, self._final) for r in records]
+
+
+def _count(counter, records: list[Record]) -> None:
+    """Tell the run's progress counter (a Ray actor) about finished records; fire and forget."""
+    if counter is not None and records:
+        counter.add.remote([r.status for r in records])
+
+
+class _Counter:
+    """The run's progress counter: final-segment workers add statuses, the driver polls the counts."""
+
+    def __init__(self):
+        self.counts: dict[str, int] = {}
+
+    def add(self, statuses: list[str]) -> None:
+        for s in statuses:
+            self.counts[s] = self.counts.get(s, 0) + 1
+
+    def snapshot(self) -> dict:
+        return dict(self.counts)
 
 
 def _records(batch: dict) -> list[Record]:
@@ -165,7 +197,7 @@ def run(cfg, input_path: str, output: str, log=print, uids: list[str] | None = N
     try:
         if todo:
             if cfg.engine.in_process:
-                _run_in_process(cfg, todo, out, fp)
+                _run_in_process(cfg, todo, out, fp, log)
             else:
                 _run_ray(cfg, todo, out, fp, log)
     except Exception as e:  # noqa: BLE001 - the cluster died under us: account for every object, then say so
@@ -184,26 +216,32 @@ def run(cfg, input_path: str, output: str, log=print, uids: list[str] | None = N
     return check
 
 
-def _run_in_process(cfg, todo: list[dict], out: Path, fp: str) -> None:
+def _run_in_process(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
     segs = segments(cfg)
     runners = []
     for k, (pool, names) in enumerate(segs):
         final = k == len(segs) - 1
         runners.append(Supervisor(cfg, names, final) if pool == "cpu" else IoRunner(cfg, names, final))
+    progress = Progress(len(todo), log, every_s=cfg.engine.progress_every_s).start()
     try:
-        block = []
+        block, blocks = [], 0
         for item in todo:
             rec = _record(item)
             for k, r in enumerate(runners):
                 final = k == len(runners) - 1
                 rec = _pass_on(r.process(rec), final) if isinstance(r, Supervisor) else r.process_records([rec])[0]
             block.append(rec)
+            progress.add([rec.status])
             if len(block) >= cfg.engine.rows_per_shard:
                 write_block(block, out, fp, cfg.engine.keep_meshes)
                 block = []
+                blocks += 1
+                if blocks % COMPACT_EVERY_FILES == 0:
+                    compact_ledger(out, fp, min_files=COMPACT_EVERY_FILES)
         if block:
             write_block(block, out, fp, cfg.engine.keep_meshes)
     finally:
+        progress.finish()
         for r in runners:
             if isinstance(r, Supervisor):
                 r.stop()
@@ -218,7 +256,43 @@ def _init_ray(cfg) -> None:
     kw = {}
     if address == "local" or (address is None and not os.environ.get("RAY_ADDRESS")):
         kw["include_dashboard"] = False  # a local Ray for this run only
+    _quiet_native_stderr()
     ray.init(address=address, log_to_driver=False, logging_level="ERROR", **kw)
+
+
+# Lines Ray's C++ core worker prints to the driver's stderr that a user cannot act on: Ray Data always puts an
+# actor pool's constructor in the object store (ray-project/ray#53727), and the core worker says so at start.
+_NOISE = (b"has constructor arguments in the object store",)
+_quieted = False
+
+
+def _quiet_native_stderr() -> None:
+    """Route file descriptor 2 through a thread that drops the ``_NOISE`` lines (the C++ side writes to the fd
+    directly, so Python's logging cannot filter it). Everything else passes through unchanged, as it comes."""
+    global _quieted
+    if _quieted or os.environ.get("CURATE_RAW_STDERR"):
+        return
+    import threading
+
+    read_fd, write_fd = os.pipe()
+    real = os.dup(2)
+    os.dup2(write_fd, 2)
+    os.close(write_fd)
+
+    def pump():
+        while True:
+            try:
+                chunk = os.read(read_fd, 65536)
+            except OSError:
+                return
+            if not chunk:
+                return
+            if any(n in chunk for n in _NOISE):
+                chunk = b"".join(line for line in chunk.splitlines(keepends=True) if not any(n in line for n in _NOISE))
+            os.write(real, chunk)
+
+    threading.Thread(target=pump, daemon=True, name="curate-stderr").start()
+    _quieted = True
 
 
 def _run_ray(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
@@ -227,6 +301,7 @@ def _run_ray(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
 
     _init_ray(cfg)
     logging.getLogger("ray.data").setLevel(logging.WARNING)
+    logging.getLogger("ray.data._internal.progress").setLevel(logging.ERROR)  # "progress bars disabled": ours are on
     ctx = ray.data.DataContext.get_current()
     ctx.enable_progress_bars = False
     ctx.print_on_execution_start = False
@@ -234,44 +309,65 @@ def _run_ray(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
     items = [{"uri": t["uri"], "uid": t.get("uid") or "", "license": t.get("license") or "",
               "source": t.get("source") or "", "sha256": t.get("sha256") or "",
               "attempts": int(t["attempts"])} for t in todo]
-    ds = ray.data.from_items(items, override_num_blocks=min(len(items), max(1, 4 * n)))
+    # Small input blocks: a worker's results reach the sink when its block is done, and a lost worker costs
+    # only its block; 8 blocks per worker at least, at most BLOCK_ITEMS objects each.
+    per_block = max(1, min(BLOCK_ITEMS, len(items) // (8 * n)))
+    ds = ray.data.from_items(items, override_num_blocks=max(1, -(-len(items) // per_block)))
+    counter = ray.remote(num_cpus=0)(_Counter).remote()
     segs = segments(cfg)
     for k, (pool, names) in enumerate(segs):
-        kw = {"cfg": cfg, "names": names, "final": k == len(segs) - 1}
+        kw = {"cfg": cfg, "names": names, "final": k == len(segs) - 1, "counter": counter}
         if pool == "cpu":
             ds = ds.map_batches(ObjectRunner, fn_constructor_kwargs=kw, batch_size=1, batch_format="numpy",
                                 compute=ray.data.ActorPoolStrategy(size=n), num_cpus=cfg.engine.cpus_per_worker)
         else:
             ds = ds.map_batches(IoRunner, fn_constructor_kwargs=kw, batch_size=max(1, cfg.vlm.concurrency),
                                 batch_format="numpy", compute=ray.data.ActorPoolStrategy(size=1), num_cpus=0.05)
+    # A bounded pool of sink tasks: left unbounded, Ray starts a worker process (~230 MB) per concurrent
+    # 0.05-CPU task, dozens on a small node.
+    sinks = ray.data.TaskPoolStrategy(size=max(2, int(n * SINK_TASKS_PER_WORKER)))
     ds = ds.map_batches(write_sink, batch_size=cfg.engine.rows_per_shard, batch_format="numpy", num_cpus=0.05,
+                        memory=int(cfg.engine.sink_memory_mb * 2**20), compute=sinks,
                         fn_kwargs={"out_dir": str(out), "fingerprint": fp, "keep_meshes": cfg.engine.keep_meshes})
-    progress = _Progress(len(items), log)
-    for batch in ds.iter_batches(batch_size=None, batch_format="numpy"):
-        progress.add(batch["status"])
-    progress.report(final=True)
+    progress = Progress(len(items), log, every_s=cfg.engine.progress_every_s,
+                        source=lambda: ray.get(counter.snapshot.remote(), timeout=10)).start()
+    compactor = _Compactor(out, fp).start()
+    committed: dict[str, int] = {}
+    try:
+        for batch in ds.iter_batches(batch_size=None, batch_format="numpy"):
+            for status in batch["status"]:
+                committed[str(status)] = committed.get(str(status), 0) + 1
+    finally:
+        compactor.stop()
+        progress.finish(committed)
 
 
-class _Progress:
-    """Counts of finished objects, logged every ``every_s`` seconds."""
+class _Compactor:
+    """Merges the ledger's small parts while a Ray run writes them (every ``every_s`` seconds, when
+    ``sink.COMPACT_EVERY_FILES`` have piled up), so a long run's ledger stays a handful of files."""
 
-    def __init__(self, total: int, log, every_s: float = 15.0):
-        self.total, self.log, self.every_s = total, log, every_s
-        self.counts: dict[str, int] = {}
-        self.t0 = self.last = time.monotonic()
+    def __init__(self, out: Path, fp: str, every_s: float = 15.0):
+        import threading
 
-    def add(self, statuses) -> None:
-        for s in statuses:
-            self.counts[str(s)] = self.counts.get(str(s), 0) + 1
-        if time.monotonic() - self.last > self.every_s:
-            self.report()
+        self.out, self.fp, self.every_s = out, fp, every_s
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._loop, daemon=True, name="curate-compactor")
 
-    def report(self, final: bool = False) -> None:
-        self.last = time.monotonic()
-        done = sum(self.counts.values())
-        rate = done / max(self.last - self.t0, 1e-9)
-        parts = "  ".join(f"{k} {v}" for k, v in sorted(self.counts.items()))
-        self.log(f"{'finished' if final else 'progress'}: {done}/{self.total}  {parts}  ({rate:.2f} objects/s)")
+    def _loop(self) -> None:
+        while not self._stop.wait(self.every_s):
+            try:
+                if len(list((self.out / "ledger").glob("*.parquet"))) >= COMPACT_EVERY_FILES:
+                    compact_ledger(self.out, self.fp, min_files=COMPACT_EVERY_FILES)
+            except Exception:  # noqa: BLE001 - compaction is an optimisation; the end-of-run reconcile compacts too
+                pass
+
+    def start(self) -> "_Compactor":
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join()
 
 
 def _default_workers(cpus: float, per_worker: float) -> int:
@@ -295,7 +391,7 @@ def _record_lost(todo: list[dict], out: Path, fp: str, message: str) -> None:
     Written in small blocks, so that one row the sink cannot store costs only its own block (which is
     then written row by row), never the bookkeeping of the rest.
     """
-    tbl = read_ledger(out)
+    tbl = read_ledger(out, columns=["source_uri"])
     have = set(tbl.column("source_uri").to_pylist()) if tbl is not None else set()
     lost = []
     for item in todo:

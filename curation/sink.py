@@ -10,6 +10,8 @@ names (the process died between the two renames) is an orphan and is moved to
 """
 
 import datetime as dt
+import hashlib
+import json
 import os
 import uuid
 from pathlib import Path
@@ -26,6 +28,9 @@ from schemas.ledger import FINAL_STATUSES
 from schemas.samples import SCHEMA as SAMPLES_SCHEMA
 
 LEDGER, SAMPLES, HISTORY, MESHES = "ledger", "samples", "history", "meshes"
+COMPACT_PREFIX = "compact-"     # a compacted ledger file; its metadata names the files it replaces
+COMPACT_SMALL_ROWS = 20_000     # ledger files with fewer rows are merged by compaction; larger ones are kept
+COMPACT_EVERY_FILES = 32        # during a run, compact once this many small ledger files have piled up
 
 
 def _now() -> dt.datetime:
@@ -139,14 +144,59 @@ def write_mesh(out: Path, uid: str, vertices: np.ndarray, faces: np.ndarray) -> 
 # --------------------------------------------------------------------------
 
 
-def read_ledger(out_dir: str | Path, include_history: bool = False) -> pa.Table | None:
-    """All ledger rows of an output folder (current parts; plus history if asked)."""
+def ledger_files(out_dir: str | Path) -> tuple[list[Path], list[Path]]:
+    """(live ledger files, files a compacted file replaces).
+
+    A compacted file (``compact-*.parquet``) names in its metadata (``replaces``) the files it was made
+    from; those are deleted after it is in place, and skipped until they are, so that a compaction cut
+    short at any moment (SIGKILL included) never counts a row twice or loses one.
+    """
+    folder = Path(out_dir) / LEDGER
+    files = sorted(folder.glob("*.parquet"))
+    replaced: set[str] = set()
+    for f in files:
+        if f.name.startswith(COMPACT_PREFIX):
+            replaced.update(json.loads(sio.read_metadata(f).get("replaces", "[]")))
+    return [f for f in files if f.name not in replaced], [f for f in files if f.name in replaced]
+
+
+def read_ledger(out_dir: str | Path, include_history: bool = False, columns: list[str] | None = None) -> pa.Table | None:
+    """All ledger rows of an output folder (current files; plus history if asked); ``columns`` to read fewer."""
     out = Path(out_dir)
-    files = sorted((out / LEDGER).glob("*.parquet"))
+    files, _ = ledger_files(out)
     if include_history:
         files += sorted((out / HISTORY).glob("ledger-*.parquet"))
-    tables = [pq.read_table(f) for f in files]
+    tables = [pq.read_table(f, columns=columns) for f in files]
     return pa.concat_tables(tables) if tables else None
+
+
+def compact_ledger(out_dir: str | Path, fingerprint: str, min_files: int = 2) -> int:
+    """Merge the small ledger files (under COMPACT_SMALL_ROWS rows) into one when there are ``min_files`` or more.
+
+    Safe beside sink tasks that are writing new parts (only the files listed when it starts are merged) and
+    against being killed at any moment (see :func:`ledger_files`). Returns how many files were merged.
+    """
+    folder = Path(out_dir) / LEDGER
+    live, replaced = ledger_files(out_dir)
+    for f in replaced:                      # finish a compaction that was cut short
+        f.unlink(missing_ok=True)
+    small = [f for f in live if pq.read_metadata(f).num_rows < COMPACT_SMALL_ROWS]
+    if len(small) < max(2, min_files):
+        return 0
+    tbl = pa.concat_tables([pq.read_table(f) for f in small])
+    _write_compacted(tbl, folder, fingerprint, small)
+    return len(small)
+
+
+def _write_compacted(tbl: pa.Table, folder: Path, fingerprint: str, replaces: list[Path]) -> Path:
+    """Write ``tbl`` as a compacted ledger file that replaces ``replaces``; then delete them."""
+    names = sorted(f.name for f in replaces)
+    key = hashlib.sha256("\n".join(names).encode()).hexdigest()[:16]   # the same files -> the same name
+    path = sio.write_table(tbl, folder / f"{COMPACT_PREFIX}{_now():%Y%m%dT%H%M%S}-{key}.parquet", "ledger",
+                           fingerprint, row_group_size=4096, extra_metadata={"replaces": json.dumps(names)})
+    for f in replaces:
+        f.unlink(missing_ok=True)
+    return path
 
 
 def current_rows(tbl: pa.Table) -> tuple[pa.Table, pa.Table]:
@@ -174,27 +224,32 @@ def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = No
     current ledger rows that remain.
     """
     out = Path(out_dir)
-    files = sorted((out / LEDGER).glob("*.parquet"))
+    files, replaced = ledger_files(out)
+    for f in replaced:                      # a compaction cut short: its files are already merged
+        f.unlink(missing_ok=True)
     tbl = read_ledger(out)
     cur, old = current_rows(tbl)
     if cur is not None and retry:
         mask = pc.is_in(cur.column("source_uri"), pa.array(sorted(retry)))
         old = _concat(old, cur.filter(mask))
         cur = cur.filter(pc.invert(mask))
+    recheck: set[str] = set()
     if cur is not None and dedup:
         cur, superseded = dedup_accepted(cur)
         old = _concat(old, superseded)
         if superseded is not None:
             _drop_duplicate_meshes(out, cur, superseded)
+            recheck = {s for s in superseded.column("shard").to_pylist() if s}
     rewrite = old is not None and old.num_rows > 0
     if rewrite:
-        stamp = f"{_now():%Y%m%dT%H%M%S}-{uuid.uuid4().hex[:8]}"
-        sio.write_table(old, out / HISTORY / f"ledger-{stamp}.parquet", "ledger", fingerprint, row_group_size=4096)
-        sio.write_table(cur, out / LEDGER / f"part-{stamp}-compact.parquet", "ledger", fingerprint,
-                        row_group_size=4096)
-        for f in files:
-            f.unlink(missing_ok=True)
-    _move_orphan_shards(out, cur)
+        # Named after the files they come from: a rewrite cut short and redone writes the same history file
+        # again (replacing it), never a second copy; the compacted file is the commit point.
+        key = hashlib.sha256("\n".join(sorted(f.name for f in files)).encode()).hexdigest()[:16]
+        sio.write_table(old, out / HISTORY / f"ledger-{key}.parquet", "ledger", fingerprint, row_group_size=4096)
+        _write_compacted(cur, out / LEDGER, fingerprint, files)
+    elif len(files) > 1:
+        compact_ledger(out, fingerprint)
+    _move_orphan_shards(out, cur, recheck)
     return cur
 
 
@@ -243,14 +298,20 @@ def _concat(a, b):
     return pa.concat_tables([a, b])
 
 
-def _move_orphan_shards(out: Path, cur: pa.Table | None) -> None:
+def _move_orphan_shards(out: Path, cur: pa.Table | None, recheck: set[str] | None = None) -> None:
+    """Shards no current row names move to history/orphans; the ``recheck`` ones lose their unnamed rows.
+
+    A block's shard is named by the ledger part written after it, for all its rows; only a dedup
+    decision (``recheck``) can leave a named shard holding a row no current row names.
+    """
     named = set()
     if cur is not None:
         named = {s for s in cur.column("shard").to_pylist() if s}
     for f in sorted((out / SAMPLES).glob("*.parquet")):
         rel = f"{SAMPLES}/{f.name}"
         if rel in named:
-            _drop_unnamed_rows(out, f, cur)
+            if recheck is None or rel in recheck:
+                _drop_unnamed_rows(out, f, cur)
             continue
         dest = out / HISTORY / "orphans" / f.name
         dest.parent.mkdir(parents=True, exist_ok=True)
@@ -304,15 +365,19 @@ def retry_set(todo: list[dict], cur: pa.Table | None) -> set[str]:
 def check_complete(out_dir: str | Path, inputs: list[dict]) -> dict:
     """Exactly one current ledger row per input, and every accepted row in exactly one shard."""
     out = Path(out_dir)
-    tbl = read_ledger(out)
+    tbl = read_ledger(out, columns=["source_uri", "status"])
     uris = tbl.column("source_uri").to_pylist() if tbl is not None else []
     want = {i["uri"] for i in inputs}
     counts = {}
     for u in uris:
         counts[u] = counts.get(u, 0) + 1
+    shards = sorted(str(f) for f in (out / SAMPLES).glob("*.parquet"))
     shard_uris = []
-    for f in sorted((out / SAMPLES).glob("*.parquet")):
-        shard_uris += pq.read_table(f, columns=["source_uri"]).column("source_uri").to_pylist()
+    if shards:   # one column of every shard, read by pyarrow's threads: a 50K-object run has thousands of shards
+        import pyarrow.dataset as pads
+
+        shard_uris = pads.dataset(shards, format="parquet").to_table(columns=["source_uri"]).column(
+            "source_uri").to_pylist()
     accepted = []
     if tbl is not None:
         accepted = tbl.filter(pc.equal(tbl.column("status"), "accepted")).column("source_uri").to_pylist()

@@ -48,11 +48,14 @@ def _arrow_value(v, typ: pa.DataType):
     return v
 
 
-def write_table(tbl: pa.Table, path: str | Path, table: str, fingerprint: str, row_group_size: int = 8) -> Path:
-    """Write ``tbl`` atomically to ``path`` with the contract's encodings and metadata."""
+def write_table(tbl: pa.Table, path: str | Path, table: str, fingerprint: str, row_group_size: int = 8,
+                extra_metadata: dict[str, str] | None = None) -> Path:
+    """Write ``tbl`` atomically to ``path`` with the contract's encodings and metadata (plus ``extra_metadata``)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tbl = tbl.replace_schema_metadata(file_metadata(table, fingerprint))
+    md = file_metadata(table, fingerprint)
+    md.update({k.encode(): v.encode() for k, v in (extra_metadata or {}).items()})
+    tbl = tbl.replace_schema_metadata(md)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
     kw = {}
     if table == "samples":
