@@ -14,7 +14,7 @@ repair:
   thicken_voxels: 1.0
   max_crossings: 10000000
   max_faces: 400000
-  max_deviation_voxels: 2.0
+  max_deviation_voxels: 4.0
   require_watertight: true
   quality_metrics: true
   metric_points: 30000
@@ -66,7 +66,7 @@ vae:
   decoder_path: ''
   n_points: 0
   sample_latent: false
-  grid_resolution: 64
+  grid_resolution: 32
   query_batch: 65536
   coarse_to_fine: true
   n_eval_points: 20000

@@ -133,6 +133,11 @@ def object_seed(uid: str, fingerprint: str, salt: str = "") -> int:
     return int.from_bytes(h[:8], "little") >> 1
 
 
+def stage_seed(uid: str, stage: str, run_seed: int) -> int:
+    """The per-object seed of ``stage`` under a config's ``<section>.seed`` (0 gives ``object_seed(uid, "", stage)``)."""
+    return object_seed(uid, str(run_seed) if run_seed else "", stage)
+
+
 # --------------------------------------------------------------------------
 # The funnel steps
 # --------------------------------------------------------------------------
@@ -198,6 +203,8 @@ class RepairStage(Stage):
         from curation.mesh.watertight import make_watertight
 
         v, f, metrics = make_watertight(record.vertices, record.faces, self.cfg.repair)
+        if not metrics.get("budget_fallback"):          # info repair.budget_fallback only when the budget was refused
+            metrics = {k: val for k, val in metrics.items() if k != "budget_fallback"}
         record.add_metrics(self.name, metrics)
         if not (metrics["is_watertight"] and metrics["is_manifold"]):   # the fast check (same definition as
             raise Reject("repair.not_watertight", "output is not closed and 2-manifold")   # mesh_stats, tested)
@@ -297,7 +304,7 @@ class VaeFilterStage(FilterStage):
         self._vae.setup()
 
     def score(self, record):
-        seed = object_seed(record.uid, "", self.name)
+        seed = stage_seed(record.uid, self.name, self.cfg.vae.seed)
         return self._vae.score(record.vertices, record.faces, None, seed)
 
     def decide(self, scores):
@@ -322,7 +329,7 @@ class RenderStage(Stage):
         cfg = self.cfg.render
         asset = record.asset
         v, f = (asset.vertices, asset.faces) if asset is not None else (record.vertices, record.faces)
-        cams = render.condition_cameras(cfg.n_views, object_seed(record.uid, "", self.name), cfg.distance)
+        cams = render.condition_cameras(cfg.n_views, stage_seed(record.uid, self.name, cfg.seed), cfg.distance)
         images = render.render_views(v, f, cams, cfg.fov_deg, cfg.resolution, asset=asset, cfg=cfg)
         if not images.size or int(images[..., 3].max()) == 0:
             raise Reject("render.failed", "no pixel covered")

@@ -254,9 +254,8 @@ def _rules(s: dict, cfg: GeometryFilterConfig):
 
 
 def decide_geometry(scores: dict, cfg: GeometryFilterConfig = GeometryFilterConfig()) -> Reject | None:
-    """The first failing rule as ``Reject(code, detail, metrics=scores)``; None when all pass or in score-only mode."""
-    if cfg.score_only:
-        return None
+    """The first failing rule as ``Reject(code, detail, metrics=scores)``; None when all pass (in score-only mode too:
+    keeping the object and recording ``geometry.would_reject`` is the stage's business)."""
     if scores.get("area", 0.0) <= 0.0:
         return Reject("filter.geometry.degenerate", "no surface area", metrics=scores)
     for code, failed, detail in _rules(scores, cfg):

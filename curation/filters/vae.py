@@ -47,7 +47,8 @@ class VaeFilterConfig:
     decoder_path: str = ""               # "" = curation/models/vae_decoder.onnx (shipped)
     n_points: int = 0                    # surface rows given to the encoder; 0 = vae.json's recommended_surface_points, else 8192
     sample_latent: bool = False          # decode a posterior sample instead of the mean (needs mean/logvar outputs)
-    grid_resolution: int = 64            # decoded SDF grid points per axis over [-1, 1]
+    grid_resolution: int = 32            # decoded SDF grid points per axis over [-1, 1] (32: ~1.7 CPU-s a budgeted
+                                         # object with the shipped VAE, 64: ~9.5 s, same IoU / Chamfer to 0.01; bench_funnel)
     query_batch: int = 65536             # decoder queries per call
     coarse_to_fine: bool = True          # decode a half-resolution grid first, refine near the surface only
     n_eval_points: int = 20000           # surface samples per side for the Chamfer distance
@@ -56,7 +57,7 @@ class VaeFilterConfig:
     max_chamfer: float = 0.12            # Chamfer-L1 above this (normalized units) -> far (shipped tiny VAE)
     min_iou: float = 0.3                 # volume IoU below this -> far (shipped tiny VAE)
     threads: int = 1                     # onnxruntime intra-op threads
-    seed: int = 0
+    seed: int = 0                        # run-level salt of the surface subset / posterior draw, mixed with the object id
 
 
 def _model_path(path: str, default: str) -> str:
@@ -236,10 +237,12 @@ class VaeFilter:
         return chamfer_fscore(recon, ref, taus=())["chamfer_l1"]
 
     def decide(self, scores: dict) -> Reject | None:
-        """``filter.vae.fragmented`` or ``filter.vae.far`` (Chamfer or IoU); None when fine or score-only."""
+        """``filter.vae.fragmented`` or ``filter.vae.far`` (Chamfer or IoU); None when fine.
+
+        The verdict is the same in score-only mode: keeping the object (and recording the verdict as
+        ``vae.would_reject``) is the stage's business.
+        """
         cfg = self.cfg
-        if cfg.score_only:
-            return None
         extra = scores["vae_components"] - max(scores["vae_input_components"], 1)
         if extra > cfg.max_extra_components:
             return Reject("filter.vae.fragmented", f"{scores['vae_components']} decoded components vs "

@@ -21,6 +21,7 @@ import numpy as np
 from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS, REPAIR_RETRY_SHIFT
 from curation.errors import Reject
 from curation.mesh.metrics import normal_consistency
+from curation.mesh.simplify import budget_faces
 from curation.mesh.surface_distance import point_surface_distance
 from curation.mesh.watertight_check import check_topology, count_parts, cross_rows, drop_cavities, face_areas
 from curation.mesh.voxel_crossings import count_crossings, find_crossings, lattice_coords
@@ -36,7 +37,9 @@ class RepairConfig:
     thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
     max_crossings: int = 10_000_000   # memory bound: with more lattice-edge crossings than this at `resolution`
                                       # (they grow as R^2) the resolution is lowered to fit (metrics: resolution); 0 = off
-    max_faces: int = 0                # decimate to this many faces if above (0 = keep all); verified watertight
+    max_faces: int = 400_000          # face budget after repair (0 = keep all): quadric collapse (curation.mesh.simplify),
+                                      # kept only if still closed, 2-manifold, same parts and genus, and within:
+    max_deviation_voxels: float = 4.0  # largest distance of un-budgeted surface samples to the budgeted one, voxels
     require_watertight: bool = True   # raise Reject("repair.not_watertight") if the output fails the check
     quality_metrics: bool = True      # Chamfer / F-score / normal consistency against the input (costs time)
     metric_points: int = 30000        # surface samples per mesh for the quality metrics
@@ -68,7 +71,7 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
         metrics["lattice_retry"] = True
         del out_v, out_f
         out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, REPAIR_RETRY_SHIFT)
-    out_v, out_f, topo = _decimate(out_v, out_f, topo, cfg, metrics, timer)
+    out_v, out_f, topo = _budget(out_v, out_f, topo, cfg, metrics, timer)
     out_f = out_f.astype(np.int64)
     _add_metrics(vertices, faces, out_v, out_f, topo, cfg, metrics, timer)
     if cfg.require_watertight and not (topo["is_watertight"] and topo["is_manifold"] and topo["volume"] > 0):
@@ -131,25 +134,15 @@ def _repair(vertices, faces, cfg, metrics, timer, shift: float):
     return out_v, out_f, topo
 
 
-def _decimate(v, f, topo, cfg, metrics, timer):
-    """Quadric decimation to cfg.max_faces (pymeshlab, topology preserving); kept only if still watertight."""
-    metrics["decimated"] = False
-    if cfg.max_faces <= 0 or len(f) <= cfg.max_faces:
-        return v, f, topo
-    import pymeshlab
-
-    ms = pymeshlab.MeshSet()
-    ms.add_mesh(pymeshlab.Mesh(vertex_matrix=v, face_matrix=f.astype(np.int32)))
-    ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(cfg.max_faces), preservetopology=True,
-                                                preservenormal=True, planarquadric=True, autoclean=True)
-    m = ms.current_mesh()
-    dv, df = m.vertex_matrix().astype(np.float64), m.face_matrix().astype(np.int64)
-    timer("decimate")
-    st = check_topology(dv, df)
-    if st["is_watertight"] and st["is_manifold"] and st["volume"] > 0:
-        metrics["decimated"] = True
-        return dv, df, st
-    return v, f, topo
+def _budget(v, f, topo, cfg, metrics, timer):
+    """The face budget (``simplify.budget_faces``); its metrics go in as ``budget_<key>``."""
+    voxel = 2.0 / metrics["resolution"]
+    bv, bf, m = budget_faces(v, f, cfg.max_faces, cfg.max_deviation_voxels * voxel, cfg.metric_points,
+                             seed=cfg.seed, topology=topo)
+    topo = m.pop("topology", topo)
+    metrics.update({f"budget_{k}": val for k, val in m.items()})
+    timer("budget")
+    return bv, bf, topo
 
 
 def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
@@ -167,7 +160,7 @@ def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
     timer("metrics")
     metrics["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
     metrics["seconds_repair"] = sum(v for k, v in metrics.items()
-                                    if k.startswith("seconds_") and k not in ("seconds_check", "seconds_metrics"))
+                                    if k.startswith("seconds_") and k not in ("seconds_check", "seconds_metrics", "seconds_budget"))
     metrics["seconds_total"] = sum(v for k, v in metrics.items() if k.startswith("seconds_") and k != "seconds_repair")
 
 

@@ -98,12 +98,12 @@ def test_too_few_voxels_and_thresholds_are_config():
     assert score_geometry(v, f, CFG, surface_points=pts)["occupied_voxels"] == 1
 
 
-def test_score_only_never_rejects():
+def test_score_only_gives_the_same_verdict():
     cfg = dataclasses.replace(CFG, score_only=True)
     v, f = _normalized(*M.box())
     s = score_geometry(v, f, cfg)
     assert s["n_vertices"] == 8 and s["axis_aligned_frac"] == 1.0
-    assert decide_geometry(s, cfg) is None
+    assert decide_geometry(s, cfg).code == decide_geometry(s, CFG).code == "filter.geometry.primitive"
 
 
 @pytest.mark.parametrize("name,expected", [

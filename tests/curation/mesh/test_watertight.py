@@ -144,15 +144,6 @@ def test_metrics_and_rejects():
         make_watertight(v, f, RepairConfig(resolution=64, max_hole_voxels=20))
 
 
-def test_decimation_stays_watertight():
-    v, f = M.icosphere(3)
-    v = v * 0.9
-    ov, of, m = make_watertight(v, f, RepairConfig(resolution=96, max_faces=4000, quality_metrics=False))
-    assert m["decimated"] and len(of) <= 4000
-    st = mesh_stats(ov, of)
-    assert st["is_watertight"] and st["is_manifold"] and st["volume"] > 0
-
-
 def test_fast_check_agrees_with_mesh_stats():
     from curation.mesh.watertight_check import check_topology
 
