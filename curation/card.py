@@ -77,6 +77,17 @@ def _common_folder(uris: list[str]) -> str:
         return "INPUT"
 
 
+def _run_command(rows: list[dict], run: Path) -> list[str]:
+    """The ``curate run`` line: a manifest when the ids or licenses show one was used, else the inputs' folder."""
+    folder = _common_folder([r["source_uri"] for r in rows])
+    from_manifest = any(r["license"] or (r["uid"] and r["sha256"] and r["uid"] != r["sha256"]) for r in rows)
+    tail = f"--output {run} --config {run / 'config.yaml'}"
+    if from_manifest:
+        return [f"# the uids and licenses came from a manifest (uri, uid, license); its files lie under {folder}",
+                f"curate run --input MANIFEST {tail}"]
+    return [f"curate run --input {folder} {tail}"]
+
+
 def _table(head, rows) -> list[str]:
     lines = ["| " + " | ".join(head) + " |", "| " + " | ".join("---" for _ in head) + " |"]
     lines += ["| " + " | ".join(str(c).replace("|", "\\|") for c in r) + " |" for r in rows]
@@ -133,9 +144,8 @@ def dataset_card(run_dir: str) -> str:
           f"- code writing this card: git `{_git_commit()}`", "",
           "The resolved config (`config.yaml`):", "", "```yaml", config.rstrip(), "```", "",
           "## Command lines", "",
-          "The run (rebuilt from the stored config; the inputs lie under the folder shown):", "", "```bash",
-          f"curate run --input {_common_folder([r['source_uri'] for r in rows])} --output {run} "
-          f"--config {run / 'config.yaml'}", "```", "",
+          "The run, rebuilt from the stored config (a run does not record its `--input` argument):", "",
+          "```bash", *_run_command(rows, run), "```", "",
           "Looking at it and exporting it:", "", "```bash",
           f"curate report {run} --html {run / 'report.html'}",
           f"curate card {run} --to {run / 'CARD.md'}",

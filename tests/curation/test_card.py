@@ -79,7 +79,17 @@ def test_the_config_block_and_run_command_reproduce_the_fingerprint(card, capsys
     assert yaml.safe_load(block) == yaml.safe_load((out / "config.yaml").read_text())
     cmd = re.search(r"^curate run (.*)$", text, re.M).group(1).split()
     args = dict(zip(cmd[::2], cmd[1::2]))
-    assert args["--input"] == str(src) and args["--output"] == str(out)
+    assert args["--input"] == "MANIFEST" and args["--output"] == str(out)  # the run's uids came from a manifest
+    assert f"its files lie under {src}\n" in text
     assert main(["config", "--config", args["--config"]]) == 0
     assert capsys.readouterr().out.startswith(f"# fingerprint: {fp}\n"), "the stored config resolves to the run's"
     assert "git `" in text and f"schema {SCHEMA_VERSION}, package {PACKAGE_VERSION}" in text
+
+
+def test_a_folder_run_gets_its_folder_as_input(tmp_path):
+    from curation.card import _run_command
+
+    rows = [{"source_uri": str(tmp_path / "a" / "x.obj"), "uid": "f" * 64, "sha256": "f" * 64, "license": None},
+            {"source_uri": str(tmp_path / "a" / "b" / "y.obj"), "uid": "e" * 64, "sha256": "e" * 64, "license": None}]
+    assert _run_command(rows, tmp_path / "out") == [
+        f"curate run --input {tmp_path / 'a'} --output {tmp_path / 'out'} --config {tmp_path / 'out' / 'config.yaml'}"]
