@@ -7,7 +7,8 @@ stamped in the run's files, and the git commit of the code writing the card), th
 table, and the command lines that make, inspect and export the run. Everything is read from
 the run folder (ledger, shards' metadata and count columns, ``config.yaml``,
 ``fingerprint.txt``); the run itself does not record the command line that started it, so the
-run command shown is rebuilt from the stored config and the inputs' common folder.
+run command shown is rebuilt from the stored config and the inputs' common folder (``MANIFEST``
+in its place when the uids or licenses show that the run read a manifest).
 """
 
 import os
