@@ -1,0 +1,252 @@
+"""Benchmark of the whole funnel per object: CPU seconds per stage and peak RSS, face budget on and off.
+
+Every (object, variant) runs in its own Python process (``--worker``), one object at a time (one
+worker), through the in-process stage chain with the default config (no VLM endpoint, so no VLM
+gate) plus the variant's overrides: ``on`` is the default (``repair.max_faces`` 400 K), ``off``
+sets ``repair.max_faces=0``. The worker times each stage with ``time.process_time`` and reads its
+peak RSS after each stage; the figures include the process's imports and numba loads (cached).
+
+For objects run both ways, the ``on`` run's budgeted mesh and SDF samples are compared with the
+``off`` run's un-budgeted repair: F-score@0.005 and Chamfer-L1 between the surfaces (exact
+point-to-triangle distances, 30 K samples a side) and, on 20 K near-surface SDF samples (both
+near sets) with |d| <= 0.05, the largest and 99th-percentile |d_on - d_full|, the fraction within
+1e-4, and the sign agreement. ``d_full``: unsigned exact distance to the un-budgeted mesh, with the
+sign of Open3D's inside test.
+
+  nice python bench/bench_funnel.py --synth --corpus-subset duck.glb,spot.obj --variants on,off
+  python bench/bench_funnel.py --table runs/bench_funnel.jsonl       # the table of earlier runs
+  python bench/bench_funnel.py --candidates mesh.npz ...             # the simplifier comparison (npz: v, f)
+"""
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+DEFAULT_CORPUS = REPO.parent / "shared" / "corpus"
+VARIANTS = {"on": [], "off": ["repair.max_faces=0"]}
+
+
+def _rss_mb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+def worker(path: str, variant: str, keep: str) -> dict:
+    """Run one object through the funnel in this process; the per-stage CPU seconds and peak RSS."""
+    from curation.config import load_config
+    from curation.stages import Record, build_stages, run_chain  # noqa: F401 - run_chain: the same order
+
+    cfg = load_config(REPO / "configs" / "default.yaml", VARIANTS[variant])
+    stages, _ = build_stages(cfg)
+    for s in stages:
+        s.setup()
+    rec = Record(source_uri=path)
+    cpu, rss = {}, {}
+    for s in stages:
+        t = time.process_time()
+        rec = s(rec)
+        if s.name in rec.seconds:
+            cpu[s.name], rss[s.name] = time.process_time() - t, _rss_mb()
+    m = rec.metrics
+    out = {"status": "accepted" if rec.is_pending else rec.status, "reason": rec.reason, "message": rec.message[:200],
+           "cpu": cpu, "cpu_total": sum(cpu.values()), "rss_mb": rss, "peak_rss_mb": _rss_mb(),
+           "faces": m.get("repair.faces_out"), "faces_before": m.get("repair.budget_faces_before"),
+           "budgeted": m.get("repair.budget_budgeted"), "fallback": rec.info.get("repair.budget_fallback", ""),
+           "deviation_max": m.get("repair.budget_deviation_max"), "resolution": m.get("repair.resolution")}
+    if keep and rec.is_pending:
+        import trimesh                                    # the sink's encoding (curation.sink.write_mesh)
+        out["mesh_bytes"] = len(trimesh.Trimesh(rec.vertices, rec.faces, process=False).export(file_type="ply"))
+        near = np.concatenate([rec.out["sdf_near_uniform_points"], rec.out["sdf_near_curvature_points"]])
+        vals = np.concatenate([rec.out["sdf_near_uniform_values"], rec.out["sdf_near_curvature_values"]])
+        pick = np.random.default_rng(0).choice(len(near), min(20000, len(near)), replace=False)
+        np.savez(keep, v=rec.vertices, f=rec.faces, p=near[pick], d=vals[pick], res=m.get("repair.resolution", 1024))
+    return out
+
+
+def compare(on_npz: str, full_npz: str) -> dict:
+    """Budgeted (``on``) against un-budgeted (``off``): surface F-score / Chamfer and SDF agreement."""
+    import open3d as o3d
+
+    from curation.mesh.surface_distance import point_surface_distance
+    from curation.mesh.watertight import sample_surface, surface_chamfer
+
+    a, b = np.load(on_npz), np.load(full_npz)
+    cell = 2.0 / float(b["res"])
+    rng = np.random.default_rng(0)
+    pa, _ = sample_surface(a["v"], a["f"], 30000, rng)
+    pb, _ = sample_surface(b["v"], b["f"], 30000, rng)
+    out = surface_chamfer(pa, pb, (a["v"], a["f"]), (b["v"], b["f"]), (0.005,), cells=(None, cell))
+    p, d_on = a["p"].astype(np.float64), a["d"].astype(np.float64)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(b["v"].astype(np.float32)), o3d.core.Tensor(b["f"].astype(np.uint32)))
+    inside = scene.compute_occupancy(o3d.core.Tensor(p.astype(np.float32)), nsamples=3).numpy() > 0.5
+    d_full = point_surface_distance(p, b["v"], b["f"], cell) * np.where(inside, -1.0, 1.0)
+    band = (np.abs(d_full) <= 0.05) & (np.abs(d_on) <= 0.05)
+    err = np.abs(d_on - d_full)[band]
+    return {"fscore@0.005": out["fscore@0.005"], "chamfer_l1": out["chamfer_l1"], "sdf_err_max": float(err.max()),
+            "sdf_err_p99": float(np.quantile(err, 0.99)), "sdf_within_1e-4": float((err <= 1e-4).mean()),
+            "sdf_sign_agree": float((np.sign(d_on) == np.sign(d_full)).mean()), "sdf_points": int(band.sum())}
+
+
+def run_one(path: str, variant: str, keep: str, limit: float) -> dict:
+    cmd = [sys.executable, __file__, "--worker", path, variant, keep]
+    t0 = time.perf_counter()
+    try:
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=limit)
+        lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
+        row = json.loads(lines[-1]) if lines else {"status": "crashed", "message": res.stderr[-300:]}
+    except subprocess.TimeoutExpired:
+        row = {"status": "timeout"}
+    return {"file": path, "variant": variant, "wall_s": time.perf_counter() - t0, **row}
+
+
+def _q(xs, q):
+    xs = [x for x in xs if x is not None]
+    return float(np.quantile(xs, q)) if xs else float("nan")
+
+
+def table(rows: list[dict]) -> None:
+    """Medians and p90s per variant and set; the on/off ratio over objects run both ways."""
+    sets = sorted({r.get("set", "") for r in rows})
+    stages = ["load", "normalize", "repair", "geometry", "vae", "render", "sample"]
+    for s in sets:
+        for variant in ("on", "off"):
+            rs = [r for r in rows if r.get("set", "") == s and r["variant"] == variant]
+            if not rs:
+                continue
+            ok = [r for r in rs if r["status"] == "accepted"]
+            print(f"\n[{s}] budget {variant}: {len(rs)} objects, {len(ok)} accepted, "
+                  f"{sum(r['status'] in ('timeout', 'crashed') or (r.get('reason') or '').startswith('error.') for r in rs)}"
+                  f" error/timeout")
+            print("  stage        median CPU-s   p90 CPU-s")
+            for st in stages:
+                vals = [r["cpu"].get(st) for r in rs if "cpu" in r]
+                print(f"  {st:12s} {_q(vals, 0.5):11.2f} {_q(vals, 0.9):11.2f}")
+            tot = [r.get("cpu_total") for r in rs]
+            rss = [r.get("peak_rss_mb") for r in rs]
+            print(f"  {'object':12s} {_q(tot, 0.5):11.2f} {_q(tot, 0.9):11.2f}   peak RSS MB median {_q(rss, 0.5):.0f}"
+                  f" max {max([x for x in rss if x] or [0]):.0f}")
+            faces = [r.get("faces") for r in ok]
+            mb = [r.get("mesh_bytes", 0) / 1e6 for r in ok if r.get("mesh_bytes")]
+            print(f"  faces median {_q(faces, 0.5):.0f}; stored mesh MB median {_q(mb, 0.5):.2f} max {max(mb or [0]):.2f}"
+                  f"; budget fallbacks {sum(bool(r.get('fallback')) for r in ok)}")
+        both = {}
+        for r in rows:
+            if r.get("set", "") == s and "cpu_total" in r:
+                both.setdefault(r["file"], {})[r["variant"]] = r
+        pairs = [v for v in both.values() if "on" in v and "off" in v]
+        if pairs:
+            ratio = [p["off"]["cpu_total"] / p["on"]["cpu_total"] for p in pairs]
+            print(f"  off/on CPU ratio over {len(pairs)} objects: median {_q(ratio, 0.5):.2f} "
+                  f"(min {min(ratio):.2f}, max {max(ratio):.2f})")
+            cmp_ = [p["on"]["compare"] for p in pairs if p["on"].get("compare")]
+            for k in ("fscore@0.005", "chamfer_l1", "sdf_err_max", "sdf_err_p99", "sdf_within_1e-4", "sdf_sign_agree"):
+                vals = [c[k] for c in cmp_]
+                if vals:
+                    print(f"  on vs off {k:16s} median {_q(vals, 0.5):.4g}  min {min(vals):.4g}  max {max(vals):.4g}")
+
+
+def candidates(paths: list[str]) -> None:
+    """Time and check the simplifiers on repaired meshes (npz with v, f) to about 1/14 of their faces."""
+    import fast_simplification
+
+    from curation.mesh.simplify import remove_fins
+    from curation.mesh.watertight_check import check_topology
+
+    for p in paths:
+        d = np.load(p)
+        v, f = d["v"], d["f"]
+        target = max(len(f) // 14, 1000)
+        t = time.process_time()
+        bv, bf = fast_simplification.simplify(v, f.astype(np.int32), target_count=target)
+        sec = time.process_time() - t
+        raw = check_topology(bv, bf)
+        fixed, n = remove_fins(bf.astype(np.int64))
+        st = check_topology(bv, fixed)
+        print(f"{Path(p).name}: {len(f)} faces -> fast-simplification {len(bf)} in {sec:.1f} CPU-s; manifold "
+              f"{raw['is_manifold']} as given, {st['is_manifold']} after {n} fins removed", flush=True)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--worker", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--corpus", default=str(DEFAULT_CORPUS))
+    ap.add_argument("--corpus-subset", default="", help="comma-separated corpus files ('all' for the manifest)")
+    ap.add_argument("--synth", action="store_true", help="also the `curate synth` sample corpus")
+    ap.add_argument("--synth-subset", default="", help="comma-separated synth files (default all)")
+    ap.add_argument("--variants", default="on,off")
+    ap.add_argument("--off-subset", default="", help="objects (file names) to run without the budget (default all)")
+    ap.add_argument("--time-limit", type=float, default=900.0)
+    ap.add_argument("--out", default=str(REPO / "runs" / "bench_funnel.jsonl"))
+    ap.add_argument("--table", nargs="*")
+    ap.add_argument("--candidates", nargs="*")
+    a = ap.parse_args(argv)
+    if a.worker:
+        print(json.dumps(worker(*a.worker)))
+        return 0
+    if a.candidates:
+        candidates(a.candidates)
+        return 0
+    if a.table is not None:
+        rows = [json.loads(ln) for p in a.table for ln in Path(p).read_text().splitlines() if ln.strip()]
+        table(rows)
+        return 0
+    objects = _objects(a)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_funnel_"))
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    rows = []
+    off_only = set(filter(None, a.off_subset.split(",")))
+    for set_name, path in objects:
+        name = Path(path).name
+        keep = {v: str(tmp / f"{abs(hash(path))}_{v}.npz") for v in ("on", "off")}
+        got = {}
+        for variant in a.variants.split(","):
+            if variant == "off" and off_only and name not in off_only:
+                continue
+            row = {"set": set_name, **run_one(path, variant, keep[variant], a.time_limit)}
+            got[variant] = row
+        if "on" in got and "off" in got and got["on"]["status"] == got["off"]["status"] == "accepted":
+            got["on"]["compare"] = compare(keep["on"], keep["off"])
+        for row in got.values():
+            rows.append(row)
+            with open(a.out, "a") as fh:
+                fh.write(json.dumps(row) + "\n")
+            print(f"{set_name:6s} {name:28s} {row['variant']:3s} {row['status']:9s} {row.get('reason') or '':22s} "
+                  f"CPU {row.get('cpu_total', float('nan')):7.1f} s  RSS {row.get('peak_rss_mb', float('nan')):6.0f} MB"
+                  f"  faces {row.get('faces')}", flush=True)
+        for f in keep.values():
+            if os.path.exists(f):
+                os.remove(f)
+    table(rows)
+    return 0
+
+
+def _objects(a) -> list[tuple[str, str]]:
+    out = []
+    if a.corpus_subset:
+        import csv
+        with open(Path(a.corpus) / "MANIFEST.csv", newline="") as fh:
+            files = [r["file"] for r in csv.DictReader(fh)]
+        wanted = files if a.corpus_subset == "all" else a.corpus_subset.split(",")
+        out += [("corpus", str(Path(a.corpus) / f)) for f in wanted]
+    if a.synth:
+        from curation.mesh.synth import write_sample_corpus
+        folder = Path(tempfile.mkdtemp(prefix="bench_funnel_synth_"))
+        entries = write_sample_corpus(str(folder))
+        names = [Path(e["uri"]).name for e in entries]
+        wanted = set(a.synth_subset.split(",")) if a.synth_subset else set(names)
+        out += [("synth", str(folder / n)) for n in names if n in wanted]
+    return out
+
+
+if __name__ == "__main__":
+    sys.exit(main())
