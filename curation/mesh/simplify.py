@@ -18,10 +18,13 @@ face. :func:`budget_faces` reduces it to ``max_faces`` with Fast-Quadric-Mesh-Si
 
 A mesh that fails 2 or 3 comes back un-budgeted, with the reason in the metrics (``fallback``).
 
-Choice (bench/bench_funnel.py --candidates, resolution 1024, corpus spot.obj 5.68 M faces, one
-CPU): fast-simplification to 0.28 M faces 14.0 s, 25 fins (all removed by step 1) and then closed;
-meshoptimizer 0.2.30a0 (absolute error 1e-4) 14.6 s, only 2.6x fewer faces, 38 non-manifold edges;
-pymeshlab quadric collapse with topology preservation > 210 s (stopped).
+Choice, measured on the resolution-1024 repairs of spot.obj (5.68 M faces) and duck.glb (7.59 M), CPU-s
+on the shared 2-core machine: fast-simplification to 0.28-0.40 M faces in 12-18 s, 7-45 fins, none
+left after step 1; meshoptimizer 0.2.30a0 at an absolute error of 1e-4: 15-23 s for only 2.5x fewer
+faces, 36-38 non-manifold edges; pymeshlab's topology-preserving quadric collapse: over 210 s on spot
+(stopped). None keeps the error near 1e-4 at a useful budget: at 14x fewer faces fast-simplification
+leaves the un-budgeted surface's samples at p99 6e-4 and at most 3-4e-3 (spot) from the budgeted one,
+hence the guard in voxels. ``bench/bench_funnel.py --candidates`` reruns the fast-simplification part.
 
 Frame: the normalized frame in and out; vertices (n, 3) float64, faces (m, 3) int64.
 """
