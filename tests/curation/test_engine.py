@@ -151,6 +151,15 @@ def test_changed_config_in_the_same_folder_is_refused(tmp_path):
                    str(tmp_path / "o"), log=lambda *_: None)
 
 
+def _rows_now(out) -> int:
+    """Ledger rows committed so far (0 while there is no ledger, or while a compaction swaps files)."""
+    try:
+        tbl = read_ledger(out, columns=["source_uri"])
+    except Exception:  # noqa: BLE001 - a file replaced under us: ask again
+        return 0
+    return 0 if tbl is None else tbl.num_rows
+
+
 def test_driver_killed_with_sigkill_then_rerun_accounts_for_every_object_once(tmp_path):
     src = tmp_path / "in"
     src.mkdir()
@@ -163,13 +172,13 @@ def test_driver_killed_with_sigkill_then_rerun_accounts_for_every_object_once(tm
         if "rows_per_shard" not in s:
             args += ["--set", s]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
-    deadline = time.monotonic() + 240
-    while time.monotonic() < deadline and len(list((out / "ledger").glob("*.parquet"))) < 3:
+    deadline = time.monotonic() + 400
+    while time.monotonic() < deadline and _rows_now(out) < 3:
         time.sleep(0.2)
     os.kill(proc.pid, signal.SIGKILL)  # the driver only; Ray's own processes follow it down
     proc.wait()
-    done = len(list((out / "ledger").glob("*.parquet")))
-    assert 3 <= done < 10, f"the driver should have been killed half way ({done} parts)"
+    done = _rows_now(out)
+    assert 3 <= done < 10, f"the driver should have been killed half way ({done} rows)"
     rerun = subprocess.run(args, capture_output=True, text=True, timeout=600)
     assert rerun.returncode == 0, rerun.stdout[-2000:] + rerun.stderr[-2000:]
     inputs = engine.discover_inputs(src)
@@ -236,7 +245,7 @@ def test_reconcile_with_dedup_and_superseded_rows_but_no_duplicates(tmp_path):
     src.mkdir()
     _write(src / "sphere.obj", meshes.icosphere(2))
     _write(src / "torus.ply", meshes.torus())
-    cfg = _cfg("engine.in_process=true", "engine.dedup=true", stages="load,normalize")
+    cfg = _cfg("engine.in_process=true", "engine.dedup=true", stages="load,normalize,repair,sample")
     out = tmp_path / "out"
     engine.run(cfg, str(src), str(out), log=lambda *_: None)
     part = sorted((out / "ledger").glob("*.parquet"))[0]
