@@ -54,7 +54,7 @@ def _chromium():
 
 @pytest.fixture(scope="module")
 def browser(tmp_path_factory):
-    webdriver = pytest.importorskip("selenium.webdriver", reason="selenium is not installed (pip install -e .[test])")
+    from selenium import webdriver  # pinned in the test extra: a missing client is an error, not a skip
     from selenium.common.exceptions import WebDriverException
     from selenium.webdriver.chrome.service import Service
 
