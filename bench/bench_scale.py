@@ -78,9 +78,13 @@ class _Sampler(threading.Thread):
             except psutil.Error:
                 pass
             total = 0.0
-            for p in psutil.process_iter(["cmdline"]):
+            try:   # the run's own Ray: its raylet is the driver's child, the workers the raylet's
+                procs = psutil.Process(self.pid).children(recursive=True)
+            except psutil.Error:
+                procs = []
+            for p in procs:
                 try:
-                    if any("ObjectRunner" in c for c in (p.info["cmdline"] or [])):
+                    if any("ObjectRunner" in c for c in p.cmdline()):
                         total += p.memory_info().rss + sum(c.memory_info().rss for c in p.children(recursive=True))
                 except psutil.Error:
                     continue

@@ -96,8 +96,8 @@ def cmd_inspect(args) -> int:
 
 
 def cmd_report(args) -> int:
+    from curation.ledger import read_ledger
     from curation.report import as_json, format_funnel, funnel
-    from curation.sink import read_ledger
 
     f = funnel(read_ledger(args.output))
     print(as_json(f) if args.json else format_funnel(f))

@@ -27,8 +27,9 @@ from schemas import io as sio
 from schemas.ledger import FINAL_STATUSES
 from schemas.samples import SCHEMA as SAMPLES_SCHEMA
 
-LEDGER, SAMPLES, HISTORY, MESHES = "ledger", "samples", "history", "meshes"
-COMPACT_PREFIX = "compact-"     # a compacted ledger file; its metadata names the files it replaces
+from curation.ledger import COMPACT_PREFIX, HISTORY, LEDGER, current_rows, ledger_files, read_ledger  # noqa: F401
+
+SAMPLES, MESHES = "samples", "meshes"
 COMPACT_SMALL_ROWS = 20_000     # ledger files with fewer rows are merged by compaction; larger ones are kept
 COMPACT_EVERY_FILES = 32        # during a run, compact once this many small ledger files have piled up
 
@@ -144,32 +145,6 @@ def write_mesh(out: Path, uid: str, vertices: np.ndarray, faces: np.ndarray) -> 
 # --------------------------------------------------------------------------
 
 
-def ledger_files(out_dir: str | Path) -> tuple[list[Path], list[Path]]:
-    """(live ledger files, files a compacted file replaces).
-
-    A compacted file (``compact-*.parquet``) names in its metadata (``replaces``) the files it was made
-    from; those are deleted after it is in place, and skipped until they are, so that a compaction cut
-    short at any moment (SIGKILL included) never counts a row twice or loses one.
-    """
-    folder = Path(out_dir) / LEDGER
-    files = sorted(folder.glob("*.parquet"))
-    replaced: set[str] = set()
-    for f in files:
-        if f.name.startswith(COMPACT_PREFIX):
-            replaced.update(json.loads(sio.read_metadata(f).get("replaces", "[]")))
-    return [f for f in files if f.name not in replaced], [f for f in files if f.name in replaced]
-
-
-def read_ledger(out_dir: str | Path, include_history: bool = False, columns: list[str] | None = None) -> pa.Table | None:
-    """All ledger rows of an output folder (current files; plus history if asked); ``columns`` to read fewer."""
-    out = Path(out_dir)
-    files, _ = ledger_files(out)
-    if include_history:
-        files += sorted((out / HISTORY).glob("ledger-*.parquet"))
-    tables = [pq.read_table(f, columns=columns) for f in files]
-    return pa.concat_tables(tables) if tables else None
-
-
 def compact_ledger(out_dir: str | Path, fingerprint: str, min_files: int = 2) -> int:
     """Merge the small ledger files (under COMPACT_SMALL_ROWS rows) into one when there are ``min_files`` or more.
 
@@ -197,18 +172,6 @@ def _write_compacted(tbl: pa.Table, folder: Path, fingerprint: str, replaces: li
     for f in replaces:
         f.unlink(missing_ok=True)
     return path
-
-
-def current_rows(tbl: pa.Table) -> tuple[pa.Table, pa.Table]:
-    """Split ledger rows into the current one per source_uri (the latest) and the superseded rest."""
-    if tbl is None or tbl.num_rows == 0:
-        return tbl, None
-    order = pc.sort_indices(tbl, [("source_uri", "ascending"), ("finished_at", "descending")])
-    tbl = tbl.take(order)
-    uris = tbl.column("source_uri").to_pylist()
-    keep = np.ones(len(uris), dtype=bool)
-    keep[1:] = np.array([a != b for a, b in zip(uris[1:], uris[:-1])], dtype=bool)
-    return tbl.filter(pa.array(keep)), tbl.filter(pa.array(~keep))
 
 
 def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = None,
