@@ -36,7 +36,8 @@ Every Parquet file carries key-value metadata `schema_version`, `config_fingerpr
   Canonical axes: **+Y up, +Z front** (Hunyuan3D / UltraShape convention).
 - **Units.** Normalized-frame units; the object fits in [-1, 1]^3. Areas and volumes in those units.
 - **SDF sign.** Negative inside, positive outside. (The UltraShape trainer wants positive inside, clipped to a
-  TSDF band: `curate export` negates and optionally clips; the shards do not.)
+  TSDF band: `curate export` (the `ultrashape` layout) writes `-sdf / 2` in the [0, 1] cube and leaves the clip to
+  the trainer's loader; `--format hunyuan21` negates and optionally clips; the shards do neither.)
 - **Arrays.** Point arrays are stored flattened row-major: `surface_points` holds `N * 3` float32.
   `schemas.io.row_arrays` reshapes them. Coordinates are float32 (float16's step near 1.0 is ~5e-4, half the
   narrowest sigma); normals and SDF values are float16 (relative error < 1e-3; SDF error < 3e-5 for |d| < 0.06).
