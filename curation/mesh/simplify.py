@@ -16,6 +16,7 @@ face. :func:`budget_faces` reduces it to ``max_faces`` with Fast-Quadric-Mesh-Si
    most ``max_deviation`` (a guard against collapses that cut off a feature, not an error bound
    between samples).
 
+Step 2 failing, the collapse is tried once more at a lower aggression (``SIMPLIFY_AGGRESSION``).
 A mesh that fails 2 or 3 comes back un-budgeted, with the reason in the metrics (``fallback``).
 
 Choice, measured on the resolution-1024 repairs of spot.obj (5.68 M faces) and duck.glb (7.59 M), CPU-s
@@ -35,7 +36,27 @@ import numpy as np
 
 from curation.mesh.watertight_check import check_topology
 
-SIMPLIFY_AGGRESSION = 7.0       # fast-simplification's default: threshold growth per pass (higher: faster, coarser)
+# fast-simplification's threshold growth per pass (7 its default; higher is faster and coarser), tried in turn
+# while the result is not closed and manifold (fox.glb at 1024: 2 non-manifold edges left at 7, none at 5)
+SIMPLIFY_AGGRESSION = (7.0, 5.0)
+
+
+def _attempt(vertices, faces, max_faces, agg, topo_in, metrics):
+    """One simplification and its topology check; sets metrics fallback ("" or why it is refused)."""
+    import fast_simplification
+
+    t0 = time.process_time()
+    bv, bf = fast_simplification.simplify(np.asarray(vertices, np.float64), faces.astype(np.int32),
+                                          target_count=int(max_faces), agg=agg)
+    bf, fins = remove_fins(bf.astype(np.int64))
+    bv, bf = drop_unused(np.asarray(bv, np.float64), bf)
+    t1 = time.process_time()
+    topo = check_topology(bv, bf)
+    metrics["fallback"] = _topology_change(topo_in, topo, len(vertices), len(faces), len(bv), len(bf))
+    metrics["fins_removed"] = fins
+    metrics["seconds_simplify"] += t1 - t0
+    metrics["seconds_check"] += time.process_time() - t1
+    return bv, bf, topo
 
 
 def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_deviation: float,
@@ -47,31 +68,27 @@ def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_de
     budgeted surface (``n_check`` samples).
     topology: ``check_topology`` of the input when the caller has it.
     Returns (vertices (k, 3) float64, faces (l, 3) int64, metrics): budgeted (bool), faces_before,
-    faces_after, fins_removed, deviation_max / deviation_p99 (of the input's samples), seconds_simplify,
-    seconds_check (CPU), fallback ("" or why the input came back: topology, parts, genus, deviation).
+    faces_after, fins_removed, attempts (aggressions tried), deviation_max / deviation_p99 (of the input's
+    samples), seconds_simplify, seconds_check (CPU), fallback ("" or why the input came back: topology, parts, genus, deviation).
     """
     faces = np.asarray(faces, np.int64)
     metrics = {"budgeted": False, "faces_before": int(len(faces)), "faces_after": int(len(faces)), "fallback": ""}
     if max_faces <= 0 or len(faces) <= max_faces:
         return vertices, faces, metrics
-    import fast_simplification
-
-    t0 = time.process_time()
-    bv, bf = fast_simplification.simplify(np.asarray(vertices, np.float64), faces.astype(np.int32),
-                                          target_count=int(max_faces), agg=SIMPLIFY_AGGRESSION)
-    bf, metrics["fins_removed"] = remove_fins(bf.astype(np.int64))
-    bv, bf = drop_unused(np.asarray(bv, np.float64), bf)
-    t1 = time.process_time()
-    metrics["seconds_simplify"] = t1 - t0
     topo_in = topology if topology is not None else check_topology(vertices, faces)
-    topo = check_topology(bv, bf)
-    metrics["fallback"] = _topology_change(topo_in, topo, len(vertices), len(faces), len(bv), len(bf))
+    metrics.update(seconds_simplify=0.0, seconds_check=0.0)
+    for attempt, agg in enumerate(SIMPLIFY_AGGRESSION, 1):   # the next aggression when the topology changed
+        metrics["attempts"] = attempt
+        bv, bf, topo = _attempt(vertices, faces, max_faces, agg, topo_in, metrics)
+        if not metrics["fallback"]:
+            break
     if not metrics["fallback"]:
+        t1 = time.process_time()
         dev = surface_deviation(vertices, faces, bv, bf, n_check, seed)
         metrics.update(deviation_max=float(dev.max()), deviation_p99=float(np.quantile(dev, 0.99)))
         if not dev.max() <= max_deviation:
             metrics["fallback"] = "deviation"
-    metrics["seconds_check"] = time.process_time() - t1
+        metrics["seconds_check"] += time.process_time() - t1
     if metrics["fallback"]:
         return vertices, faces, metrics
     metrics.update(budgeted=True, faces_after=int(len(bf)), topology=topo)

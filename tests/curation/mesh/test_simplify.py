@@ -81,11 +81,27 @@ def test_broken_simplification_falls_back(torus_pair, monkeypatch):
     real = fast_simplification.simplify
     monkeypatch.setattr(fast_simplification, "simplify", lambda *a, **k: (lambda p, t: (p, t[1:]))(*real(*a, **k)))
     ov, of, m = budget_faces(fv, ff, 5000, BOUND)
-    assert ov is fv and np.array_equal(of, ff) and m["fallback"] == "topology"
+    assert ov is fv and np.array_equal(of, ff) and m["fallback"] == "topology" and m["attempts"] == 2
     v, f, rm = make_watertight(*M.torus(0.6, 0.25, 48, 24), RepairConfig(resolution=RES, max_faces=5000,
                                                                          quality_metrics=False))
     assert not rm["budget_budgeted"] and rm["budget_fallback"] == "topology" and len(f) == len(ff)
     assert mesh_stats(v, f)["is_watertight"]
+
+
+def test_a_refused_collapse_is_tried_again_at_the_next_aggression(torus_pair, monkeypatch):
+    import fast_simplification
+
+    (fv, ff, _), _ = torus_pair
+    real, calls = fast_simplification.simplify, []
+
+    def first_broken(*a, **k):
+        calls.append(k["agg"])
+        p, t = real(*a, **k)
+        return (p, t[1:]) if len(calls) == 1 else (p, t)
+    monkeypatch.setattr(fast_simplification, "simplify", first_broken)
+    ov, of, m = budget_faces(fv, ff, 5000, BOUND)
+    assert m["budgeted"] and m["attempts"] == 2 and calls[0] > calls[1] and len(of) <= 5000
+    assert mesh_stats(ov, of)["is_manifold"]
 
 
 def test_remove_fins_drops_opposite_pairs_only():
