@@ -151,9 +151,18 @@ def _corpus(root: Path) -> None:
         trimesh.Trimesh(*mesh, process=False).export(root / f"obj{i:02d}.ply")
 
 
-def _submit(nodes: TwoNodes, cmd: list[str], log: Path) -> subprocess.Popen:
-    return subprocess.Popen([nodes.ray, "job", "submit", "--address", nodes.address, "--", *cmd],
-                            stdout=log.open("w"), stderr=subprocess.STDOUT, text=True)
+def _submit(nodes: TwoNodes, cmd: list[str], log: Path, sid: str) -> subprocess.Popen:
+    return subprocess.Popen([nodes.ray, "job", "submit", "--address", nodes.address, "--submission-id", sid,
+                             "--", *cmd], stdout=log.open("w"), stderr=subprocess.STDOUT, text=True)
+
+
+def _stop_job(nodes: TwoNodes, proc: subprocess.Popen, sid: str) -> None:
+    """Stop a job that did not finish, so that a rerun never writes beside it."""
+    subprocess.run([nodes.ray, "job", "stop", "--address", nodes.address, sid], capture_output=True, timeout=120)
+    try:
+        proc.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        proc.kill()
 
 
 def _wait_job(proc: subprocess.Popen, timeout: float) -> int | None:
@@ -206,6 +215,7 @@ def _task_record(address: str) -> dict:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1800)
 def test_losing_a_node_mid_run_leaves_every_input_exactly_once(nodes, tmp_path):
     src, out = tmp_path / "in", tmp_path / "out"
     _corpus(src)
@@ -213,7 +223,7 @@ def test_losing_a_node_mid_run_leaves_every_input_exactly_once(nodes, tmp_path):
     for s in SETS:
         curate += ["--set", s]
     t0 = time.monotonic()
-    job = _submit(nodes, curate, tmp_path / "job1.log")
+    job = _submit(nodes, curate, tmp_path / "job1.log", f"mn{nodes.port}-1")
     # Kill the second node's raylet once some objects are done and its funnel workers are busy with others.
     log = (tmp_path / "job1.log").read_text
     deadline, busy = time.monotonic() + 400, False
@@ -232,7 +242,9 @@ def test_losing_a_node_mid_run_leaves_every_input_exactly_once(nodes, tmp_path):
     t_kill = time.monotonic() - t0
     rc, runs = _wait_job(job, 600), 1
     if rc != 0:  # the job did not survive the loss: a rerun of the same command must finish the rest
-        rc, runs = _wait_job(_submit(nodes, curate, tmp_path / "job2.log"), 600), 2
+        if rc is None:
+            _stop_job(nodes, job, f"mn{nodes.port}-1")
+        rc, runs = _wait_job(_submit(nodes, curate, tmp_path / "job2.log", f"mn{nodes.port}-2"), 600), 2
     t_end = time.monotonic() - t0
     assert rc == 0, log()[-4000:]
     tasks = _task_record(nodes.address)
