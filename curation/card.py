@@ -6,9 +6,10 @@ the resolved config and its fingerprint, the code version (the package and schem
 stamped in the run's files, and the git commit of the code writing the card), the reasons
 table, and the command lines that make, inspect and export the run. Everything is read from
 the run folder (ledger, shards' metadata and count columns, ``config.yaml``,
-``fingerprint.txt``); the run itself does not record the command line that started it, so the
-run command shown is rebuilt from the stored config and the inputs' common folder (``MANIFEST``
-in its place when the uids or licenses show that the run read a manifest).
+``fingerprint.txt``, ``commands.log``, where ``curate run`` appends each command line that wrote
+to the folder); for a folder without that log the run command is rebuilt from the stored config
+and the inputs' common folder (``MANIFEST`` in its place when the uids or licenses show that the
+run read a manifest).
 """
 
 import os
@@ -79,7 +80,12 @@ def _common_folder(uris: list[str]) -> str:
 
 
 def _run_command(rows: list[dict], run: Path) -> list[str]:
-    """The ``curate run`` line: a manifest when the ids or licenses show one was used, else the inputs' folder."""
+    """The ``curate run`` lines recorded in ``commands.log``; for a run without one, a line rebuilt from the
+    stored config (a manifest when the ids or licenses show one was used, else the inputs' folder)."""
+    log = run / "commands.log"
+    if log.is_file():
+        lines = [ln.split("\t", 1) for ln in log.read_text().splitlines() if "\t" in ln]
+        return [f"# {when}\n{cmd}" for when, cmd in lines]
     folder = _common_folder([r["source_uri"] for r in rows])
     from_manifest = any(r["license"] or (r["uid"] and r["sha256"] and r["uid"] != r["sha256"]) for r in rows)
     tail = f"--output {run} --config {run / 'config.yaml'}"
@@ -145,7 +151,7 @@ def dataset_card(run_dir: str) -> str:
           f"- code writing this card: git `{_git_commit()}`", "",
           "The resolved config (`config.yaml`):", "", "```yaml", config.rstrip(), "```", "",
           "## Command lines", "",
-          "The run, rebuilt from the stored config (a run does not record its `--input` argument):", "",
+          "The run (every `curate run` that wrote to the folder, from its `commands.log`):", "",
           "```bash", *_run_command(rows, run), "```", "",
           "Looking at it and exporting it:", "", "```bash",
           f"curate report {run} --html {run / 'report.html'}",

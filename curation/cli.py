@@ -54,6 +54,13 @@ def _read_uids(path: str | None) -> list[str] | None:
     return uids
 
 
+def _command_line(args) -> str:
+    """This ``curate`` invocation as one shell line (recorded in the run folder's commands.log)."""
+    import shlex
+
+    return shlex.join(["curate", *(args.argv or [])])
+
+
 def cmd_run(args) -> int:
     from curation import engine
     from curation.report import format_funnel, funnel
@@ -62,7 +69,8 @@ def cmd_run(args) -> int:
     if args.limit is not None and args.limit < 1:
         raise ConfigError(f"--limit {args.limit}: give a positive number of inputs")
     cfg = _config(args)
-    check = engine.run(cfg, args.input, args.output, uids=_read_uids(args.uids), limit=args.limit)
+    check = engine.run(cfg, args.input, args.output, uids=_read_uids(args.uids), limit=args.limit,
+                       command=_command_line(args))
     print()
     print(format_funnel(funnel(read_ledger(args.output))))
     ok = not (check["missing"] or check["duplicated"] or check["shard_duplicates"] or check["accepted_not_in_shards"]
@@ -210,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return args.fn(args)
     except ConfigError as e:

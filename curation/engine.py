@@ -12,6 +12,7 @@ one operator on purpose: the working mesh and 1.9M sample points never cross
 the object store between stages, and a worker sets its stages up once.
 """
 
+import datetime as dt
 import logging
 import os
 import pickle
@@ -22,6 +23,7 @@ import numpy as np
 
 from curation import config as cfgmod
 from curation import ids
+from curation.ids import printable
 from curation.errors import ConfigError
 from curation.inputs import discover_inputs
 from curation.progress import Progress
@@ -174,12 +176,16 @@ def write_sink(batch: dict, out_dir: str, fingerprint: str, keep_meshes: bool) -
 # --------------------------------------------------------------------------
 
 
-def run(cfg, input_path: str, output: str, log=print, uids: list[str] | None = None, limit: int | None = None) -> dict:
+def run(cfg, input_path: str, output: str, log=print, uids: list[str] | None = None, limit: int | None = None,
+        command: str | None = None) -> dict:
     """Run the funnel over ``input_path`` into ``output``; returns the completeness check and timings.
     ``uids``/``limit``: run only the inputs with these uids (or uris), and at most the first ``limit``."""
     build_stages(cfg)  # validate before anything starts
     out = Path(output).resolve()
     fp = prepare_output(out, cfg)
+    if command:   # every invocation that wrote here, for the dataset card and for whoever resumes it
+        with open(out / "commands.log", "a") as fh:
+            fh.write(f"{dt.datetime.now(dt.timezone.utc):%Y-%m-%dT%H:%M:%SZ}\t{printable(command)}\n")
     notes: list[str] = []
     inputs = discover_inputs(input_path, exclude=out, notes=notes, uids=uids, limit=limit)
     for note in notes:

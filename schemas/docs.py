@@ -24,6 +24,7 @@ A run's output folder holds:
 | `history/` | superseded ledger rows (earlier attempts of retried objects) and orphaned shards |
 | `meshes/<name>.ply` | the watertight mesh that was sampled, normalized frame (when `engine.keep_meshes`); `<name>` is the uid when it is a plain name (`[A-Za-z0-9][A-Za-z0-9._-]{0,127}`), else `id-` + the first 32 hex digits of the uid's sha256 (`curation.ids.file_stem`); the samples row's `mesh_path` names it |
 | `config.yaml`, `fingerprint.txt` | the resolved run config and its fingerprint |
+| `commands.log` | every `curate run` command line that wrote to the folder, one per line after its UTC time and a tab |
 
 Every Parquet file carries key-value metadata `schema_version`, `config_fingerprint`,
 `package_version` and `table`.

@@ -1,6 +1,7 @@
 """``curate card OUT``: the dataset card agrees with the ledger, the files on disk and the stored config."""
 
 import re
+import shlex
 
 import pytest
 import trimesh
@@ -77,11 +78,13 @@ def test_the_config_block_and_run_command_reproduce_the_fingerprint(card, capsys
     assert f"config fingerprint: `{fp}`" in text
     block = re.search(r"```yaml\n(.*?)```", text, re.S).group(1)
     assert yaml.safe_load(block) == yaml.safe_load((out / "config.yaml").read_text())
-    cmd = re.search(r"^curate run (.*)$", text, re.M).group(1).split()
-    args = dict(zip(cmd[::2], cmd[1::2]))
-    assert args["--input"] == "MANIFEST" and args["--output"] == str(out)  # the run's uids came from a manifest
-    assert f"its files lie under {src}\n" in text
-    assert main(["config", "--config", args["--config"]]) == 0
+    line = re.search(r"^curate run (.*)$", text, re.M).group(1)
+    cmd = ["run", *shlex.split(line)]
+    assert cmd[cmd.index("--input") + 1] == str(src / "manifest.csv") and cmd[cmd.index("--output") + 1] == str(out)
+    capsys.readouterr()
+    assert main(cmd) == 0, "the recorded command replays: a resume with nothing to do"
+    assert "to run: 0" in capsys.readouterr().out
+    assert main(["config", "--config", str(out / "config.yaml")]) == 0
     assert capsys.readouterr().out.startswith(f"# fingerprint: {fp}\n"), "the stored config resolves to the run's"
     assert "git `" in text and f"schema {SCHEMA_VERSION}, package {PACKAGE_VERSION}" in text
 
@@ -91,5 +94,5 @@ def test_a_folder_run_gets_its_folder_as_input(tmp_path):
 
     rows = [{"source_uri": str(tmp_path / "a" / "x.obj"), "uid": "f" * 64, "sha256": "f" * 64, "license": None},
             {"source_uri": str(tmp_path / "a" / "b" / "y.obj"), "uid": "e" * 64, "sha256": "e" * 64, "license": None}]
-    assert _run_command(rows, tmp_path / "out") == [
+    assert _run_command(rows, tmp_path / "out") == [      # a folder without commands.log: rebuilt
         f"curate run --input {tmp_path / 'a'} --output {tmp_path / 'out'} --config {tmp_path / 'out' / 'config.yaml'}"]
