@@ -104,7 +104,7 @@ def _table(head, rows) -> list[str]:
 def dataset_card(run_dir: str) -> str:
     """The Markdown card of a run folder (module docstring)."""
     from curation.report_html import license_counts
-    from curation.sink import current_rows, read_ledger
+    from curation.ledger import current_rows, read_ledger
     from schemas.reasons import REASONS
 
     run = Path(run_dir).resolve()

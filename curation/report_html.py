@@ -243,7 +243,7 @@ def build_html(run_dir: str, source_thumbnails: bool = True) -> str:
     from plotly.offline import get_plotlyjs
 
     from curation.config import load_config
-    from curation.sink import current_rows, read_ledger
+    from curation.ledger import current_rows, read_ledger
     from schemas.reasons import REASONS
 
     run = Path(run_dir)
