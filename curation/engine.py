@@ -319,7 +319,10 @@ def _run_ray(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
     # only its block; 8 blocks per worker at least, at most BLOCK_ITEMS objects each.
     per_block = max(1, min(BLOCK_ITEMS, len(items) // (8 * n)))
     ds = ray.data.from_items(items, override_num_blocks=max(1, -(-len(items) // per_block)))
-    counter = ray.remote(num_cpus=0)(_Counter).remote()
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    here = NodeAffinitySchedulingStrategy(node_id=ray.get_runtime_context().get_node_id(), soft=False)
+    counter = ray.remote(num_cpus=0)(_Counter).options(scheduling_strategy=here).remote()  # lives and dies with us
     segs = segments(cfg)
     for k, (pool, names) in enumerate(segs):
         kw = {"cfg": cfg, "names": names, "final": k == len(segs) - 1, "counter": counter}
