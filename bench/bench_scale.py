@@ -12,7 +12,9 @@ closed; a few hundred samples; renders, canonicalization and the gates off), so 
 - ``engine_ms``: the engine's own cost per object, ``(wall x workers - sum of all stage seconds) / N``
   (scheduling, pickling, the supervisor's pipe, the sink), in milliseconds;
 - ``driver_mb``: the driver's peak RSS; ``worker_mb_start`` / ``worker_mb_end``: the Ray workers' RSS (the
-  actor processes and their supervised children, summed) at their first and last sample;
+  actor processes and their supervised children, summed): the median over the second and the ninth tenth of
+  the samples taken once the first ledger part is committed (set up, not yet exiting); ``driver_mb_mid``: the
+  driver's median RSS over the middle tenth of the run;
 - ``files``: files under the output folder, ``ledger_files``: of them under ``ledger/``;
 - ``resume_s``: a rerun of the same command with nothing to do; ``report_s``: ``curate report``.
 """
@@ -64,17 +66,20 @@ def make_objects(folder: Path, n: int, seed: int = 0) -> Path:
 class _Sampler(threading.Thread):
     """Polls the driver's RSS and the Ray workers' RSS (actor processes named ray::ObjectRunner and their children)."""
 
-    def __init__(self, pid: int, every_s: float = 0.5):
+    def __init__(self, pid: int, out: Path, every_s: float = 0.5):
         super().__init__(daemon=True)
-        self.pid, self.every_s = pid, every_s
+        self.pid, self.out, self.every_s = pid, out, every_s
         self.driver_peak = 0.0
-        self.workers: list[float] = []
+        self.driver: list[float] = []     # the driver's RSS, every sample
+        self.workers: list[float] = []    # from the first committed ledger part on (the workers are set up)
         self.stop = threading.Event()
 
     def run(self):
         while not self.stop.is_set():
             try:
-                self.driver_peak = max(self.driver_peak, psutil.Process(self.pid).memory_info().rss / 2**20)
+                rss = psutil.Process(self.pid).memory_info().rss / 2**20
+                self.driver_peak = max(self.driver_peak, rss)
+                self.driver.append(rss)
             except psutil.Error:
                 pass
             total = 0.0
@@ -88,16 +93,16 @@ class _Sampler(threading.Thread):
                         total += p.memory_info().rss + sum(c.memory_info().rss for c in p.children(recursive=True))
                 except psutil.Error:
                     continue
-            if total:
+            if total and (self.workers or any((self.out / "ledger").glob("*.parquet"))):
                 self.workers.append(total / 2**20)
             self.stop.wait(self.every_s)
 
 
-def _curate(args: list[str], env: dict) -> tuple[float, "_Sampler", str]:
+def _curate(args: list[str], env: dict, out: Path) -> tuple[float, "_Sampler", str]:
     t0 = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-m", "curation.cli", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, env=env)
-    sampler = _Sampler(proc.pid)
+    sampler = _Sampler(proc.pid, out)
     sampler.start()
     out, _ = proc.communicate()
     sampler.stop.set()
@@ -105,6 +110,14 @@ def _curate(args: list[str], env: dict) -> tuple[float, "_Sampler", str]:
     if proc.returncode != 0:
         raise RuntimeError(f"curate {' '.join(args[:1])} exited {proc.returncode}:\n{out[-3000:]}")
     return time.monotonic() - t0, sampler, out
+
+
+def _window(series: list[float], lo: float, hi: float):
+    """Median of the samples between fractions ``lo`` and ``hi`` of the series (None when empty)."""
+    if not series:
+        return None
+    a, b = int(lo * len(series)), max(int(lo * len(series)) + 1, int(hi * len(series)))
+    return round(float(np.median(series[a:b])))
 
 
 def measure(n: int, workers: int, in_process: bool, root: Path) -> dict:
@@ -117,11 +130,11 @@ def measure(n: int, workers: int, in_process: bool, root: Path) -> dict:
     for s in sets:
         args += ["--set", s]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    wall, sampler, log = _curate(args, env)
+    wall, sampler, log = _curate(args, env, out)
     tbl = read_ledger(out).to_pylist()
     stage = np.array([sum(v for _, v in r["seconds"]) for r in tbl])
     used = 1 if in_process else workers
-    resume, _, _ = _curate(args, env)
+    resume, _, _ = _curate(args, env, out)
     t0 = time.monotonic()
     subprocess.run([sys.executable, "-m", "curation.cli", "report", str(out)], check=True, capture_output=True)
     report = time.monotonic() - t0
@@ -131,8 +144,8 @@ def measure(n: int, workers: int, in_process: bool, root: Path) -> dict:
             "accepted": sum(r["status"] == "accepted" for r in tbl), "wall_s": round(wall, 1),
             "obj_per_s": round(n / wall, 2), "stage_s": round(float(np.median(stage)), 4),
             "engine_ms": round(1000 * (wall * used - stage.sum()) / n, 1),
-            "driver_mb": round(sampler.driver_peak), "worker_mb_start": round(sampler.workers[0]) if sampler.workers
-            else None, "worker_mb_end": round(sampler.workers[-1]) if sampler.workers else None,
+            "driver_mb": round(sampler.driver_peak), "driver_mb_mid": _window(sampler.driver, 0.45, 0.55),
+            "worker_mb_start": _window(sampler.workers, 0.1, 0.2), "worker_mb_end": _window(sampler.workers, 0.8, 0.9),
             "files": len(files), "ledger_files": sum(p.parent.name == "ledger" for p in files),
             "resume_s": round(resume, 1), "report_s": round(report, 2), "first_progress": first_progress[:80]}
 

@@ -63,8 +63,8 @@ def _command_line(args) -> str:
 
 def cmd_run(args) -> int:
     from curation import engine
-    from curation.report import format_funnel, funnel
-    from curation.sink import read_ledger
+    from curation.ledger import read_ledger
+    from curation.report import FUNNEL_COLUMNS, format_funnel, funnel
 
     if args.limit is not None and args.limit < 1:
         raise ConfigError(f"--limit {args.limit}: give a positive number of inputs")
@@ -72,7 +72,7 @@ def cmd_run(args) -> int:
     check = engine.run(cfg, args.input, args.output, uids=_read_uids(args.uids), limit=args.limit,
                        command=_command_line(args))
     print()
-    print(format_funnel(funnel(read_ledger(args.output))))
+    print(format_funnel(funnel(read_ledger(args.output, columns=FUNNEL_COLUMNS))))
     ok = not (check["missing"] or check["duplicated"] or check["shard_duplicates"] or check["accepted_not_in_shards"]
               or check["engine_error"])
     print()
@@ -105,9 +105,9 @@ def cmd_inspect(args) -> int:
 
 def cmd_report(args) -> int:
     from curation.ledger import read_ledger
-    from curation.report import as_json, format_funnel, funnel
+    from curation.report import FUNNEL_COLUMNS, as_json, format_funnel, funnel
 
-    f = funnel(read_ledger(args.output))
+    f = funnel(read_ledger(args.output, columns=FUNNEL_COLUMNS))
     print(as_json(f) if args.json else format_funnel(f))
     if args.html:
         from curation.report_html import write_html_report

@@ -6,6 +6,9 @@ import numpy as np
 import pyarrow as pa
 
 
+FUNNEL_COLUMNS = ["status", "reason", "seconds", "seconds_total"]   # all that funnel() reads
+
+
 def funnel(tbl: pa.Table | None) -> dict:
     """Counts per (status, reason) and per-stage seconds (count, median, p90, total) of ledger rows."""
     if tbl is None or tbl.num_rows == 0:

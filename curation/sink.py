@@ -30,6 +30,7 @@ from schemas.samples import SCHEMA as SAMPLES_SCHEMA
 from curation.ledger import COMPACT_PREFIX, HISTORY, LEDGER, current_rows, ledger_files, read_ledger  # noqa: F401
 
 SAMPLES, MESHES = "samples", "meshes"
+KEY_COLUMNS = ["source_uri", "finished_at", "status", "sha256", "shard", "uid", "attempts"]  # what resume needs
 COMPACT_SMALL_ROWS = 20_000     # ledger files with fewer rows are merged by compaction; larger ones are kept
 COMPACT_EVERY_FILES = 32        # during a run, compact once this many small ledger files have piled up
 
@@ -190,20 +191,16 @@ def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = No
     files, replaced = ledger_files(out)
     for f in replaced:                      # a compaction cut short: its files are already merged
         f.unlink(missing_ok=True)
-    tbl = read_ledger(out)
-    cur, old = current_rows(tbl)
-    if cur is not None and retry:
-        mask = pc.is_in(cur.column("source_uri"), pa.array(sorted(retry)))
-        old = _concat(old, cur.filter(mask))
-        cur = cur.filter(pc.invert(mask))
-    recheck: set[str] = set()
-    if cur is not None and dedup:
-        cur, superseded = dedup_accepted(cur)
-        old = _concat(old, superseded)
-        if superseded is not None:
-            _drop_duplicate_meshes(out, cur, superseded)
-            recheck = {s for s in superseded.column("shard").to_pylist() if s}
+    # Decide on the key columns (a 10K-row ledger: 20 MB in full, most of it metrics and messages); read the
+    # full rows only when some of them move to history.
+    cur, old, superseded = _settle(read_ledger(out, columns=KEY_COLUMNS), retry, dedup)
     rewrite = old is not None and old.num_rows > 0
+    if rewrite:
+        cur, old, superseded = _settle(read_ledger(out), retry, dedup)
+    recheck: set[str] = set()
+    if superseded is not None:
+        _drop_duplicate_meshes(out, cur, superseded)
+        recheck = {s for s in superseded.column("shard").to_pylist() if s}
     if rewrite:
         # Named after the files they come from: a rewrite cut short and redone writes the same history file
         # again (replacing it), never a second copy; the compacted file is the commit point.
@@ -214,6 +211,20 @@ def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = No
         compact_ledger(out, fingerprint)
     _move_orphan_shards(out, cur, recheck)
     return cur
+
+
+def _settle(tbl: pa.Table | None, retry: set[str] | None, dedup: bool) -> tuple:
+    """(current rows, rows that move to history, accepted rows a dedup supersedes) of ledger rows ``tbl``."""
+    cur, old = current_rows(tbl)
+    if cur is not None and retry:
+        mask = pc.is_in(cur.column("source_uri"), pa.array(sorted(retry)))
+        old = _concat(old, cur.filter(mask))
+        cur = cur.filter(pc.invert(mask))
+    superseded = None
+    if cur is not None and dedup:
+        cur, superseded = dedup_accepted(cur)
+        old = _concat(old, superseded)
+    return cur, old, superseded
 
 
 def dedup_accepted(cur: pa.Table) -> tuple[pa.Table, pa.Table | None]:
@@ -334,13 +345,12 @@ def check_complete(out_dir: str | Path, inputs: list[dict]) -> dict:
     counts = {}
     for u in uris:
         counts[u] = counts.get(u, 0) + 1
-    shards = sorted(str(f) for f in (out / SAMPLES).glob("*.parquet"))
     shard_uris = []
-    if shards:   # one column of every shard, read by pyarrow's threads: a 50K-object run has thousands of shards
-        import pyarrow.dataset as pads
-
-        shard_uris = pads.dataset(shards, format="parquet").to_table(columns=["source_uri"]).column(
-            "source_uri").to_pylist()
+    for f in sorted((out / SAMPLES).glob("*.parquet")):
+        # one column of each shard, without pre-buffering the file: 1.5 s and +9 MB for the 1,252 shards of a
+        # 10K-object run (pyarrow.dataset's threaded scan: 2.7 s and +430 MB, which the allocator keeps)
+        pf = pq.ParquetFile(f, pre_buffer=False)
+        shard_uris += pf.read(columns=["source_uri"]).column("source_uri").to_pylist()
     accepted = []
     if tbl is not None:
         accepted = tbl.filter(pc.equal(tbl.column("status"), "accepted")).column("source_uri").to_pylist()
