@@ -23,7 +23,6 @@ import numpy as np
 
 from curation import config as cfgmod
 from curation import ids
-from curation.ids import printable
 from curation.errors import ConfigError
 from curation.inputs import discover_inputs
 from curation.progress import Progress
@@ -35,6 +34,7 @@ from curation.worker import Supervisor
 RESERVED_CPUS = 0.2  # left free for read and sink tasks: a plan whose actors claim every CPU hangs
 BLOCK_ITEMS = 32     # most objects in one input block (see _run_ray)
 SINK_TASKS_PER_WORKER = 0.25   # concurrent sink tasks per CPU worker (at least 2)
+DECIDED_PER_PART = 512         # rows per ledger part for inputs decided without running (refused, lost)
 
 
 # --------------------------------------------------------------------------
@@ -185,7 +185,7 @@ def run(cfg, input_path: str, output: str, log=print, uids: list[str] | None = N
     fp = prepare_output(out, cfg)
     if command:   # every invocation that wrote here, for the dataset card and for whoever resumes it
         with open(out / "commands.log", "a") as fh:
-            fh.write(f"{dt.datetime.now(dt.timezone.utc):%Y-%m-%dT%H:%M:%SZ}\t{printable(command)}\n")
+            fh.write(f"{dt.datetime.now(dt.timezone.utc):%Y-%m-%dT%H:%M:%SZ}\t{ids.printable(command)}\n")
     notes: list[str] = []
     inputs = discover_inputs(input_path, exclude=out, notes=notes, uids=uids, limit=limit)
     for note in notes:
@@ -197,7 +197,7 @@ def run(cfg, input_path: str, output: str, log=print, uids: list[str] | None = N
     todo = [t for t in todo if not t.get("reject")]
     log(f"inputs: {len(inputs)}  to run: {len(todo)}  refused before running: {len(refused)}  "
         f"already final: {skipped['final']}  out of attempts: {skipped['out_of_attempts']}  fingerprint: {fp}")
-    _record_refused(refused, out, fp, cfg.engine.rows_per_shard * 64)
+    _record_refused(refused, out, fp)
     t0 = time.monotonic()
     error = None
     try:
@@ -383,33 +383,27 @@ def _default_workers(cpus: float, per_worker: float) -> int:
     return max(1, int((cpus - RESERVED_CPUS) // per_worker))
 
 
-def _record_refused(items: list[dict], out: Path, fp: str, block: int) -> None:
-    """Inputs refused before running (``item["reject"]``) get their rejected rows, ``block`` per ledger part."""
-    for k in range(0, len(items), block):
-        recs = []
-        for item in items[k:k + block]:
-            rec = _record(item)
-            rec.decide(*item["reject"])
-            recs.append(rec)
-        write_block(recs, out, fp, keep_meshes=False)
+def _write_decided(items: list[dict], out: Path, fp: str, verdict) -> None:
+    """Ledger rows for inputs decided without a result: ``verdict(item)`` gives (code, message)."""
+    recs = []
+    for item in items:
+        rec = _record(item)
+        rec.decide(*verdict(item))
+        recs.append(rec)
+    for k in range(0, len(recs), DECIDED_PER_PART):
+        write_block(recs[k:k + DECIDED_PER_PART], out, fp, keep_meshes=False)
+
+
+def _record_refused(items: list[dict], out: Path, fp: str) -> None:
+    """Inputs refused before running (``item["reject"]``) get their rejected rows."""
+    _write_decided(items, out, fp, lambda item: item["reject"])
 
 
 def _record_lost(todo: list[dict], out: Path, fp: str, message: str) -> None:
-    """An input that was run but has no ledger row (a node, the sink or the cluster died) gets an error.lost row.
-
-    Written in small blocks, so that one row the sink cannot store costs only its own block (which is
-    then written row by row), never the bookkeeping of the rest.
-    """
+    """An input that was run but has no ledger row (a node, the sink or the cluster died) gets an error.lost row."""
     tbl = read_ledger(out, columns=["source_uri"])
     have = set(tbl.column("source_uri").to_pylist()) if tbl is not None else set()
-    lost = []
-    for item in todo:
-        if item["uri"] not in have:
-            rec = _record(item)
-            rec.decide("error.lost", message)
-            lost.append(rec)
-    for k in range(0, len(lost), 256):
-        write_block(lost[k:k + 256], out, fp, keep_meshes=False)
+    _write_decided([t for t in todo if t["uri"] not in have], out, fp, lambda _: ("error.lost", message))
 
 
 def run_one(cfg, path: str, isolate: bool = True) -> Record:

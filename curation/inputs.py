@@ -124,7 +124,7 @@ def _folder_entry(full: bytes, exts: set) -> dict | None:
 
 def _target(full: bytes) -> str:
     try:
-        return "-> " + os.fsdecode(os.readlink(full)).encode("utf-8", "backslashreplace").decode()[:200]
+        return "-> " + ids.printable(os.fsdecode(os.readlink(full)))[:200]
     except OSError:
         return "unreadable"
 

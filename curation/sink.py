@@ -91,38 +91,41 @@ def _minimal_row(rec: Record, fingerprint: str, error: Exception) -> dict:
                 seconds_total=0.0, seconds={}, metrics={}, info="{}", peak_rss_mb=None, worker=None)
 
 
-def _ledger_table(records: list[Record], fingerprint: str, shard: str | None) -> pa.Table:
-    """The ledger part of a block; a row that does not convert is replaced by its minimal failed row."""
-    rows = []
-    for r in records:
-        try:
-            row = ledger_row(r, fingerprint, shard)
-            _storable(sio.to_table([row], "ledger"))
-        except Exception as e:  # noqa: BLE001 - one unstorable row must not cost the block its rows
-            row = _minimal_row(r, fingerprint, e)   # (accepted rows were checked before their shard was written)
-        rows.append(row)
-    return sio.to_table(rows, "ledger")
+def _ledger_row_table(rec: Record, fingerprint: str, shard: str | None) -> pa.Table:
+    """The one-row ledger table of ``rec``, checked storable (ValueError/ArrowInvalid when it is not)."""
+    return _storable(sio.to_table([ledger_row(rec, fingerprint, shard)], "ledger"))
 
 
 def write_block(records: list[Record], out_dir: str | Path, fingerprint: str, keep_meshes: bool = True) -> list[dict]:
-    """Write one block's meshes, samples shard and ledger part; return the ledger rows."""
+    """Write one block's meshes, samples shard and ledger part; return the ledger rows.
+
+    Every row is converted alone, an accepted one's ledger row before its shard is written, so a row
+    that cannot be stored fails alone (``error.crashed``, or its minimal failed row), never the block.
+    """
     out = Path(out_dir)
     part = f"part-{_now():%Y%m%dT%H%M%S}-{uuid.uuid4().hex[:12]}.parquet"
     shard = f"{SAMPLES}/{part}"
-    tables = []
+    samples, ledger = [], {}
     for r in (r for r in records if r.status == "accepted"):
-        try:   # every accepted row is converted alone first, so one that cannot be stored fails alone
-            ledger_row(r, fingerprint, shard)
+        try:
+            ledger[id(r)] = _ledger_row_table(r, fingerprint, shard)
             if keep_meshes and r.vertices is not None:
                 r.out["mesh_path"] = write_mesh(out, r.uid, r.vertices, r.faces)
-            tables.append(_storable(sio.to_table([samples_row(r, fingerprint)], "samples")))
+            samples.append(_storable(sio.to_table([samples_row(r, fingerprint)], "samples")))
         except Exception as e:  # noqa: BLE001 - a record the sink cannot store fails alone
             r.decide("error.crashed", f"sink: {type(e).__name__}: {e}")
-    if tables:
-        sio.write_table(pa.concat_tables(tables), out / shard, "samples", fingerprint, row_group_size=1)
-    else:
-        shard = None
-    table = _ledger_table(records, fingerprint, shard)
+    if samples:
+        sio.write_table(pa.concat_tables(samples), out / shard, "samples", fingerprint, row_group_size=1)
+    rows = []
+    for r in records:
+        if r.status == "accepted":
+            rows.append(ledger[id(r)])
+            continue
+        try:
+            rows.append(_ledger_row_table(r, fingerprint, None))
+        except Exception as e:  # noqa: BLE001 - one unstorable row must not cost the block its rows
+            rows.append(sio.to_table([_minimal_row(r, fingerprint, e)], "ledger"))
+    table = pa.concat_tables(rows)
     sio.write_table(table, out / LEDGER / part, "ledger", fingerprint, row_group_size=4096)
     return table.to_pylist()
 
@@ -146,6 +149,19 @@ def write_mesh(out: Path, uid: str, vertices: np.ndarray, faces: np.ndarray) -> 
 # --------------------------------------------------------------------------
 
 
+def _live_files(out_dir: str | Path) -> list[Path]:
+    """The live ledger files, after deleting those a compacted file replaces (a compaction cut short)."""
+    live, replaced = ledger_files(out_dir)
+    for f in replaced:
+        f.unlink(missing_ok=True)
+    return live
+
+
+def _files_key(files: list[Path]) -> str:
+    """16 hex digits naming a set of files: a rewrite redone after a crash names its output the same."""
+    return hashlib.sha256("\n".join(sorted(f.name for f in files)).encode()).hexdigest()[:16]
+
+
 def compact_ledger(out_dir: str | Path, fingerprint: str, min_files: int = 2) -> int:
     """Merge the small ledger files (under COMPACT_SMALL_ROWS rows) into one when there are ``min_files`` or more.
 
@@ -153,10 +169,7 @@ def compact_ledger(out_dir: str | Path, fingerprint: str, min_files: int = 2) ->
     against being killed at any moment (see :func:`ledger_files`). Returns how many files were merged.
     """
     folder = Path(out_dir) / LEDGER
-    live, replaced = ledger_files(out_dir)
-    for f in replaced:                      # finish a compaction that was cut short
-        f.unlink(missing_ok=True)
-    small = [f for f in live if pq.read_metadata(f).num_rows < COMPACT_SMALL_ROWS]
+    small = [f for f in _live_files(out_dir) if pq.read_metadata(f).num_rows < COMPACT_SMALL_ROWS]
     if len(small) < max(2, min_files):
         return 0
     tbl = pa.concat_tables([pq.read_table(f) for f in small])
@@ -167,9 +180,8 @@ def compact_ledger(out_dir: str | Path, fingerprint: str, min_files: int = 2) ->
 def _write_compacted(tbl: pa.Table, folder: Path, fingerprint: str, replaces: list[Path]) -> Path:
     """Write ``tbl`` as a compacted ledger file that replaces ``replaces``; then delete them."""
     names = sorted(f.name for f in replaces)
-    key = hashlib.sha256("\n".join(names).encode()).hexdigest()[:16]   # the same files -> the same name
-    path = sio.write_table(tbl, folder / f"{COMPACT_PREFIX}{_now():%Y%m%dT%H%M%S}-{key}.parquet", "ledger",
-                           fingerprint, row_group_size=4096, extra_metadata={"replaces": json.dumps(names)})
+    path = sio.write_table(tbl, folder / f"{COMPACT_PREFIX}{_now():%Y%m%dT%H%M%S}-{_files_key(replaces)}.parquet",
+                           "ledger", fingerprint, row_group_size=4096, extra_metadata={"replaces": json.dumps(names)})
     for f in replaces:
         f.unlink(missing_ok=True)
     return path
@@ -188,9 +200,7 @@ def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = No
     current ledger rows that remain.
     """
     out = Path(out_dir)
-    files, replaced = ledger_files(out)
-    for f in replaced:                      # a compaction cut short: its files are already merged
-        f.unlink(missing_ok=True)
+    files = _live_files(out)
     # Decide on the key columns (a 10K-row ledger: 20 MB in full, most of it metrics and messages); read the
     # full rows only when some of them move to history.
     cur, old, superseded = _settle(read_ledger(out, columns=KEY_COLUMNS), retry, dedup)
@@ -204,8 +214,8 @@ def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = No
     if rewrite:
         # Named after the files they come from: a rewrite cut short and redone writes the same history file
         # again (replacing it), never a second copy; the compacted file is the commit point.
-        key = hashlib.sha256("\n".join(sorted(f.name for f in files)).encode()).hexdigest()[:16]
-        sio.write_table(old, out / HISTORY / f"ledger-{key}.parquet", "ledger", fingerprint, row_group_size=4096)
+        sio.write_table(old, out / HISTORY / f"ledger-{_files_key(files)}.parquet", "ledger", fingerprint,
+                        row_group_size=4096)
         _write_compacted(cur, out / LEDGER, fingerprint, files)
     elif len(files) > 1:
         compact_ledger(out, fingerprint)
