@@ -20,7 +20,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from curation.mesh.canonicalize import CanonicalizeConfig, make_canonicalizer  # noqa: E402
+from curation.canon.canonicalize import CanonicalizeConfig, make_canonicalizer  # noqa: E402
 
 CORPUS = ["duck.glb", "armadillo.obj", "office_chair.obj", "spot.obj", "cesium_milk_truck.glb", "ogre.obj"]
 SHAPES = ["chair", "car", "sdf_quadruped", "lamp", "sofa", "sdf_biped"]
@@ -34,10 +34,10 @@ VARIANTS = {"geometric": ("geometric", 1, False, True), "learned x1": ("learned"
 def meshes(corpus: str):
     root = Path(corpus) if corpus else None
     if root is not None and all((root / n).is_file() for n in CORPUS):
-        from curation.mesh.canon_eval import load_normalized
+        from curation.canon.training.evaluate import load_normalized
         return [(n, *load_normalized(root / n)) for n in CORPUS]
     print(f"corpus files not found under {corpus!r}: timing procedural shapes instead")
-    from pipelines.canon import procedural
+    from curation.canon.training import procedural
     rng = np.random.default_rng(0)
     return [(n, *procedural.make_object(n, rng)) for n in SHAPES]
 

@@ -43,7 +43,7 @@ def _rss_mb() -> float:
 def worker(path: str, variant: str, keep: str) -> dict:
     """Run one object through the funnel in this process; the per-stage CPU seconds and peak RSS."""
     from curation.config import load_config
-    from curation.stages import Record, build_stages, run_chain  # noqa: F401 - run_chain: the same order
+    from curation.engine.stages import Record, build_stages, run_chain  # noqa: F401 - run_chain: the same order
 
     cfg = load_config(REPO / "configs" / "default.yaml", VARIANTS[variant])
     stages, _ = build_stages(cfg)
@@ -63,7 +63,7 @@ def worker(path: str, variant: str, keep: str) -> dict:
            "budgeted": m.get("repair.budget_budgeted"), "fallback": rec.info.get("repair.budget_fallback", ""),
            "deviation_max": m.get("repair.budget_deviation_max"), "resolution": m.get("repair.resolution")}
     if keep and rec.is_pending:
-        import trimesh                                    # the sink's encoding (curation.sink.write_mesh)
+        import trimesh                                    # the sink's encoding (curation.engine.sink.write_mesh)
         out["mesh_bytes"] = len(trimesh.Trimesh(rec.vertices, rec.faces, process=False).export(file_type="ply"))
         near = np.concatenate([rec.out["sdf_near_uniform_points"], rec.out["sdf_near_curvature_points"]])
         vals = np.concatenate([rec.out["sdf_near_uniform_values"], rec.out["sdf_near_curvature_values"]])
@@ -76,8 +76,8 @@ def compare(on_npz: str, full_npz: str) -> dict:
     """Budgeted (``on``) against un-budgeted (``off``): surface F-score / Chamfer and SDF agreement."""
     import open3d as o3d
 
-    from curation.mesh.surface_distance import point_surface_distance
-    from curation.mesh.watertight import sample_surface, surface_chamfer
+    from curation.geometry.distance import point_surface_distance
+    from curation.repair.watertight import sample_surface, surface_chamfer
 
     a, b = np.load(on_npz), np.load(full_npz)
     cell = 2.0 / float(b["res"])
@@ -159,8 +159,8 @@ def candidates(paths: list[str]) -> None:
     """Time and check the simplifiers on repaired meshes (npz with v, f) to about 1/14 of their faces."""
     import fast_simplification
 
-    from curation.mesh.simplify import remove_fins
-    from curation.mesh.watertight_check import check_topology
+    from curation.repair.simplify import remove_fins
+    from curation.repair.check import check_topology
 
     for p in paths:
         d = np.load(p)
@@ -239,7 +239,7 @@ def _objects(a) -> list[tuple[str, str]]:
         wanted = files if a.corpus_subset == "all" else a.corpus_subset.split(",")
         out += [("corpus", str(Path(a.corpus) / f)) for f in wanted]
     if a.synth:
-        from curation.mesh.synth import write_sample_corpus
+        from curation.tools.synth import write_sample_corpus
         folder = Path(tempfile.mkdtemp(prefix="bench_funnel_synth_"))
         entries = write_sample_corpus(str(folder))
         names = [Path(e["uri"]).name for e in entries]

@@ -18,13 +18,13 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from curation.mesh import render  # noqa: E402
+from curation import render  # noqa: E402
 
 
 def _mesh(args):
     if args.mesh:
         from curation.filters.report import normalize
-        from curation.mesh.load import LoadConfig, load_mesh
+        from curation.io.load import LoadConfig, load_mesh
         asset, _ = load_mesh(args.mesh, LoadConfig())
         return normalize(asset.vertices, 0.01), asset.faces, asset
     import trimesh

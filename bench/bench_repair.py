@@ -9,7 +9,7 @@ scores the output the same way for every method:
   shells left (output parts lying inside another output part, by ray parity).
 Meshes are normalized to [-1, 1]^3 with margin 0.01 (bounding-box centre, longest side).
 
-Methods: ours<R> (curation.mesh.watertight at resolution R, e.g. ours512, ours1024),
+Methods: ours<R> (curation.repair.watertight at resolution R, e.g. ours512, ours1024),
 mesh2sdf128 / mesh2sdf256 (fix=True, level 2/size), pcu (point-cloud-utils
 make_mesh_watertight, default resolution), pymeshlab (clean + close holes + re-orient),
 udf256 (dense 256^3 unsigned distance, marching cubes at level 2/256: the Dora/Hunyuan recipe).
@@ -58,7 +58,7 @@ def corpus_files(corpus: Path) -> list[str]:
 def load_normalized(path: str) -> tuple[np.ndarray, np.ndarray]:
     """(vertices in [-1+margin, 1-margin], faces) or raise if the file holds no triangles."""
     try:
-        from curation.mesh.load import LoadConfig, load_mesh
+        from curation.io.load import LoadConfig, load_mesh
 
         asset, _ = load_mesh(path, LoadConfig())
         v, f = asset.vertices, asset.faces
@@ -78,7 +78,7 @@ def load_normalized(path: str) -> tuple[np.ndarray, np.ndarray]:
 
 def run_method(method: str, v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if method.startswith("ours"):
-        from curation.mesh.watertight import RepairConfig, make_watertight
+        from curation.repair.watertight import RepairConfig, make_watertight
 
         ov, of, m = make_watertight(v, f, RepairConfig(resolution=int(method[4:]), quality_metrics=False))
         _EXTRA.update(resolution_used=m["resolution"], n_crossings=m["n_crossings"])
@@ -143,7 +143,7 @@ def _parts(f: np.ndarray, nv: int) -> np.ndarray:
 
 
 def _scene(v, f):
-    from curation.mesh.watertight import mesh_scene
+    from curation.repair.watertight import mesh_scene
 
     return mesh_scene(v, f)
 
@@ -158,7 +158,7 @@ def exterior_parts_lost(vin, fin, vout, fout, rng, max_parts=300, per_part=40, s
     """(exterior input parts, of which lost): visible from outside by some of 14 rays, mostly > LOST_TAU away."""
     import open3d as o3d
 
-    from curation.mesh.watertight import _point_mesh_distance, sample_surface
+    from curation.repair.watertight import _point_mesh_distance, sample_surface
 
     lab = _parts(fin, len(vin))
     area = np.linalg.norm(np.cross(vin[fin[:, 1]] - vin[fin[:, 0]], vin[fin[:, 2]] - vin[fin[:, 0]]), axis=1)
@@ -207,8 +207,8 @@ def inner_shells_left(v, f, max_parts=300, sc=None) -> int:
 
 
 def score(vin, fin, vout, fout, n_points: int, seed: int = 0) -> dict:
-    from curation.mesh.watertight import sample_surface, surface_chamfer
-    from curation.mesh.watertight_check import check_topology
+    from curation.repair.watertight import sample_surface, surface_chamfer
+    from curation.repair.check import check_topology
 
     rng = np.random.default_rng(seed)
     top = check_topology(vout, fout) if len(fout) else {"is_watertight": False, "is_manifold": False,

@@ -1,4 +1,4 @@
-"""Benchmark: surface + SDF sampling (curation.mesh.sample) against the naive Open3D signed distance.
+"""Benchmark: surface + SDF sampling (curation.sampling.sample) against the naive Open3D signed distance.
 
 For each mesh (default: the corpus armadillo, 86K faces, and an 82K-face icosphere), normalized,
 with UltraShape's default counts (1.9 M points, 1.3 M of them SDF queries), it times, interleaved
@@ -6,7 +6,7 @@ and repeated, on the same number of threads (``--threads``, default 1, the funne
 
 - ours:  ``sample_object`` end to end (draws, tree + grid build, exact band, far field, signs);
 - naive: the same draws plus ``RaycastingScene.compute_signed_distance`` on the same 1.3 M points
-  (scene build included), i.e. what the step costs without curation.mesh.sdf.
+  (scene build included), i.e. what the step costs without curation.sampling.sdf.
 
 It prints the medians of CPU seconds (process time: the fair figure on a shared machine) and wall
 seconds, the ratios, the phase breakdown of ours, and the far-field error of ours against the exact
@@ -30,9 +30,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from curation.mesh.normalize import NormalizeConfig, normalize  # noqa: E402
-from curation.mesh.sample import SampleConfig, sample_object  # noqa: E402
-from curation.mesh.sdf import morton_order, signed_distance_naive  # noqa: E402
+from curation.geometry.normalize import NormalizeConfig, normalize  # noqa: E402
+from curation.sampling.sample import SampleConfig, sample_object  # noqa: E402
+from curation.sampling.sdf import morton_order, signed_distance_naive  # noqa: E402
 from schemas.samples import SDF_SETS, sdf_columns  # noqa: E402
 from tests import meshes  # noqa: E402
 
@@ -128,7 +128,7 @@ import sys, time
 c, w = time.process_time(), time.perf_counter()
 sys.path.insert(0, {root!r}); sys.path.insert(0, {bench!r})
 import bench_sampling as b
-from curation.mesh.sample import SampleConfig, sample_object
+from curation.sampling.sample import SampleConfig, sample_object
 ci, wi = time.process_time() - c, time.perf_counter() - w
 v, f = b._load({name!r})
 c, w = time.process_time(), time.perf_counter()

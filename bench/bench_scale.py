@@ -121,7 +121,7 @@ def _window(series: list[float], lo: float, hi: float):
 
 
 def measure(n: int, workers: int, in_process: bool, root: Path) -> dict:
-    from curation.sink import read_ledger
+    from curation.engine.sink import read_ledger
 
     manifest = make_objects(root / f"in_{n}", n)
     out = root / f"out_{n}{'_ip' if in_process else ''}"

@@ -26,8 +26,8 @@ from schemas.samples import FLOAT_ARRAY_COLUMNS  # noqa: E402
 def _rows_from_mesh(path: str | None) -> tuple[pa.Table, pa.Table]:
     """One object sampled at the default counts: (contract table, same rows with true float32 arrays)."""
     from curation.config import load_config
-    from curation.engine import run_one
-    from curation.sink import samples_row
+    from curation.engine.driver import run_one
+    from curation.engine.sink import samples_row
 
     if path is None:
         import trimesh

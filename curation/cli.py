@@ -33,7 +33,7 @@ def cmd_config(args) -> int:
 
 
 def cmd_synth(args) -> int:
-    from curation.mesh.synth import write_sample_corpus
+    from curation.tools.synth import write_sample_corpus
 
     items = write_sample_corpus(args.output, seed=args.seed)
     print(f"wrote {len(items)} objects to {args.output} (manifest: {Path(args.output) / 'manifest.jsonl'})")
@@ -62,9 +62,9 @@ def _command_line(args) -> str:
 
 
 def cmd_run(args) -> int:
-    from curation import engine
-    from curation.ledger import read_ledger
-    from curation.report import FUNNEL_COLUMNS, format_funnel, funnel
+    from curation.engine import driver as engine
+    from curation.engine.ledger import read_ledger
+    from curation.outputs.report import FUNNEL_COLUMNS, format_funnel, funnel
 
     if args.limit is not None and args.limit < 1:
         raise ConfigError(f"--limit {args.limit}: give a positive number of inputs")
@@ -85,7 +85,7 @@ def cmd_run(args) -> int:
 
 
 def cmd_one(args) -> int:
-    from curation.engine import run_one
+    from curation.engine.driver import run_one
 
     rec = run_one(_config(args), args.path, isolate=not args.no_isolate)
     summary = {"source_uri": rec.source_uri, "uid": rec.uid, "status": rec.status, "reason": rec.reason,
@@ -97,20 +97,20 @@ def cmd_one(args) -> int:
 
 
 def cmd_inspect(args) -> int:
-    from curation.inspect import inspect_path
+    from curation.outputs.inspect import inspect_path
 
     print(inspect_path(args.path, png=args.png, uid=args.uid))
     return 0
 
 
 def cmd_report(args) -> int:
-    from curation.ledger import read_ledger
-    from curation.report import FUNNEL_COLUMNS, as_json, format_funnel, funnel
+    from curation.engine.ledger import read_ledger
+    from curation.outputs.report import FUNNEL_COLUMNS, as_json, format_funnel, funnel
 
     f = funnel(read_ledger(args.output, columns=FUNNEL_COLUMNS))
     print(as_json(f) if args.json else format_funnel(f))
     if args.html:
-        from curation.report_html import write_html_report
+        from curation.outputs.html import write_html_report
 
         path = write_html_report(args.output, args.html, source_thumbnails=not args.no_source_thumbnails)
         print(f"wrote {path}", file=sys.stderr)
@@ -118,7 +118,7 @@ def cmd_report(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from curation.export import export_hunyuan21, export_ultrashape
+    from curation.outputs.export import export_hunyuan21, export_ultrashape
 
     command = ["curate", "export", args.output, "--to", args.to, "--format", args.format,
                "--val-fraction", str(args.val_fraction)]
@@ -140,7 +140,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_card(args) -> int:
-    from curation.card import dataset_card
+    from curation.outputs.card import dataset_card
 
     text = dataset_card(args.output)
     if args.to:

@@ -23,12 +23,12 @@ from curation.errors import ConfigError
 from curation.filters.geometry import GeometryFilterConfig
 from curation.filters.vae import VaeFilterConfig
 from curation.filters.vlm import VlmConfig
-from curation.mesh.canonicalize import CanonicalizeConfig
-from curation.mesh.load import LoadConfig
-from curation.mesh.normalize import NormalizeConfig
-from curation.mesh.render import RenderConfig
-from curation.mesh.sample import SampleConfig
-from curation.mesh.watertight import RepairConfig
+from curation.canon.canonicalize import CanonicalizeConfig
+from curation.io.load import LoadConfig
+from curation.geometry.normalize import NormalizeConfig
+from curation.render import RenderConfig
+from curation.sampling.sample import SampleConfig
+from curation.repair.watertight import RepairConfig
 from schemas.version import SCHEMA_VERSION
 
 DEFAULT_STAGES = ("load", "normalize", "repair", "canonicalize", "geometry", "vae", "render", "vlm", "sample")

@@ -22,14 +22,14 @@ MIN_EXTENT = 1e-12          # source units: a bounding box smaller than this on 
 # --- sample -----------------------------------------------------------------
 VOXEL_GRID_TOKENS = 128     # resolution of the occupied-voxel count (the generator's token grid)
 GRID_BOUND = 1.0            # the token grid spans [-GRID_BOUND, GRID_BOUND]^3
-SDF_BAND = 0.05             # |d| up to this is exact (Embree closest point); beyond it bounded (curation.mesh.sdf)
+SDF_BAND = 0.05             # |d| up to this is exact (Embree closest point); beyond it bounded (curation.sampling.sdf)
 SDF_GRID_RESOLUTION = 128   # far-field distance-transform grid: cells along the domain's longest side
 SDF_COVER_FRACTION = 1.0    # covering-sample spacing as a fraction of the grid step
 SDF_RAYS = 3                # parity rays per far point for the sign (odd: majority vote)
 PSEUDO_NORMAL_TOL = 1e-4    # barycentric weight below which a closest point is on an edge / vertex
-BVH_LEAF_SIZE = 6           # faces per leaf at most (median splits: 3-6) of the exact closest-point tree (curation.mesh.closest)
+BVH_LEAF_SIZE = 6           # faces per leaf at most (median splits: 3-6) of the exact closest-point tree (curation.sampling.bvh)
 SDF_TREE_MAX_FACES = 1_000_000  # above this the exact band uses Embree's closest point (less memory, faster on
-                                  # multi-million-face repaired meshes: see curation.mesh.sdf)
+                                  # multi-million-face repaired meshes: see curation.sampling.sdf)
 BVH_LIST_REACH = 0.35      # per-leaf candidate lists reach this many (median) leaf sides around the leaf
 SIGN_CHECK_POINTS = 1000    # near points whose pseudo-normal sign is cross-checked by ray parity
 SIGN_CHECK_CLEARANCE = 1e-3 # ... only points at least this far from the surface
@@ -96,12 +96,12 @@ CANON_SYM_FRONT_POINTS = 1024   # samples of the bilateral mirror-plane scan (fr
 CANON_SYM_FRONT_STEPS = 60      # yaw steps of that scan over 180 deg (3 deg)
 CANON_FRONT_SIGN_COS = 0.7      # options whose front is this close to +-axis vote for that front sign
 # Linear scores of the geometric method (columns of canon_features.up_features / front_features), fitted by
-# `python -m pipelines.canon.fit_geometric --per-category 15 --rotations 1 --seed 1` on procedural shapes (never on the evaluation corpus).
+# `python -m curation.canon.training.fit_geometric --per-category 15 --rotations 1 --seed 1` on procedural shapes (never on the evaluation corpus).
 CANON_UP_WEIGHTS = (4.325, 3.869, 5.396, -3.615, -1.199, 0.345, -0.804, 8.428, 3.023, -0.292, -3.765, -1.350)
 CANON_FRONT_WEIGHTS = (3.121, -3.121, -2.543, -1.738, -0.282, 1.508, 2.378, -1.605)
 
 # --- filters ------------------------------------------------------------------
-# render (curation/mesh/render.py)
+# render (curation/render/__init__.py)
 RENDER_UP_PARALLEL_EPS = 1e-6       # a view direction this close to +-Y uses Z as its up vector
 RENDER_FRONT_JITTER_DEG = 15.0      # near-frontal condition views: azimuth/elevation jitter, degrees
 RENDER_NORMAL_EPS = 1e-20           # normal lengths below this count as zero

@@ -22,7 +22,7 @@ A run's output folder holds:
 | `samples/part-*.parquet` | the **samples** table: one row per accepted object (the training data) |
 | `ledger/part-*.parquet`, `ledger/compact-*.parquet` | the **ledger**: exactly one current row per input object, whatever happened. The sink writes one part per block (its commit point); compaction merges small files into `compact-*` files (up to 20,000 rows each, during a run once 32 have piled up, and when it ends). A compacted file's metadata key `replaces` lists the files it was made from: readers skip those until they are deleted, so a compaction cut short at any moment counts every row exactly once |
 | `history/` | superseded ledger rows (earlier attempts of retried objects) and orphaned shards |
-| `meshes/<name>.ply` | the watertight mesh that was sampled, normalized frame (when `engine.keep_meshes`); `<name>` is the uid when it is a plain name (`[A-Za-z0-9][A-Za-z0-9._-]{0,127}`), else `id-` + the first 32 hex digits of the uid's sha256 (`curation.ids.file_stem`); the samples row's `mesh_path` names it |
+| `meshes/<name>.ply` | the watertight mesh that was sampled, normalized frame (when `engine.keep_meshes`); `<name>` is the uid when it is a plain name (`[A-Za-z0-9][A-Za-z0-9._-]{0,127}`), else `id-` + the first 32 hex digits of the uid's sha256 (`curation.io.ids.file_stem`); the samples row's `mesh_path` names it |
 | `config.yaml`, `fingerprint.txt` | the resolved run config and its fingerprint |
 | `commands.log` | every `curate run` command line that wrote to the folder, one per line after its UTC time and a tab |
 
@@ -47,7 +47,7 @@ Every Parquet file carries key-value metadata `schema_version`, `config_fingerpr
   `sdf_near_curvature_*`: six equal consecutive groups with sigma 0.001, 0.003, 0.006, 0.01, 0.02, 0.04.
 - **Source keys.** `source_uri` is the input's absolute path, or for a manifest line that could not be read
   `<manifest>#L<line>`. A path that is not valid UTF-8 is stored as a `file://` URI with its raw bytes
-  percent-encoded (RFC 8089), which `curation.ids.local_path` turns back into the same bytes.
+  percent-encoded (RFC 8089), which `curation.io.ids.local_path` turns back into the same bytes.
 - **Encoding.** zstd; float arrays BYTE_STREAM_SPLIT without dictionary; one row group per object.
 """
 

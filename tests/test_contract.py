@@ -7,8 +7,8 @@ from pathlib import Path
 from schemas.reasons import REASONS
 
 REPO = Path(__file__).resolve().parents[1]
-CORE = [*(REPO / "curation" / "mesh").glob("*.py"), *(REPO / "curation" / "filters").glob("*.py"),
-        REPO / "curation" / "stages.py"]
+RAY_ONLY = REPO / "curation" / "engine" / "driver.py"
+CORE = [p for p in (REPO / "curation").rglob("*.py") if p != RAY_ONLY]
 
 
 def _imports(path: Path) -> set[str]:
@@ -22,9 +22,9 @@ def _imports(path: Path) -> set[str]:
     return names
 
 
-def test_core_and_stages_never_import_ray():
+def test_only_the_driver_imports_ray():
     offenders = [str(p.relative_to(REPO)) for p in CORE if "ray" in _imports(p)]
-    assert not offenders, f"only curation/engine.py may import ray: {offenders}"
+    assert not offenders, f"only curation/engine/driver.py may import ray: {offenders}"
 
 
 def test_generator_reads_shards_only_through_schemas():

@@ -4,7 +4,7 @@
         [--repair-resolution 512] [--render-dir docs/renders --render duck.glb --render fox.glb]
 
 For each mesh (the rows of ``MANIFEST.csv`` when the folder has one, else every mesh
-file): load with ``curation.mesh.load.load_mesh``, normalize (bounding-box centre at the
+file): load with ``curation.io.load.load_mesh``, normalize (bounding-box centre at the
 origin, longest side 2 * (1 - margin)), optionally repair with ``make_watertight`` at
 ``--repair-resolution`` (0 = score the raw loaded mesh), score and decide the geometric
 rules with their default thresholds, time a 2x2 grid render at 256^2 and, when an ONNX
@@ -27,9 +27,9 @@ import numpy as np
 from curation import constants as C
 from curation.errors import Reject
 from curation.filters.geometry import GeometryFilterConfig, decide_geometry, score_geometry
-from curation.mesh import render
-from curation.mesh.load import LoadConfig, load_mesh
-from curation.mesh.normalize import NormalizeConfig
+from curation import render
+from curation.io.load import LoadConfig, load_mesh
+from curation.geometry.normalize import NormalizeConfig
 
 GRID_LABELS = ["front (+Z)", "+X", "back (-Z)", "-X"]
 COLUMNS = [("n_parts", "parts"), ("n_scene_objects", "objects"), ("thickness", "thick"),
@@ -71,7 +71,7 @@ def _row(path: Path, args, vae) -> dict:
     v, f = normalize(asset.vertices, NormalizeConfig().margin), asset.faces
     row["faces_raw"], raw = len(f), (v, f)
     if args.repair_resolution:
-        from curation.mesh.watertight import RepairConfig, make_watertight
+        from curation.repair.watertight import RepairConfig, make_watertight
         t0 = time.perf_counter()
         try:
             v, f, _ = make_watertight(v, f, RepairConfig(resolution=args.repair_resolution, quality_metrics=False))

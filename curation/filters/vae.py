@@ -33,7 +33,7 @@ import scipy.ndimage
 
 from curation import constants as C
 from curation.errors import ConfigError, Reject
-from curation.mesh.metrics import chamfer_fscore
+from curation.geometry.metrics import chamfer_fscore
 
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 DEFAULT_POINTS = 8192          # encoder rows when neither the config, the graph nor vae.json says

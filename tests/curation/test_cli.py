@@ -46,7 +46,7 @@ def test_config_prints_the_resolved_config_and_refuses_unknown_keys(capsys):
 
 
 def test_run_from_a_manifest_keeps_uid_and_license(run_dir, capsys):
-    from curation.sink import read_ledger
+    from curation.engine.sink import read_ledger
 
     rows = {r["source_uri"].rsplit("/", 1)[-1]: r for r in read_ledger(run_dir).to_pylist()}
     assert rows["sphere.obj"]["uid"] == "sphere-1" and rows["sphere.obj"]["license"] == "CC0-1.0"

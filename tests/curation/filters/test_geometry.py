@@ -112,6 +112,6 @@ def test_score_only_gives_the_same_verdict():
     ("unit_cube.stl", "filter.geometry.primitive"), ("two_sided_plane.glb", "filter.geometry.thin_shell"),
 ])
 def test_corpus_decisions(corpus_dir, name, expected):
-    from curation.mesh.load import LoadConfig, load_mesh
+    from curation.io.load import LoadConfig, load_mesh
     asset, _ = load_mesh(str(corpus_dir / name), LoadConfig())
     assert _code(asset.vertices, asset.faces) == expected

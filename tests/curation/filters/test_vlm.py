@@ -9,7 +9,7 @@ import pytest
 
 from curation.errors import ConfigError, Reject
 from curation.filters.vlm import PROMPT_VERSION, VlmConfig, VlmJudge, is_configured, parse_answer
-from curation.mesh.render import encode_png, grid_image, orbit_cameras, render_views
+from curation.render import encode_png, grid_image, orbit_cameras, render_views
 from tests import meshes as M
 from tests.vlm_server import MODEL, FakeVlmServer
 

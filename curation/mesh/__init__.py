@@ -1,1 +1,0 @@
-"""The geometry core: pure functions on numpy arrays (no Ray, no global state)."""

@@ -1,0 +1,1 @@
+"""Reading a finished run: the funnel report, the HTML report, the dataset card, export to trainers, inspect."""

@@ -1,0 +1,239 @@
+"""Watertight sparse-voxel repair: any triangle soup -> one closed, manifold, outward exterior surface.
+
+The UltraShape-style repair step. The mesh is scan-converted into exact crossings of
+lattice edges (``voxel_crossings``), a narrow band of 8^3 bricks around them holds all
+per-node data (``voxel_bricks``), the exterior is flood-filled through a wall dilated by
+``max_hole_voxels / 2`` and eroded back (holes up to that width are sealed, wider openings
+stay open), shell nodes get their side from uncrossed edges, sheets are thickened, inner
+shells vanish (``watertight_field``), and marching cubes runs per brick with stitched
+borders (``watertight_surface``). Normals and winding of the input are never trusted.
+Memory and time grow with the surface area at the target resolution, not with R^3.
+
+Frame: input and output in the normalized frame (the input fits in [-1, 1]^3).
+"""
+
+import dataclasses
+import resource
+import time
+
+import numpy as np
+
+from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS, REPAIR_RETRY_SHIFT
+from curation.errors import Reject
+from curation.geometry.metrics import normal_consistency
+from curation.repair.simplify import budget_faces
+from curation.geometry.distance import point_surface_distance
+from curation.repair.check import check_topology, count_parts, cross_rows, drop_cavities, face_areas
+from curation.repair.crossings import count_crossings, find_crossings, lattice_coords
+from curation.repair.field import build_field
+from curation.repair.surface import extract_surface
+
+
+@dataclasses.dataclass(frozen=True)
+class RepairConfig:
+    enabled: bool = True
+    resolution: int = 1024            # voxels across [-1, 1] (256-2048); voxel = 2 / resolution
+    max_hole_voxels: int = 6          # gaps up to about this many voxels wide are sealed (0-8)
+    thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
+    max_crossings: int = 10_000_000   # memory bound: with more lattice-edge crossings than this at `resolution`
+                                      # (they grow as R^2) the resolution is lowered to fit (metrics: resolution); 0 = off
+    max_faces: int = 400_000          # face budget after repair (0 = keep all): quadric collapse (curation.repair.simplify),
+                                      # kept only if still closed, 2-manifold, same parts and genus, and within:
+    max_deviation_voxels: float = 4.0  # largest distance of un-budgeted surface samples to the budgeted one, voxels
+    require_watertight: bool = True   # raise Reject("repair.not_watertight") if the output fails the check
+    quality_metrics: bool = True      # Chamfer / F-score / normal consistency against the input (costs time)
+    metric_points: int = 30000        # surface samples per mesh for the quality metrics
+    seed: int = 0                     # for the metric sampling only
+
+
+def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Repair a mesh into a watertight, 2-manifold, outward-oriented exterior surface.
+
+    vertices: (n, 3) float64, normalized frame (fits in [-1, 1]^3); faces: (m, 3) int64.
+    Returns (vertices (v, 3) float64 normalized frame, faces (f, 3) int64, metrics dict with
+    is_watertight, is_manifold, components/faces in and out, volume, chamfer_l1, fscore@0.005,
+    fscore@0.01, normal_consistency, seconds_<step>, peak_rss_mb, band counts).
+    Raises Reject("repair.failed") when no surface results, and Reject("repair.not_watertight") when
+    cfg.require_watertight and the output fails the closed / 2-manifold / outward check.
+    """
+    _check_config(cfg)
+    vertices = np.asarray(vertices, np.float64).reshape(-1, 3)
+    faces = np.asarray(faces, np.int64).reshape(-1, 3)
+    metrics: dict = {"resolution": cfg.resolution, "resolution_requested": cfg.resolution, "faces_in": int(len(faces))}
+    timer = _Timer(metrics)
+    if len(faces) == 0 or not np.all(np.isfinite(vertices)):
+        raise Reject("repair.failed", "no finite triangles")
+    if np.abs(vertices).max() > 1.0 + 1e-6:
+        raise ValueError("make_watertight expects the normalized frame: vertices must fit in [-1, 1]^3")
+    out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, 0.0)
+    metrics["lattice_retry"] = False
+    if not (topo["is_watertight"] and topo["is_manifold"]):   # a rare marching-cubes defect: shift the lattice
+        metrics["lattice_retry"] = True
+        del out_v, out_f
+        out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, REPAIR_RETRY_SHIFT)
+    out_v, out_f, topo = _budget(out_v, out_f, topo, cfg, metrics, timer)
+    out_f = out_f.astype(np.int64)
+    _add_metrics(vertices, faces, out_v, out_f, topo, cfg, metrics, timer)
+    if cfg.require_watertight and not (topo["is_watertight"] and topo["is_manifold"] and topo["volume"] > 0):
+        raise Reject("repair.not_watertight", f"watertight={topo['is_watertight']} manifold={topo['is_manifold']}",
+                     metrics=metrics)
+    return out_v, out_f, metrics
+
+
+def _check_config(cfg: RepairConfig) -> None:
+    if not 16 <= cfg.resolution <= 4096:
+        raise ValueError(f"repair.resolution must be in [16, 4096], got {cfg.resolution}")
+    if not 0 <= cfg.max_hole_voxels <= REPAIR_MAX_HOLE:
+        raise ValueError(f"repair.max_hole_voxels must be in [0, {REPAIR_MAX_HOLE}] (wall radius <= B / 2)")
+    if not 0.0 < cfg.thicken_voxels <= 2.0:
+        raise ValueError("repair.thicken_voxels must be in (0, 2]")
+
+
+def _crossings(vertices, faces, cfg, metrics, shift: float):
+    """Lattice-edge crossings at metrics['resolution'], lowered first (and recorded) when over cfg.max_crossings."""
+    res, pad = metrics["resolution"], REPAIR_PAD_BRICKS * REPAIR_BRICK
+    while cfg.max_crossings > 0 and res > 64:
+        k = count_crossings(lattice_coords(vertices, res, pad) + shift, faces)
+        if k <= cfg.max_crossings:
+            break
+        res = max(64, int(res * np.sqrt(cfg.max_crossings / k) * 0.98) // 16 * 16)
+    crossings = find_crossings(lattice_coords(vertices, res, pad) + shift, faces)
+    metrics["resolution"], metrics["n_crossings"] = res, int(sum(len(c.t) for c in crossings))
+    return res, crossings
+
+
+def _repair(vertices, faces, cfg, metrics, timer, shift: float):
+    res, crossings = _crossings(vertices, faces, cfg, metrics, shift)
+    size, pad = REPAIR_BRICK, REPAIR_PAD_BRICKS * REPAIR_BRICK
+    grid = -(-(res + 1 + 2 * pad) // size)
+    n_nodes = grid * size
+    timer("voxelize")
+    radius = -(-cfg.max_hole_voxels // 2)
+    bricks, field, coarse_ext, counts = build_field(crossings, size, grid, radius, 0.5 * cfg.thicken_voxels, timer)
+    del crossings
+    metrics.update(counts)
+    if bricks is None:
+        raise Reject("repair.failed", "the mesh crosses no lattice edge at this resolution")
+    lat_v, out_f = extract_surface(field, bricks, coarse_ext, n_nodes)
+    del field
+    timer("surface")
+    if len(out_f) == 0:
+        raise Reject("repair.failed", "the signed field has no zero crossing")
+    lat_v -= shift                                           # in place: normalized_coords(lat_v - shift)
+    lat_v -= pad
+    lat_v *= 2.0 / res
+    lat_v -= 1.0
+    out_v = lat_v
+    out_f, metrics["n_cavities_removed"], topo = drop_cavities(out_v, out_f, orient=True)
+    if metrics["n_cavities_removed"]:
+        used = np.zeros(len(out_v), bool)
+        used[out_f.reshape(-1)] = True
+        remap = (np.cumsum(used) - 1).astype(out_f.dtype)
+        out_v, out_f = out_v[used], remap[out_f]
+    timer("check")
+    return out_v, out_f, topo
+
+
+def _budget(v, f, topo, cfg, metrics, timer):
+    """The face budget (``simplify.budget_faces``); its metrics go in as ``budget_<key>``."""
+    voxel = 2.0 / metrics["resolution"]
+    bv, bf, m = budget_faces(v, f, cfg.max_faces, cfg.max_deviation_voxels * voxel, cfg.metric_points,
+                             seed=cfg.seed, topology=topo)
+    topo = m.pop("topology", topo)
+    metrics.update({f"budget_{k}": val for k, val in m.items()})
+    timer("budget")
+    return bv, bf, topo
+
+
+def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
+    metrics.update(faces_out=st["n_faces"], vertices_out=int(len(vout)), components_out=st["n_components"],
+                   is_watertight=st["is_watertight"], is_manifold=st["is_manifold"],
+                   is_winding_consistent=st["is_winding_consistent"], volume=st["volume"], area_out=st["area"])
+    if cfg.quality_metrics:
+        metrics["components_in"] = count_parts(fin, len(vin))
+        rng = np.random.default_rng(cfg.seed)
+        pa, na = sample_surface(vout, fout, cfg.metric_points, rng)
+        pb, nb = sample_surface(vin, fin, cfg.metric_points, rng)
+        metrics.update(surface_chamfer(pa, pb, (vout, fout), (vin, fin), (0.005, 0.01),
+                                       cells=(4.0 / metrics["resolution"], None)))   # two voxels
+        metrics.update(normal_consistency(pa, na, pb, nb))
+    timer("metrics")
+    metrics["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    metrics["seconds_repair"] = sum(v for k, v in metrics.items()
+                                    if k.startswith("seconds_") and k not in ("seconds_check", "seconds_metrics", "seconds_budget"))
+    metrics["seconds_total"] = sum(v for k, v in metrics.items() if k.startswith("seconds_") and k != "seconds_repair")
+
+
+def sample_surface(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generator):
+    """Area-weighted surface samples: (points (n, 3) float64, unit face normals (n, 3)), same frame as v.
+
+    Faces are drawn by inverse transform of the cumulative area (one compiled pass for the areas),
+    so millions of faces cost about as much as their index arrays.
+    """
+    area = face_areas(v, f)
+    cdf = np.cumsum(area)
+    if not cdf[-1] > 0:
+        raise Reject("repair.failed", "zero surface area")
+    idx = np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(f) - 1)
+    a, b, c = (np.asarray(v, np.float64)[np.asarray(f)[idx, k]] for k in range(3))
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    pts = (1 - s)[:, None] * a + (s * (1 - r2))[:, None] * b + (s * r2)[:, None] * c
+    cr = cross_rows(b - a, c - a)
+    nrm = cr / np.maximum(np.linalg.norm(cr, axis=1), 1e-300)[:, None]
+    return pts, nrm
+
+
+def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01), scenes=(None, None),
+                    cells=(None, None)) -> dict:
+    """Chamfer-L1 and F-scores from point-to-surface distances (not point-to-point).
+
+    points_a: (n, 3) samples of mesh_a = (vertices, faces); points_b likewise of mesh_b; same frame.
+    Distances of a's samples to b's triangles and back (exact, Open3D), so the figure does not
+    depend on the sampling density. Keys as ``metrics.chamfer_fscore``. scenes: optional prebuilt
+    ``mesh_scene`` of (mesh_a, mesh_b), to share one BVH between several queries. cells: optional
+    triangle scale of (mesh_a, mesh_b) (the voxel of a repaired mesh): its distances then come from
+    ``surface_distance`` (the same exact distances, without building a BVH over millions of faces).
+    """
+    d_ab, d_ba = (_point_mesh_distance(p, *m, scene=sc) if sc is not None or cell is None
+                  else point_surface_distance(p, *m, cell)
+                  for p, m, sc, cell in ((points_a, mesh_b, scenes[1], cells[1]), (points_b, mesh_a, scenes[0], cells[0])))
+    out = {"chamfer_a_to_b": float(d_ab.mean()), "chamfer_b_to_a": float(d_ba.mean())}
+    out["chamfer_l1"] = 0.5 * (out["chamfer_a_to_b"] + out["chamfer_b_to_a"])
+    for tau in taus:
+        p, r = float((d_ab <= tau).mean()), float((d_ba <= tau).mean())
+        out[f"precision@{tau:g}"], out[f"recall@{tau:g}"] = p, r
+        out[f"fscore@{tau:g}"] = 0.0 if p + r == 0 else 2 * p * r / (p + r)
+    return out
+
+
+def mesh_scene(v: np.ndarray, f: np.ndarray):
+    """An Open3D ray-casting scene (BVH) of one triangle mesh, for distance and ray queries."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v, np.float32)),
+                        o3d.core.Tensor(np.ascontiguousarray(f, np.uint32)))
+    return scene
+
+
+def _point_mesh_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray, scene=None) -> np.ndarray:
+    import open3d as o3d
+
+    scene = mesh_scene(v, f) if scene is None else scene
+    return scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(points, np.float32)), nthreads=1).numpy()
+
+
+class _Timer:
+    """Records CPU seconds of this process since the previous call under metrics['seconds_<name>']
+    (CPU time, so a shared, oversubscribed machine does not inflate the per-step figures), and the
+    wall-clock total under metrics['wall_seconds']."""
+
+    def __init__(self, metrics: dict):
+        self.metrics, self.t, self.wall0 = metrics, time.process_time(), time.perf_counter()
+
+    def __call__(self, name: str) -> None:
+        now = time.process_time()
+        self.metrics[f"seconds_{name}"] = self.metrics.get(f"seconds_{name}", 0.0) + now - self.t
+        self.metrics["wall_seconds"] = time.perf_counter() - self.wall0
+        self.t = now

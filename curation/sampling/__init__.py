@@ -1,0 +1,1 @@
+"""Surface and SDF sampling: the BVH distance kernel, pseudo-normal signs, the sampler."""

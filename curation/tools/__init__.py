@@ -1,0 +1,1 @@
+"""Tools beside the funnel: the sample-corpus generator."""

@@ -1,0 +1,291 @@
+"""The funnel end to end: local Ray vs in-process, crash isolation, limits, resume, SIGKILL of the driver."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import trimesh
+
+from curation.engine import driver as engine
+from curation.config import load_config
+from curation.engine.sink import check_complete, read_ledger
+from schemas import io as sio
+from tests import meshes
+
+SMALL = ["sample.n_surface_uniform=2000", "sample.n_surface_curvature=2000", "sample.n_near_uniform=2000",
+         "sample.n_near_curvature=1200", "sample.n_space=2000", "repair.resolution=128", "engine.rows_per_shard=2",
+         "engine.num_workers=2", "engine.cpus_per_worker=0.5"]
+
+
+def _write(path: Path, mesh) -> Path:
+    trimesh.Trimesh(*mesh, process=False).export(path)
+    return path
+
+
+def make_inputs(d: Path, extra: dict | None = None) -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    _write(d / "sphere.obj", meshes.icosphere(3))
+    _write(d / "box.stl", meshes.box((1.0, 0.5, 0.3)))
+    _write(d / "torus.ply", meshes.torus())
+    _write(d / "flipped.off", meshes.flipped(meshes.icosphere(2)))
+    (d / "corrupt.glb").write_bytes(b"glTF\x02\x00\x00\x00garbage")
+    (d / "lines.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nl 1 2\nl 2 3\n")
+    for name, mesh in (extra or {}).items():
+        _write(d / name, mesh)
+    return d
+
+
+def _cfg(*extra, stages=None):
+    over = list(SMALL) + list(extra)
+    if stages:
+        over.append(f"engine.stages={stages}")
+    return load_config(None, over)
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="ERROR")
+    yield
+    ray.shutdown()
+
+
+def _ledger(out) -> dict:
+    return {Path(r["source_uri"]).name: r for r in read_ledger(out).to_pylist()}
+
+
+def _samples(out) -> dict:
+    rows = {}
+    for f in sorted((Path(out) / "samples").glob("*.parquet")):
+        tbl = sio.read_table(f)
+        for i in range(tbl.num_rows):
+            row = sio.table_row(tbl, i)
+            rows[Path(row["source_uri"]).name] = row
+    return rows
+
+
+def test_ray_funnel_matches_in_process_and_isolates_a_native_crash(tmp_path, ray_local):
+    src = make_inputs(tmp_path / "in", {"crash__abort__.obj": meshes.icosphere(2)})
+    stages = "load,normalize,curation.engine.faults:FaultStage,repair,sample"
+    ray_out, local_out = tmp_path / "ray", tmp_path / "local"
+    check = engine.run(_cfg(stages=stages), str(src), str(ray_out), log=lambda *_: None)
+    assert not check["missing"] and not check["duplicated"] and check["shard_duplicates"] == 0
+    led = _ledger(ray_out)
+    assert len(led) == 7
+    assert led["crash__abort__.obj"]["status"] == "failed" and led["crash__abort__.obj"]["reason"] == "error.crashed"
+    assert "SIGABRT" in led["crash__abort__.obj"]["message"]
+    for name in ("sphere.obj", "box.stl", "torus.ply", "flipped.off"):
+        assert led[name]["status"] == "accepted", (name, led[name]["reason"], led[name]["message"])
+    assert led["corrupt.glb"]["reason"] == "load.corrupt"
+    assert led["lines.obj"]["reason"] == "load.no_triangles"
+
+    engine.run(_cfg("engine.in_process=true", stages=stages), str(src), str(local_out), log=lambda *_: None)
+    a, b = _samples(ray_out), _samples(local_out)
+    assert set(a) == set(b) == {"sphere.obj", "box.stl", "torus.ply", "flipped.off"}
+    for name in a:
+        for col in ("surface_points", "surface_normals", "sdf_near_uniform_values", "sdf_space_points"):
+            np.testing.assert_array_equal(a[name][col], b[name][col], err_msg=f"{name} {col}")
+        assert a[name]["uid"] == b[name]["uid"] == a[name]["sha256"]
+    for f in (ray_out / "samples").glob("*.parquet"):
+        md = sio.read_metadata(f)
+        assert md["config_fingerprint"] == (ray_out / "fingerprint.txt").read_text().strip()
+
+
+def test_timeout_memory_and_exceptions_become_failed_rows(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    for name in ("ok.obj", "slow__hang__.obj", "big__hog__.obj", "bug__raise__.obj"):
+        _write(src / name, meshes.icosphere(1))
+    cfg = _cfg("engine.in_process=true", "engine.object_timeout_s=4", "engine.object_memory_mb=700",
+               stages="load,curation.engine.faults:FaultStage,normalize,sample")
+    check = engine.run(cfg, str(src), str(tmp_path / "out"), log=lambda *_: None)
+    assert not check["missing"]
+    led = _ledger(tmp_path / "out")
+    assert led["ok.obj"]["status"] == "accepted"
+    assert led["slow__hang__.obj"]["reason"] == "error.timeout"
+    assert led["big__hog__.obj"]["reason"] == "error.memory"
+    assert led["bug__raise__.obj"]["reason"] == "error.crashed"
+    assert "RuntimeError: injected fault" in led["bug__raise__.obj"]["message"]
+
+
+def test_resume_skips_final_objects_and_retries_failed_ones(tmp_path):
+    src = make_inputs(tmp_path / "in", {"crash__abort__.obj": meshes.icosphere(1)})
+    stages = "load,curation.engine.faults:FaultStage,normalize,repair,sample"
+    cfg = _cfg("engine.in_process=true", "engine.max_attempts=2", stages=stages)
+    out = tmp_path / "out"
+    engine.run(cfg, str(src), str(out), log=lambda *_: None)
+    first = _ledger(out)
+    logs = []
+    engine.run(cfg, str(src), str(out), log=logs.append)
+    assert "to run: 1" in logs[0]  # only the failed object is retried
+    second = _ledger(out)
+    assert second["crash__abort__.obj"]["attempts"] == 2
+    for name, row in first.items():
+        if row["status"] != "failed":
+            assert second[name]["finished_at"] == row["finished_at"]
+    hist = pq.read_table(next((out / "history").glob("ledger-*.parquet"))).to_pylist()
+    assert [Path(r["source_uri"]).name for r in hist] == ["crash__abort__.obj"]
+    logs.clear()
+    engine.run(cfg, str(src), str(out), log=logs.append)
+    assert "to run: 0" in logs[0] and "out of attempts: 1" in logs[0]
+    assert len(read_ledger(out)) == 7
+
+
+def test_changed_config_in_the_same_folder_is_refused(tmp_path):
+    from curation.errors import ConfigError
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "a.obj", meshes.icosphere(1))
+    engine.run(_cfg("engine.in_process=true", stages="load,normalize,sample"), str(src), str(tmp_path / "o"),
+               log=lambda *_: None)
+    with pytest.raises(ConfigError, match="another config"):
+        engine.run(_cfg("engine.in_process=true", "sample.n_space=999", stages="load,normalize,sample"), str(src),
+                   str(tmp_path / "o"), log=lambda *_: None)
+
+
+def _rows_now(out) -> int:
+    """Ledger rows committed so far (0 while there is no ledger, or while a compaction swaps files)."""
+    try:
+        tbl = read_ledger(out, columns=["source_uri"])
+    except Exception:  # noqa: BLE001 - a file replaced under us: ask again
+        return 0
+    return 0 if tbl is None else tbl.num_rows
+
+
+def test_driver_killed_with_sigkill_then_rerun_accounts_for_every_object_once(tmp_path):
+    src = tmp_path / "in"
+    src.mkdir()
+    for i in range(10):
+        _write(src / f"s{i:02d}.obj", meshes.icosphere(2, radius=0.5 + 0.05 * i))
+    out = tmp_path / "out"
+    args = [sys.executable, "-m", "curation.cli", "run", "--input", str(src), "--output", str(out),
+            "--set", "engine.stages=load,normalize,repair,sample", "--set", "engine.rows_per_shard=1"]
+    for s in SMALL:
+        if "rows_per_shard" not in s:
+            args += ["--set", s]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 400
+    while time.monotonic() < deadline and _rows_now(out) < 3:
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)  # the driver only; Ray's own processes follow it down
+    proc.wait()
+    done = _rows_now(out)
+    assert 3 <= done < 10, f"the driver should have been killed half way ({done} rows)"
+    rerun = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert rerun.returncode == 0, rerun.stdout[-2000:] + rerun.stderr[-2000:]
+    inputs = engine.discover_inputs(src)
+    check = check_complete(out, inputs)
+    assert not check["missing"] and not check["duplicated"] and not check["accepted_not_in_shards"]
+    assert check["shard_rows"] == 10 and check["shard_duplicates"] == 0
+    statuses = [r["status"] for r in read_ledger(out).to_pylist()]
+    assert statuses == ["accepted"] * 10
+
+
+def test_default_stages_run_and_the_ledger_names_the_skipped_ones(tmp_path):
+    import json
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "ring.obj", meshes.torus())  # not a primitive (a sphere would be, and rejected as one)
+    engine.run(_cfg("engine.in_process=true", "render.resolution=64", "render.n_views=2"), str(src),
+               str(tmp_path / "out"), log=lambda *_: None)
+    row = read_ledger(tmp_path / "out").to_pylist()[0]
+    assert row["status"] == "accepted", (row["reason"], row["message"])
+    info = json.loads(row["info"])
+    assert "vlm" in info["skipped_stages"]  # no endpoint configured: skipped, and the ledger says so
+    metrics = dict(row["metrics"])
+    assert "vae.iou" in metrics and "geometry.n_parts" in metrics, sorted(metrics)  # the gates ran and scored
+    shard = sio.read_table(next((tmp_path / "out" / "samples").glob("*.parquet")))
+    assert len(shard.column("render_png")[0]) == 2
+
+
+def test_identical_files_keep_one_accepted_row_and_reject_the_copies(tmp_path):
+    import shutil
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "a_sphere.obj", meshes.icosphere(3))
+    shutil.copy(src / "a_sphere.obj", src / "b_copy.obj")
+    _write(src / "torus.ply", meshes.torus())
+    cfg = _cfg("engine.in_process=true", stages="load,normalize,repair,sample")
+    check = engine.run(cfg, str(src), str(tmp_path / "out"), log=lambda *_: None)
+    assert not check["missing"] and not check["duplicated"] and check["shard_duplicates"] == 0
+    assert not check["accepted_not_in_shards"]
+    led = _ledger(tmp_path / "out")
+    assert led["a_sphere.obj"]["status"] == "accepted" and led["torus.ply"]["status"] == "accepted"
+    copy = led["b_copy.obj"]
+    assert (copy["status"], copy["reason"], copy["shard"]) == ("rejected", "dedup.exact", None)
+    assert "a_sphere.obj" in copy["message"]
+    assert set(_samples(tmp_path / "out")) == {"a_sphere.obj", "torus.ply"}
+    # the superseded accepted row is kept in history, and a rerun changes nothing (rejected is final)
+    hist = read_ledger(tmp_path / "out", include_history=True).to_pylist()
+    assert any(Path(r["source_uri"]).name == "b_copy.obj" and r["status"] == "accepted" for r in hist)
+    engine.run(cfg, str(src), str(tmp_path / "out"), log=lambda *_: None)
+    assert {k: (v["status"], v["reason"]) for k, v in _ledger(tmp_path / "out").items()} == \
+        {k: (v["status"], v["reason"]) for k, v in led.items()}
+    assert len(list((tmp_path / "out" / "meshes").glob("*.ply"))) == 2  # same bytes, same uid: one file, kept
+
+
+def test_reconcile_with_dedup_and_superseded_rows_but_no_duplicates(tmp_path):
+    """A ledger with a row written twice (a driver killed after writing a part, then the rerun) and no identical
+    files: dedup finds nothing, the older row goes to history, one current row per input remains."""
+    import shutil
+
+    from curation.engine.sink import reconcile
+
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "sphere.obj", meshes.icosphere(2))
+    _write(src / "torus.ply", meshes.torus())
+    cfg = _cfg("engine.in_process=true", "engine.dedup=true", stages="load,normalize,repair,sample")
+    out = tmp_path / "out"
+    engine.run(cfg, str(src), str(out), log=lambda *_: None)
+    part = sorted((out / "ledger").glob("*.parquet"))[0]
+    shutil.copy(part, part.with_name("part-zz-again.parquet"))          # the same rows once more
+    cur = reconcile(out, (out / "fingerprint.txt").read_text().strip(), dedup=True)
+    assert sorted(Path(u).name for u in cur.column("source_uri").to_pylist()) == ["sphere.obj", "torus.ply"]
+    assert len(read_ledger(out)) == 2 and len(read_ledger(out, include_history=True)) > 2
+
+
+def test_canonicalize_stage_turns_a_misposed_chair_upright_and_records_it_in_shards_and_ledger(tmp_path):
+    """The funnel with canonicalize on (ensemble, the shipped model): a chair lying on its back (a quarter turn)
+    comes out +Y up; the shard row holds the proper rotation, the method and the confidence, the ledger the
+    stage's metrics; in reject mode an unreachable confidence rejects every object with its reason, none lost."""
+    import json
+
+    from curation.canon import features as cf
+    from curation.canon.training import procedural
+
+    v, f = procedural.make_object("chair", np.random.default_rng(7))
+    turn = cf.rotations_24()[5]                               # +Y up in the file becomes turn @ +Y
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "lying_chair.obj", (v @ turn.T, f))
+    _write(src / "upright_chair.obj", (v, f))
+    stages = "load,normalize,repair,canonicalize,sample"
+    engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true", stages=stages), str(src),
+               str(tmp_path / "out"), log=lambda *_: None)
+    led, rows = _ledger(tmp_path / "out"), _samples(tmp_path / "out")
+    assert {r["status"] for r in led.values()} == {"accepted"}, led
+    for name, up_in_file in (("lying_chair.obj", turn @ [0.0, 1.0, 0.0]), ("upright_chair.obj", [0.0, 1.0, 0.0])):
+        r = np.asarray(rows[name]["rotation"], float).reshape(3, 3)
+        assert np.allclose(r @ r.T, np.eye(3), atol=1e-6) and np.linalg.det(r) == pytest.approx(1.0, abs=1e-6)
+        assert np.degrees(np.arccos(np.clip((r @ up_in_file)[1], -1, 1))) < 10.0, (name, r)   # upright again
+        assert rows[name]["canonical_method"] == "ensemble" and 0.0 <= rows[name]["canonical_confidence"] <= 1.0
+        metrics = dict(led[name]["metrics"])
+        assert "canonicalize.confidence" in metrics, sorted(metrics)
+    engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true", "canonicalize.min_confidence=1.01",
+                    "canonicalize.on_low_confidence=reject", stages=stages), str(src), str(tmp_path / "rej"),
+               log=lambda *_: None)
+    led = _ledger(tmp_path / "rej")
+    assert sorted(led) == ["lying_chair.obj", "upright_chair.obj"]
+    assert {(r["status"], r["reason"]) for r in led.values()} == {("rejected", "canonicalize.low_confidence")}
+    assert json.loads(led["lying_chair.obj"]["info"])["canonicalize.low_confidence"] is True

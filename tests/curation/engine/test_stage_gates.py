@@ -1,0 +1,60 @@
+"""Gate and seed behaviour of the stages: score-only gates record their verdict, run seeds take effect.
+
+The VAE gate runs the fixture ONNX pairs (tests/curation/filters/onnx_fixtures.py); renders are tiny.
+"""
+
+import dataclasses
+
+import numpy as np
+
+from curation.config import RunConfig
+from curation.filters.vae import VaeFilterConfig
+from curation.render import RenderConfig
+from curation.engine.stages import Record, RenderStage, VaeFilterStage
+from tests import meshes as M
+from tests.curation.filters.onnx_fixtures import write_pair
+
+
+def _record(uid="obj-1"):
+    v, f = M.icosphere(3, radius=0.8)
+    return Record(source_uri=f"{uid}.ply", uid=uid, vertices=v, faces=f)
+
+
+def _vae(cfg: RunConfig) -> VaeFilterStage:
+    stage = VaeFilterStage(cfg)
+    stage.setup()
+    return stage
+
+
+def _vae_cfg(tmp_path, kind="lattice", **kw):
+    enc, dec = write_pair(tmp_path, kind=kind)
+    return RunConfig(vae=VaeFilterConfig(enabled=True, encoder_path=enc, decoder_path=dec, grid_resolution=24,
+                                         n_points=1024, n_eval_points=2000, **kw))
+
+
+def test_score_only_vae_keeps_the_object_and_records_the_verdict(tmp_path):
+    kept = _vae(_vae_cfg(tmp_path, score_only=True))(_record())
+    assert kept.is_pending and kept.info["vae.would_reject"] == "filter.vae.fragmented"
+    assert kept.metrics["vae.components"] > 10
+    rejected = _vae(_vae_cfg(tmp_path, score_only=False))(_record())
+    assert rejected.status == "rejected" and rejected.reason == "filter.vae.fragmented"
+    passed = _vae(_vae_cfg(tmp_path, kind="sphere", score_only=True))(_record())
+    assert passed.is_pending and "vae.would_reject" not in passed.info
+
+
+def test_vae_seed_changes_the_surface_subset_and_is_deterministic(tmp_path):
+    runs = {}
+    for seed in (0, 0, 5):
+        rec = _vae(_vae_cfg(tmp_path, kind="sphere", seed=seed))(_record())
+        runs.setdefault(seed, []).append(rec.metrics["vae.chamfer"])
+    assert runs[0][0] == runs[0][1] and runs[5][0] != runs[0][0]
+
+
+def test_render_seed_changes_the_cameras_and_is_deterministic():
+    cams = {}
+    for seed in (0, 0, 3):
+        cfg = RunConfig(render=dataclasses.replace(RenderConfig(), n_views=2, resolution=32, seed=seed))
+        rec = RenderStage(cfg)(_record())
+        assert rec.is_pending, rec.message
+        cams.setdefault(seed, []).append(np.asarray(rec.out["render_cam2world"]))
+    assert np.array_equal(*cams[0]) and not np.allclose(cams[3][0], cams[0][0])

@@ -1,0 +1,135 @@
+"""Tests of curation.repair.simplify (the face budget after repair) and of sampling the budgeted mesh.
+
+Properties: a budgeted repair is closed, 2-manifold and outward by the reference ``mesh_stats``,
+keeps its parts and genus, stays within its deviation bound by an independent distance (Open3D,
+from the un-budgeted mesh's vertices); a mesh that cannot be budgeted comes back unchanged with
+the reason; the SDF sampled from the budgeted mesh agrees with the un-budgeted repair's.
+"""
+
+import numpy as np
+import pytest
+
+from curation.geometry.metrics import mesh_stats
+from curation.sampling.sample import SampleConfig, sample_object
+from curation.sampling.sdf import signed_distance_naive
+from curation.repair.simplify import budget_faces, remove_fins
+from curation.repair.watertight import RepairConfig, make_watertight
+from schemas.samples import SDF_SETS, sdf_columns
+from tests import meshes as M
+
+RES = 192
+BOUND = RepairConfig().max_deviation_voxels * 2.0 / RES     # the default deviation bound at RES
+
+
+def _unsigned_distance(points, v, f):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
+    return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+
+
+@pytest.fixture(scope="module")
+def torus_pair():
+    """(un-budgeted repair, budgeted repair, budgeted metrics) of a torus at RES."""
+    v, f = M.torus(0.6, 0.25, 48, 24)
+    full = make_watertight(v, f, RepairConfig(resolution=RES, max_faces=0, quality_metrics=False))
+    budget = make_watertight(v, f, RepairConfig(resolution=RES, max_faces=20000, quality_metrics=False))
+    return full, budget
+
+
+def test_budgeted_repair_is_closed_and_keeps_topology(torus_pair):
+    (fv, ff, fm), (bv, bf, bm) = torus_pair
+    assert bm["budget_budgeted"] and bm["budget_fallback"] == ""
+    assert len(bf) <= 20000 < len(ff) == bm["budget_faces_before"]
+    st, full = mesh_stats(bv, bf), mesh_stats(fv, ff)
+    assert st["is_watertight"] and st["is_manifold"] and st["is_winding_consistent"] and st["volume"] > 0
+    assert st["n_components"] == full["n_components"] == 1
+    assert st["n_vertices"] - st["n_faces"] // 2 == full["n_vertices"] - full["n_faces"] // 2 == 0   # genus 1
+    assert st["volume"] == pytest.approx(full["volume"], rel=1e-3)
+    assert bm["faces_out"] == len(bf) and bm["is_watertight"] and bm["is_manifold"]
+
+
+def test_budgeted_repair_within_its_deviation_bound(torus_pair):
+    (fv, ff, _), (bv, bf, bm) = torus_pair
+    d_full = _unsigned_distance(fv, bv, bf)           # every vertex of the un-budgeted mesh
+    d_back = _unsigned_distance(bv, fv, ff)           # every vertex of the budgeted one
+    assert max(d_full.max(), d_back.max()) <= BOUND
+    assert bm["budget_deviation_max"] <= BOUND
+    assert np.quantile(d_full, 0.99) <= 0.3 * 2.0 / RES   # the bulk within a third of a voxel
+
+
+def test_no_budget_below_max_faces_or_off():
+    v, f = M.icosphere(3, radius=0.8)
+    for max_faces in (0, 10**9):
+        ov, of, m = budget_faces(v, f, max_faces, BOUND)
+        assert ov is v and np.array_equal(of, f) and not m["budgeted"] and m["fallback"] == ""
+
+
+def test_deviation_over_the_bound_falls_back_to_the_input(torus_pair):
+    (fv, ff, _), _ = torus_pair
+    ov, of, m = budget_faces(fv, ff, 2000, 1e-9)
+    assert ov is fv and np.array_equal(of, ff)
+    assert not m["budgeted"] and m["fallback"] == "deviation" and m["deviation_max"] > 1e-9
+
+
+def test_broken_simplification_falls_back(torus_pair, monkeypatch):
+    """A simplifier result that is not closed (a face lost) is not used."""
+    import fast_simplification
+
+    (fv, ff, _), _ = torus_pair
+    real = fast_simplification.simplify
+    monkeypatch.setattr(fast_simplification, "simplify", lambda *a, **k: (lambda p, t: (p, t[1:]))(*real(*a, **k)))
+    ov, of, m = budget_faces(fv, ff, 5000, BOUND)
+    assert ov is fv and np.array_equal(of, ff) and m["fallback"] == "topology" and m["attempts"] == 2
+    v, f, rm = make_watertight(*M.torus(0.6, 0.25, 48, 24), RepairConfig(resolution=RES, max_faces=5000,
+                                                                         quality_metrics=False))
+    assert not rm["budget_budgeted"] and rm["budget_fallback"] == "topology" and len(f) == len(ff)
+    assert mesh_stats(v, f)["is_watertight"]
+
+
+def test_a_refused_collapse_is_tried_again_at_the_next_aggression(torus_pair, monkeypatch):
+    import fast_simplification
+
+    (fv, ff, _), _ = torus_pair
+    real, calls = fast_simplification.simplify, []
+
+    def first_broken(*a, **k):
+        calls.append(k["agg"])
+        p, t = real(*a, **k)
+        return (p, t[1:]) if len(calls) == 1 else (p, t)
+    monkeypatch.setattr(fast_simplification, "simplify", first_broken)
+    ov, of, m = budget_faces(fv, ff, 5000, BOUND)
+    assert m["budgeted"] and m["attempts"] == 2 and calls[0] > calls[1] and len(of) <= 5000
+    assert mesh_stats(ov, of)["is_manifold"]
+
+
+def test_remove_fins_drops_opposite_pairs_only():
+    v, f = M.icosphere(1)
+    a, b = f[0, 0], f[0, 1]
+    c = len(v)                                        # a new vertex on a fin hanging off edge (a, b)
+    fin = np.array([[a, b, c], [b, a, c]])
+    out, n = remove_fins(np.concatenate([f, fin]))
+    assert n == 1 and np.array_equal(out, f)
+    same = np.array([[a, b, c], [b, c, a]])           # the same winding twice: not a fin, kept
+    out, n = remove_fins(np.concatenate([f, same]))
+    assert n == 0 and len(out) == len(f) + 2
+
+
+def test_sdf_of_budgeted_mesh_matches_the_unbudgeted_repair(torus_pair):
+    """Sampled from the budgeted mesh, the SDF is exact for it (the contract), within the deviation bound of the
+    full repair's, and of the same sign wherever the point is farther from the surface than the two surfaces are apart."""
+    (fv, ff, _), (bv, bf, bm) = torus_pair
+    cfg = SampleConfig(n_surface_uniform=2000, n_surface_curvature=2000, n_near_uniform=6000,
+                       n_near_curvature=6000, n_space=4000, sdf_grid_resolution=64)
+    s, _ = sample_object(bv, bf, cfg, seed=3)
+    bound = BOUND
+    for name in SDF_SETS:
+        p, val = sdf_columns(name)
+        own = signed_distance_naive(bv, bf, s[p])
+        full = signed_distance_naive(fv, ff, s[p])
+        assert np.abs(s[val] - own)[np.abs(own) <= 0.05].max() <= 1e-4  # the contract, for the stored mesh
+        near = (np.abs(full) <= 0.05) & (np.abs(own) <= 0.05)
+        assert np.abs(s[val][near] - full[near]).max() <= bound          # and within the bound of the full repair
+        clear = np.abs(full) > 1.25 * bm["budget_deviation_max"]         # farther than the surfaces are apart
+        assert np.mean(np.sign(s[val][clear]) == np.sign(full[clear])) >= 0.999
