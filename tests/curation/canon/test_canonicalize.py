@@ -304,18 +304,27 @@ def test_ensemble_front_from_the_learned_model_keeps_the_up():
     assert abs(np.linalg.det(rb) - 1.0) < 1e-9 and np.allclose(rb @ rb.T, np.eye(3), atol=1e-9)
 
 
-def test_eval_on_repaired_copies_and_weighted_ensemble(tmp_path):
-    """--repair canonicalizes each rotated copy after the funnel's repair; the ensemble weights reach the combination."""
+def test_eval_on_repaired_copies_gives_proper_rotations(tmp_path):
+    """--repair canonicalizes each rotated copy after the funnel's repair: one row per copy, each a proper rotation."""
     from curation.canon.training import evaluate as canon_eval
 
     v, f = procedural.make_object("chair", np.random.default_rng(3))
     canons = {"ensemble": _canon("ensemble", ensemble_weights=(0.5, 1.0))}
     rows = canon_eval.evaluate_asset("chair", v, f, (0, 0, 1), canons, n_rot=1, seed=0, repair=256)
     assert len(rows) == 2 and all(abs(r["det"] - 1.0) < 1e-9 for r in rows)
-    c = canons["ensemble"]
-    terms = c.score_terms(v, f, 0)
-    want = 0.5 * terms["geometric"] + terms["learned"] + terms["rest"]
-    assert np.allclose(c.combine(terms), want)
+
+
+@pytest.mark.parametrize("category, k", [("bench", 0), ("bench", 9), ("helmet", 5)])
+def test_an_ensemble_that_silences_an_expert_decides_as_the_other_method(category, k):
+    """The ensemble weights reach the decision: weight 0 on the learned expert gives the geometric method's pose,
+    weight 0 on the geometric one the learned method's (the confidences may differ: the methods' rest terms do)."""
+    v, f = procedural.make_object(category, np.random.default_rng(3))
+    vr = v @ G24[k].T
+    poses = {m: _canon(m)(vr, f, seed=2)[0] for m in ("geometric", "learned")}
+    assert not np.allclose(poses["geometric"], poses["learned"], atol=1e-6)    # cases where the experts disagree
+    for weights, alone in (((1.0, 0.0), "geometric"), ((0.0, 1.0), "learned")):
+        r_ens, _, _ = _canon("ensemble", ensemble_weights=weights, ensemble_front="combined")(vr, f, seed=2)
+        assert np.allclose(r_ens, poses[alone], atol=1e-9), (weights, alone)
 
 
 def test_fit_ensemble_grid_prefers_the_expert_that_is_right():
@@ -375,30 +384,24 @@ def test_file_axes_are_a_candidate_frame(k):
 
 
 @pytest.mark.parametrize("mirror", [False, True])
-def test_learned_term_averages_the_logits_of_disjoint_point_subsets(mirror):
-    """The learned term: log-softmax of the mean logits over 4 disjoint 1024-point subsets (and, with
-    learned_mirror, over each subset's mirror image x -> -x, its logits read through MIRROR_PERM)."""
-    from curation import constants as K
-    from curation.canon.canonicalize import MIRROR_PERM, _log_softmax, learned_scores
-
+def test_learned_term_is_a_distribution_that_more_subsets_steady(mirror):
+    """The learned term is a log-distribution over all options (frames x 24 turns); averaging more disjoint point
+    subsets (learned_subsets) makes it vary less from one surface sample to the next, and the chair comes back
+    upright either way."""
     v, f = procedural.make_object("chair", np.random.default_rng(3))
+    vr = v @ G24[9].T
     one, four = (_canon("learned", learned_subsets=k, learned_mirror=mirror) for k in (1, 4))
-    t1, t4 = one.score_terms(v @ G24[9].T, f, 5), four.score_terms(v @ G24[9].T, f, 5)
-    assert np.allclose(t1["frames"], t4["frames"]) and not np.allclose(t1["learned"], t4["learned"])
-    n = K.CANON_NET_POINTS
-    pts, nrm = cf.sample_surface(v @ G24[9].T, f, K.CANON_SAMPLE_POINTS, 5)      # what score_terms sampled
-    assert np.allclose(pts, t4["pts"])
-    logits = []
-    for j in range(4):
-        x = np.stack([cf.to_frame(pts, fr)[j * n:(j + 1) * n] for fr in t4["frames"]])
-        x = np.concatenate([x, np.stack([nrm[j * n:(j + 1) * n] @ fr.T for fr in t4["frames"]])], -1)
-        logits.append(learned_scores(four._sessions[0], x))
-        if mirror:
-            xm = x * np.array([-1.0, 1.0, 1.0, -1.0, 1.0, 1.0])
-            logits[-1] = 0.5 * (logits[-1] + learned_scores(four._sessions[0], xm)[:, MIRROR_PERM])
-    assert np.allclose(t4["learned"], _log_softmax(np.mean(logits, axis=0)), atol=1e-5)
-    r, conf, _ = four(v @ G24[9].T, f, 5)
+    terms = {1: [one.score_terms(vr, f, s) for s in range(6)], 4: [four.score_terms(vr, f, s) for s in range(6)]}
+    for t in terms[1] + terms[4]:
+        assert t["learned"].shape == (len(t["frames"]), 24)
+        assert np.log(np.exp(t["learned"]).sum()) == pytest.approx(0.0, abs=1e-6)     # over all M x 24 options
+    # the same frames come from every seed here (the chair's axes); compare the terms across seeds frame by frame
+    if all(len(t["frames"]) == len(terms[1][0]["frames"]) for t in terms[1] + terms[4]):
+        spread = {k: np.std([np.exp(t["learned"]) for t in terms[k]], axis=0).mean() for k in (1, 4)}
+        assert spread[4] < spread[1], spread
+    r, conf, _ = four(vr, f, 5)
     _assert_proper(r)
+    assert 0.0 <= conf <= 1.0
     assert _angle(r[1], G24[9] @ [0.0, 1.0, 0.0]) < 10.0        # the chair comes back upright
 
 

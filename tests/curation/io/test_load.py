@@ -408,11 +408,14 @@ def test_merge_by_position_and_sha(tmp_path):
     assert err.value.code == "load.not_found"
 
 
-def test_mutated_files_reject_never_crash(tmp_path):
-    """Seeded byte flips, truncations and insertions of the sample corpus: Reject or load, nothing else."""
+def test_mutated_files_reject_or_load_a_valid_asset(tmp_path):
+    """Seeded byte flips, truncations and insertions of the sample corpus: each either raises ``Reject`` with a
+    final ``load.*`` code (a defect of the file, never a retryable ``error.*``) or returns an asset whose arrays
+    keep the loader's contract (finite float64 vertices, int64 faces indexing them)."""
     from curation.tools.synth import write_sample_corpus
 
     rng = np.random.default_rng(0)
+    outcomes = {"rejected": 0, "loaded": 0}
     for entry in write_sample_corpus(str(tmp_path / "src"), seed=0):
         src = Path(entry["uri"]).read_bytes()
         for k in range(8):
@@ -426,10 +429,22 @@ def test_mutated_files_reject_never_crash(tmp_path):
                 data[cut:cut] = rng.integers(0, 256, 16).astype(np.uint8).tobytes()
             path = tmp_path / f"m.{entry['format']}"
             path.write_bytes(bytes(data))
+            case = f"{entry['uid']} mutation {k} at byte {cut}"
             try:
-                load_mesh(str(path), LoadConfig(max_faces=1_000_000))
-            except Reject:
-                pass
+                asset, metrics = load_mesh(str(path), LoadConfig(max_faces=1_000_000))
+            except Reject as e:
+                assert e.code.startswith("load."), (case, e.code)
+                outcomes["rejected"] += 1
+                continue
+            outcomes["loaded"] += 1
+            v, f = asset.vertices, asset.faces
+            assert v.ndim == 2 and v.shape[1] == 3 and v.dtype == np.float64, case
+            assert np.isfinite(v).all(), case
+            assert f.ndim == 2 and f.shape[1] == 3 and f.dtype == np.int64, case
+            assert len(f) > 0 and f.min() >= 0 and f.max() < len(v), case
+            assert metrics["n_faces"] == len(f), case
+    # the mutations exercise both outcomes, so neither branch's checks are vacuous
+    assert outcomes["rejected"] > 0 and outcomes["loaded"] > 0, outcomes
 
 
 @pytest.mark.parametrize("mutate", [
