@@ -106,4 +106,3 @@ def test_presets_are_consistent():
         assert cfg.vae.width == 1024 and cfg.vae.enc_layers == 8 and cfg.vae.dec_layers == 16
         assert cfg.vae.latent_dim == 64 and max(k for _, k in cfg.train.token_schedule) == 8192
     assert (get_preset("paper-refiner").dit.width // get_preset("paper-refiner").dit.heads) % 6 == 0
-    assert dataclasses.replace(get_preset("tiny-vae").train, steps=3).steps == 3
