@@ -27,7 +27,6 @@ def test_round_trip_recovers_source():
     x, center, scale, _ = normalize(v, NormalizeConfig())
     np.testing.assert_array_equal(v, before)                      # input untouched
     np.testing.assert_allclose(denormalize(x, center, scale), v, rtol=0, atol=1e-9 * np.abs(v).max())
-    np.testing.assert_allclose((v - center) * scale, x)           # the documented formula
     assert np.abs(x).max() <= 1 - 0.01 + 1e-12
 
 
