@@ -1,4 +1,4 @@
 """The UltraShape-style generator: vector-set VAE, coarse DiT, voxel-anchored refiner DiT.
 
-Reads curation shards through ``schemas/`` only; never imports ``curation.engine.driver``.
+Reads curation shards through ``schemas/`` only and imports nothing of ``curation``.
 """
