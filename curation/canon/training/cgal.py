@@ -8,8 +8,8 @@ Where the meshes come from (no download at run time; Debian ships them):
     # -> /tmp/cgal/usr/share/doc/libcgal-dev/data.tar.gz (data/meshes/*.off)
 
 Why: the learned canonicalizer is chosen on held-out Sweet Home 3D files (90, five of them figures or animals)
-and procedural shapes, and a candidate that was better on both turned the corpus's scanned figures and animals
-upside down (``README.md``, "Eighth session"). This set is real figures, animals, busts and statues, for the
+and procedural shapes, and a candidate can be better on both while turning scanned figures and animals
+upside down. This set is real figures, animals, busts and statues, for the
 selection rule to read beside them. It is never trained on, and it is not the evaluation corpus: the CGAL
 armadillo and bunny (in the corpus as other files of the same scans) are left out.
 
@@ -52,8 +52,7 @@ POSES: dict[str, tuple[np.ndarray, np.ndarray | None]] = {
     "man": (Z, None),                  # lying along Z in the file (head at +Z); mid-stride with the torso turned
                                        # (toes towards +Y, the body's mirror plane about 24 deg off): up only
     "mannequin-devil": (Z, -Y),        # a horned head lying face down (-Y), crown at +Z
-    "pig": (-Y, -Z),                   # lies on its back in the file: legs and ears at +Y (ninth session: the
-                                       # eighth's (Y, -Z) was upside down; re-read on renders with the other 15)
+    "pig": (-Y, -Z),                   # lies on its back in the file: legs and ears at +Y (read on renders)
     "triceratops": (Y, X),
     "ChineseDragon-10kv": (Y, Z),      # a sitting guardian lion statue
     "nefertiti": (Y, Z),               # a face relief (open at the back)
@@ -122,7 +121,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--open-bottom", type=float, default=0.0,
                     help="> 0: remove the faces lying entirely in this lowest fraction of each mesh's height (the "
-                         "open-base judge set of the fourteenth session: 0.03)")
+                         "open-base judge set: 0.03)")
     a = ap.parse_args(argv)
     print(f"wrote {extract(Path(a.data_tar), Path(a.out), a.open_bottom)} canonical meshes to {a.out}")
     return 0

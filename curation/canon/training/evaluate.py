@@ -26,7 +26,7 @@ repaired``: each rotated copy repaired first (watertight, outward normals, open 
 (the default, ``loaded``, scores the mesh as loaded, as without ``--repair``).
 
 The evaluation meshes are never used for training or fitting: the learned model and the geometric
-weights are fitted on procedural shapes (``pipelines/canon``).
+weights are fitted on procedural shapes and converted real sets (``curation/canon/training``).
 """
 
 import argparse

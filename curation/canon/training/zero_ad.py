@@ -9,8 +9,7 @@ Where the meshes come from (no download at run time; Debian main ships them, CC-
     # -> /tmp/0ad/usr/share/games/0ad/mods/public/public.zip (art/meshes/skeletal/*.dae.cached.pmd)
 
 Why: the learned canonicalizer saw 40 real figures and animals (Sweet Home 3D's) and turns real standing
-figures and four-legged animals over (the held-out CGAL set: elephant, pig, bull; ``README.md``, "Eighth
-session"). 0 A.D.'s skeletal meshes are 90-odd animals (horses, cattle, elephants, big cats, dogs, deer, birds,
+figures and four-legged animals over (the held-out CGAL set: elephant, pig, bull). 0 A.D.'s skeletal meshes are 90-odd animals (horses, cattle, elephants, big cats, dogs, deer, birds,
 fish, a crocodile, a dragon) and human bodies in their bind pose, all standing on the ground plane. They are
 *training* data: neither the CGAL figures nor the evaluation corpus holds any of them.
 
