@@ -95,10 +95,8 @@ CANON_REST_FRAMES = 5           # candidate frames added from the most probable 
 CANON_SYM_FRONT_POINTS = 1024   # samples of the bilateral mirror-plane scan (front axis)
 CANON_SYM_FRONT_STEPS = 60      # yaw steps of that scan over 180 deg (3 deg)
 CANON_FRONT_SIGN_COS = 0.7      # options whose front is this close to +-axis vote for that front sign
-# Linear scores of the geometric method (columns of canon_features.up_features / front_features), fitted by
-# `python -m curation.canon.training.fit_geometric --per-category 15 --rotations 1 --seed 1` on procedural shapes (never on the evaluation corpus).
-CANON_UP_WEIGHTS = (4.325, 3.869, 5.396, -3.615, -1.199, 0.345, -0.804, 8.428, 3.023, -0.292, -3.765, -1.350)
-CANON_FRONT_WEIGHTS = (3.121, -3.121, -2.543, -1.738, -0.282, 1.508, 2.378, -1.605)
+# (the geometric method's fitted linear weights are data, not constants: curation/models/canon_geometric.json,
+# written by `python -m curation.canon.training.fit_geometric --write`, read by canonicalize.geometric_weights)
 
 # --- filters ------------------------------------------------------------------
 # render (curation/render/__init__.py)

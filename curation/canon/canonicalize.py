@@ -48,6 +48,7 @@ front is ambiguous); the front's conditional probability is in ``metrics["front_
 """
 
 import dataclasses
+import functools
 import json
 from pathlib import Path
 
@@ -60,6 +61,9 @@ from curation.canon import features as cf
 from curation.canon import stability as cs
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "canon.onnx"
+# the geometric method's fitted linear scores, written by `python -m curation.canon.training.fit_geometric --write`
+GEOMETRIC_WEIGHTS = DEFAULT_MODEL.with_name("canon_geometric.json")
+GEOMETRIC_FORMAT = "canon-geometric-linear-v1"
 METHODS = ("geometric", "learned", "ensemble")
 SET_FORMAT = "canon-model-set-v1"
 _S = np.diag([-1.0, 1.0, 1.0])      # the mirror x -> -x (keeps up and front; any mirror is this one and a turn)
@@ -125,7 +129,10 @@ class Canonicalizer:
         self._meta: dict = {}
 
     def setup(self) -> None:
-        """Load the ONNX sessions for learned/ensemble (a missing file makes each call raise model_missing)."""
+        """Read the geometric weights (geometric/ensemble) and load the ONNX sessions (learned/ensemble; a missing
+        model file makes each call raise model_missing)."""
+        if self.cfg.method != "learned":
+            geometric_weights()           # a broken weights file fails here, before any object
         if self.cfg.method == "geometric" or self._sessions:
             return
         try:
@@ -306,14 +313,35 @@ def geometric_scores(p: np.ndarray, nrm: np.ndarray) -> np.ndarray:
     """
     sub = p[:: max(1, len(p) // 2048)]
     sym = cf.symmetry_residuals(sub, cKDTree(sub))
-    up_s = cf.up_features(p, nrm, sym) @ np.asarray(K.CANON_UP_WEIGHTS)
+    w_up, w_front = geometric_weights()
+    up_s = cf.up_features(p, nrm, sym) @ w_up
     out = np.empty(24)
     eye = np.eye(3)
     for u in range(6):
         up = eye[u // 2] * (1 if u % 2 == 0 else -1)
-        front_s = cf.front_features(p, up, sym) @ np.asarray(K.CANON_FRONT_WEIGHTS)
+        front_s = cf.front_features(p, up, sym) @ w_front
         out[4 * u: 4 * u + 4] = up_s[u] + _log_softmax(front_s)
     return out
+
+
+@functools.cache
+def geometric_weights(path: Path = GEOMETRIC_WEIGHTS) -> tuple[np.ndarray, np.ndarray]:
+    """The geometric scores' weights: (up (UP_FEATURES,), front (FRONT_FEATURES,)) float64, read-only, from
+    ``canon_geometric.json`` beside the shipped model (read once per process, on first use)."""
+    try:
+        meta = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise ValueError(f"cannot read the geometric canonicalizer's weights {str(path)!r}: {e}") from None
+    if meta.get("format") != GEOMETRIC_FORMAT:
+        raise ValueError(f"{str(path)!r} is not a {GEOMETRIC_FORMAT} file (format {meta.get('format')!r})")
+    out = []
+    for key, n in (("up_weights", cf.UP_FEATURES), ("front_weights", cf.FRONT_FEATURES)):
+        w = np.asarray(meta.get(key, ()), dtype=np.float64)
+        if w.shape != (n,) or not np.isfinite(w).all():
+            raise ValueError(f"{str(path)!r}: {key} must be {n} finite numbers, got {meta.get(key)!r}")
+        w.setflags(write=False)
+        out.append(w)
+    return out[0], out[1]
 
 
 def model_files(path) -> tuple[list[Path], dict]:

@@ -17,6 +17,7 @@ from curation import constants as K
 from curation.canon import stability as canon_stability
 
 UP_FEATURES = 12                # columns of up_features
+FRONT_FEATURES = 8              # columns of front_features
 
 
 def rotations_24() -> np.ndarray:

@@ -1,14 +1,17 @@
-"""Fit the linear scores of the geometric canonicalizer on procedural shapes; print the weights.
+"""Fit the linear scores of the geometric canonicalizer on procedural shapes; print (``--write``: store) the weights.
 
-    python -m curation.canon.training.fit_geometric --per-category 40 --seed 1
+    python -m curation.canon.training.fit_geometric --per-category 15 --rotations 1 --seed 1 [--write]
 
 The up score is a conditional logit over the 6 axis ups of every candidate frame (features:
 ``up_features``; target: the option nearest the true up), the front score one over the 4 fronts of the
 target up (``front_features``), both with a small
-L2 penalty. The printed tuples go into ``curation/constants.py`` (CANON_UP_WEIGHTS, CANON_FRONT_WEIGHTS).
+L2 penalty. ``--write`` stores the weights (3 decimals), the command and the accuracies in
+``--weights-path`` (default ``curation/models/canon_geometric.json``), where ``canonicalize.geometric_weights`` reads them.
 """
 
 import argparse
+import json
+from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
@@ -16,6 +19,7 @@ from scipy.spatial import cKDTree
 
 from curation import constants as K
 from curation.canon import features as cf
+from curation.canon.canonicalize import GEOMETRIC_FORMAT, GEOMETRIC_WEIGHTS
 from curation.canon.training import dataset
 
 
@@ -76,6 +80,9 @@ def main(argv=None) -> None:
     ap.add_argument("--rotations", type=int, default=2)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--warp", type=float, default=0.0, help="bend every other procedural shape up to this much")
+    ap.add_argument("--write", action="store_true", help="store the weights in --weights-path")
+    ap.add_argument("--weights-path", default=str(GEOMETRIC_WEIGHTS),
+                    help="default: the shipped curation/models/canon_geometric.json, which the canonicalizer reads")
     a = ap.parse_args(argv)
     kw = {"keep_points": K.CANON_SAMPLE_POINTS, "with_normals": True}
     train = dataset.build(dataset.procedural_meshes(a.per_category, a.seed, a.warp), a.rotations, a.seed, **kw)
@@ -83,12 +90,32 @@ def main(argv=None) -> None:
     ux, um, uy, fx, fy = _features(train)
     vux, vum, vuy, vfx, vfy = _features(val)
     w_up, w_fr = fit_logit(ux, uy, um), fit_logit(fx, fy)
+    acc = {"up_train": accuracy(ux, uy, w_up, um), "up_val": accuracy(vux, vuy, w_up, vum),
+           "front_train": accuracy(fx, fy, w_fr), "front_val": accuracy(vfx, vfy, w_fr)}
     print(f"examples train={len(uy)} val={len(vuy)}")
-    print(f"up accuracy (option within 10 deg picked) train={accuracy(ux, uy, w_up, um):.3f} "
-          f"val={accuracy(vux, vuy, w_up, vum):.3f}")
-    print(f"front|up accuracy train={accuracy(fx, fy, w_fr):.3f} val={accuracy(vfx, vfy, w_fr):.3f}")
-    print("CANON_UP_WEIGHTS = (" + ", ".join(f"{w:.3f}" for w in w_up) + ")")
-    print("CANON_FRONT_WEIGHTS = (" + ", ".join(f"{w:.3f}" for w in w_fr) + ")")
+    print(f"up accuracy (option within 10 deg picked) train={acc['up_train']:.3f} val={acc['up_val']:.3f}")
+    print(f"front|up accuracy train={acc['front_train']:.3f} val={acc['front_val']:.3f}")
+    command = (f"python -m curation.canon.training.fit_geometric --per-category {a.per_category} "
+               f"--rotations {a.rotations} --seed {a.seed}" + (f" --warp {a.warp}" if a.warp else ""))
+    meta = weights_record(w_up, w_fr, command, len(uy), len(vuy), acc)
+    print("up_weights =", meta["up_weights"])
+    print("front_weights =", meta["front_weights"])
+    if a.write:
+        Path(a.weights_path).write_text(json.dumps(meta, indent=1) + "\n")
+        print(f"wrote {a.weights_path}")
+
+
+def weights_record(w_up, w_fr, command: str, n_train: int, n_val: int, acc: dict) -> dict:
+    """The JSON ``canonicalize.geometric_weights`` reads: the weights (3 decimals) and how they were fitted."""
+    return {"format": GEOMETRIC_FORMAT,
+            "about": "the geometric canonicalizer's linear scores: an up's score is curation.canon.features.up_features "
+                     "(columns) @ up_weights, a front's (given its up) front_features @ front_weights "
+                     "(curation.canon.canonicalize.geometric_scores; methods geometric and ensemble)",
+            "up_weights": [round(float(w), 3) for w in w_up],
+            "front_weights": [round(float(w), 3) for w in w_fr],
+            "fit": {"command": command,
+                    "data": "procedural shapes (never the evaluation corpus)",
+                    "examples": {"train": n_train, "val": n_val}, **{k: round(v, 4) for k, v in acc.items()}}}
 
 
 if __name__ == "__main__":
