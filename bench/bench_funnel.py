@@ -74,22 +74,17 @@ def worker(path: str, variant: str, keep: str) -> dict:
 
 def compare(on_npz: str, full_npz: str) -> dict:
     """Budgeted (``on``) against un-budgeted (``off``): surface F-score / Chamfer and SDF agreement."""
-    import open3d as o3d
-
-    from curation.geometry.distance import point_surface_distance
-    from curation.repair.watertight import sample_surface, surface_chamfer
+    from curation.geometry.distance import inside, surface_distance
+    from curation.repair.watertight import surface_chamfer
+    from curation.sampling.sample import sample_surface
 
     a, b = np.load(on_npz), np.load(full_npz)
-    cell = 2.0 / float(b["res"])
     rng = np.random.default_rng(0)
-    pa, _ = sample_surface(a["v"], a["f"], 30000, rng)
-    pb, _ = sample_surface(b["v"], b["f"], 30000, rng)
-    out = surface_chamfer(pa, pb, (a["v"], a["f"]), (b["v"], b["f"]), (0.005,), cells=(None, cell))
+    pa = sample_surface(a["v"], a["f"], 30000, rng)[0]
+    pb = sample_surface(b["v"], b["f"], 30000, rng)[0]
+    out = surface_chamfer(pa, pb, (a["v"], a["f"]), (b["v"], b["f"]), (0.005,))
     p, d_on = a["p"].astype(np.float64), a["d"].astype(np.float64)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(b["v"].astype(np.float32)), o3d.core.Tensor(b["f"].astype(np.uint32)))
-    inside = scene.compute_occupancy(o3d.core.Tensor(p.astype(np.float32)), nsamples=3).numpy() > 0.5
-    d_full = point_surface_distance(p, b["v"], b["f"], cell) * np.where(inside, -1.0, 1.0)
+    d_full = surface_distance(p, b["v"], b["f"]) * np.where(inside(p, b["v"], b["f"], n_rays=3, n_threads=0), -1.0, 1.0)
     band = (np.abs(d_full) <= 0.05) & (np.abs(d_on) <= 0.05)
     err = np.abs(d_on - d_full)[band]
     return {"fscore@0.005": out["fscore@0.005"], "chamfer_l1": out["chamfer_l1"], "sdf_err_max": float(err.max()),

@@ -23,10 +23,10 @@ from curation import render  # noqa: E402
 
 def _mesh(args):
     if args.mesh:
-        from curation.filters.report import normalize
+        from curation.geometry.normalize import NormalizeConfig, normalize
         from curation.io.load import LoadConfig, load_mesh
         asset, _ = load_mesh(args.mesh, LoadConfig())
-        return normalize(asset.vertices, 0.01), asset.faces, asset
+        return normalize(asset.vertices, NormalizeConfig(margin=0.01))[0], asset.faces, asset
     import trimesh
     m = trimesh.creation.icosphere(subdivisions=7, radius=0.9)
     return m.vertices, m.faces[: args.faces], None

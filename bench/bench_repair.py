@@ -69,9 +69,9 @@ def load_normalized(path: str) -> tuple[np.ndarray, np.ndarray]:
         v, f = np.asarray(m.vertices, np.float64), np.asarray(m.faces, np.int64)
     if len(f) == 0:
         raise ValueError("no triangles")
-    lo, hi = v.min(0), v.max(0)
-    scale = (1.0 - MARGIN) / max((hi - lo).max() / 2.0, 1e-12)
-    return (v - (lo + hi) / 2.0) * scale, np.asarray(f, np.int64)
+    from curation.geometry.normalize import NormalizeConfig, normalize
+
+    return normalize(v, NormalizeConfig(margin=MARGIN))[0], np.asarray(f, np.int64)
 
 
 # --- methods ------------------------------------------------------------------
@@ -143,7 +143,7 @@ def _parts(f: np.ndarray, nv: int) -> np.ndarray:
 
 
 def _scene(v, f):
-    from curation.repair.watertight import mesh_scene
+    from curation.geometry.distance import mesh_scene
 
     return mesh_scene(v, f)
 
@@ -156,9 +156,8 @@ def _dirs() -> np.ndarray:
 
 def exterior_parts_lost(vin, fin, vout, fout, rng, max_parts=300, per_part=40, sc_out=None) -> tuple[int, int]:
     """(exterior input parts, of which lost): visible from outside by some of 14 rays, mostly > LOST_TAU away."""
-    import open3d as o3d
-
-    from curation.repair.watertight import _point_mesh_distance, sample_surface
+    from curation.geometry.distance import surface_distance, tensor
+    from curation.sampling.sample import sample_surface
 
     lab = _parts(fin, len(vin))
     area = np.linalg.norm(np.cross(vin[fin[:, 1]] - vin[fin[:, 0]], vin[fin[:, 2]] - vin[fin[:, 0]]), axis=1)
@@ -172,9 +171,9 @@ def exterior_parts_lost(vin, fin, vout, fout, rng, max_parts=300, per_part=40, s
     allp = np.concatenate(pts)
     o = np.repeat(allp, len(dirs), 0) + np.tile(dirs, (len(allp), 1)) * 1e-4
     rays = np.concatenate([o, np.tile(dirs, (len(allp), 1))], 1).astype(np.float32)
-    hit = sc.cast_rays(o3d.core.Tensor(rays), nthreads=1)["t_hit"].numpy()
+    hit = sc.cast_rays(tensor(rays), nthreads=1)["t_hit"].numpy()
     visible = ~np.isfinite(hit).reshape(len(allp), len(dirs)).all(axis=1)
-    near = ((_point_mesh_distance(allp, vout, fout, scene=sc_out) <= LOST_TAU) if len(fout)
+    near = ((surface_distance(allp, scene=sc_out) <= LOST_TAU) if len(fout)
             else np.zeros(len(allp), bool))
     part = np.repeat(np.arange(len(pts)), [len(x) for x in pts])
     n_vis = np.bincount(part, visible, minlength=len(pts))
@@ -185,7 +184,7 @@ def exterior_parts_lost(vin, fin, vout, fout, rng, max_parts=300, per_part=40, s
 
 def inner_shells_left(v, f, max_parts=300, sc=None) -> int:
     """Output parts that lie inside another output part (odd number of crossings with the others)."""
-    import open3d as o3d
+    from curation.geometry.distance import tensor
 
     if len(f) == 0:
         return 0
@@ -197,7 +196,7 @@ def inner_shells_left(v, f, max_parts=300, sc=None) -> int:
     first = np.unique(lab, return_index=True)[1][:max_parts]
     origin = v[f[first]].mean(axis=1)
     dirs = np.tile(np.array([[0.5773, 0.5774, 0.5774]], np.float32), (len(first), 1))
-    res = sc.list_intersections(o3d.core.Tensor(np.concatenate([origin, dirs], 1).astype(np.float32)), nthreads=1)
+    res = sc.list_intersections(tensor(np.concatenate([origin, dirs], 1)), nthreads=1)
     splits, prim = res["ray_splits"].numpy(), res["primitive_ids"].numpy()
     inner = 0
     for i, part in enumerate(lab[first]):
@@ -207,8 +206,9 @@ def inner_shells_left(v, f, max_parts=300, sc=None) -> int:
 
 
 def score(vin, fin, vout, fout, n_points: int, seed: int = 0) -> dict:
-    from curation.repair.watertight import sample_surface, surface_chamfer
     from curation.repair.check import check_topology
+    from curation.repair.watertight import surface_chamfer
+    from curation.sampling.sample import sample_surface
 
     rng = np.random.default_rng(seed)
     top = check_topology(vout, fout) if len(fout) else {"is_watertight": False, "is_manifold": False,
@@ -216,8 +216,8 @@ def score(vin, fin, vout, fout, n_points: int, seed: int = 0) -> dict:
     out = {k: top[k] for k in ("is_watertight", "is_manifold", "n_components", "volume", "n_faces")}
     if len(fout) == 0:
         return out
-    pa, _ = sample_surface(vout, fout, n_points, rng)
-    pb, _ = sample_surface(vin, fin, n_points, rng)
+    pa = sample_surface(vout, fout, n_points, rng)[0]
+    pb = sample_surface(vin, fin, n_points, rng)[0]
     sc_out = _scene(vout, fout)                               # one BVH of the output for all three
     out.update(surface_chamfer(pa, pb, (vout, fout), (vin, fin), scenes=(sc_out, None)))
     out["exterior_parts"], out["parts_lost"] = exterior_parts_lost(vin, fin, vout, fout, rng, sc_out=sc_out)

@@ -31,7 +31,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from curation.geometry.normalize import NormalizeConfig, normalize  # noqa: E402
-from curation.sampling.sample import SampleConfig, sample_object  # noqa: E402
+from curation.sampling.sample import SampleConfig, _Surface, sample_object, sample_surface  # noqa: E402
 from curation.sampling.sdf import morton_order, signed_distance_naive  # noqa: E402
 from schemas.samples import SDF_SETS, sdf_columns  # noqa: E402
 from tests import meshes  # noqa: E402
@@ -123,6 +123,63 @@ def bench_mesh(name: str, cfg: SampleConfig, repeats: int, n_check: int, naive_s
     print(_errors(v, f, pts, values, n_check, cfg.sdf_band, np.random.default_rng(0)), flush=True)
 
 
+def _best(fn, repeats: int) -> tuple[float, object]:
+    """(median CPU seconds over ``repeats`` calls, the last result)."""
+    times = []
+    for _ in range(repeats):
+        out, c, _ = _timed(fn)
+        times.append(c)
+    return statistics.median(times), out
+
+
+def bench_draws(name: str, repeats: int, n: int = 600_000) -> None:
+    """The shards' draw against sample_surface and trimesh's, n points, per-face set-up excluded."""
+    import trimesh
+
+    mesh = _load(name)
+    if mesh is None:
+        return
+    v, f = mesh
+    surface = _Surface(v, f, SampleConfig().curvature_uniform_mix)
+    tm = trimesh.Trimesh(v, f, process=False)
+    surface.draw(np.random.default_rng(0), 1000, False)                   # numba load
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    _ = tm.area_faces                                                      # cached by trimesh: set-up, not draw
+    shard, _ = _best(lambda: surface.draw(np.random.default_rng(0), n, False), repeats)
+    ours, _ = _best(lambda: sample_surface(v, f, n, 0, area=area), repeats)
+    lib, _ = _best(lambda: trimesh.sample.sample_surface(tm, n, seed=0), repeats)
+    print(f"draws, {name} ({len(f)} faces), {n} points, median of {repeats}: shards' draw {shard:.3f} CPU-s | "
+          f"sample_surface {ours:.3f} ({ours / shard:.2f}x) | trimesh.sample.sample_surface {lib:.3f} "
+          f"({lib / shard:.2f}x)", flush=True)
+
+
+def bench_distance(repeats: int) -> None:
+    """Embree against the compiled tree, build included: repair's metric queries and the SDF's band."""
+    from curation.geometry.distance import surface_distance
+    from curation.sampling.bvh import TriangleBVH
+
+    for level in (7, 8):                                   # 0.33 M and 1.3 M faces: a finely repaired surface
+        v, f = meshes.icosphere(level)
+        p = sample_surface(v, f, 30_000, 1)[0] + np.random.default_rng(2).normal(0, 0.002, (30_000, 3))
+        emb, d_e = _best(lambda: surface_distance(p, v, f), repeats)
+        bvh, d_b = _best(lambda: TriangleBVH(v, f).closest(p, signed=False)[0], repeats)
+        print(f"distance, metric workload: 30000 points, icosphere {len(f)} faces, median of {repeats}: "
+              f"Embree {emb:.3f} CPU-s | tree {bvh:.3f} ({bvh / emb:.2f}x); max |diff| "
+              f"{np.abs(d_e - d_b).max():.1e}", flush=True)
+    mesh = _load("armadillo") or meshes.icosphere(6)
+    v, f = mesh
+    p, _, face = sample_surface(v, f, 1_000_000, 3)
+    p = p + np.random.default_rng(4).normal(0, 0.01, p.shape)
+    tree = TriangleBVH(v, f)
+    tree.closest(p[:1000], face[:1000], signed=False)                      # numba load
+    order = tree.tree_order(face)
+    p, face = p[order], face[order]                                         # the SDF's query order
+    emb, _ = _best(lambda: surface_distance(p, v, f), repeats)
+    bvh, _ = _best(lambda: TriangleBVH(v, f).closest(p, face, signed=False), repeats)
+    print(f"distance, SDF workload: 1 M seeded near-surface points, {len(f)} faces, median of {repeats}: "
+          f"Embree {emb:.3f} CPU-s | tree {bvh:.3f} ({emb / bvh:.2f}x faster)", flush=True)
+
+
 _COLD = """
 import sys, time
 c, w = time.process_time(), time.perf_counter()
@@ -159,8 +216,16 @@ def main() -> None:
     ap.add_argument("--naive-sorted", action="store_true", help="also time the naive SDF on Z-ordered points")
     ap.add_argument("--resolution", type=int, default=SampleConfig().sdf_grid_resolution)
     ap.add_argument("--cold", action="store_true", help="also time first calls in fresh processes")
+    ap.add_argument("--draws", action="store_true", help="only: the surface draws (shards', sample_surface, trimesh)")
+    ap.add_argument("--distance", action="store_true", help="only: the exact distance engines (Embree, tree)")
     args = ap.parse_args()
     cfg = SampleConfig(n_threads=args.threads, sdf_grid_resolution=args.resolution)
+    if args.draws or args.distance:
+        for name in args.meshes.split(",") if args.draws else ():
+            bench_draws(name.strip(), args.repeats)
+        if args.distance:
+            bench_distance(args.repeats)
+        return
     for name in args.meshes.split(","):
         bench_mesh(name.strip(), cfg, args.repeats, args.check, args.naive_sorted)
         if args.cold:

@@ -35,6 +35,7 @@ from scipy.spatial import ConvexHull, QhullError
 
 from curation import constants as C
 from curation.errors import Reject
+from curation.sampling.sample import sample_surface
 
 
 @dataclasses.dataclass(frozen=True)
@@ -89,20 +90,12 @@ def _parts(n_vertices: int, faces: np.ndarray) -> np.ndarray:
     return labels
 
 
-def _sample_surface(tri, area, n, seed) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    idx = rng.choice(len(tri), size=n, p=area / area.sum())
-    r1, r2 = rng.random((2, n, 1))
-    s = np.sqrt(r1)
-    return tri[idx, 0] * (1 - s) + tri[idx, 1] * (s * (1 - r2)) + tri[idx, 2] * (s * r2)
-
-
-def _voxels(vertices, tri, area, res, seed, surface_points=None) -> tuple[int, int]:
+def _voxels(vertices, faces, area, res, seed, surface_points=None) -> tuple[int, int]:
     """(occupied surface voxels, filled voxels) of a res^3 grid over [-1, 1]^3."""
     vs = 2.0 * C.GRID_BOUND / res
     if surface_points is None:
         n = int(min(C.GEOM_MAX_VOXEL_SAMPLES, max(10_000, C.GEOM_VOXEL_SAMPLES_PER_VOXEL * area.sum() / vs ** 2)))
-        pts = np.concatenate([_sample_surface(tri, area, n, seed), vertices])
+        pts = np.concatenate([sample_surface(vertices, faces, n, seed, area=area)[0], vertices])
     else:
         pts = np.asarray(surface_points)[:, :3]
     ijk = np.clip(np.floor((pts + C.GRID_BOUND) / vs).astype(np.int64), 0, res - 1)
@@ -209,7 +202,7 @@ def score_geometry(vertices: np.ndarray, faces: np.ndarray, cfg: GeometryFilterC
     out["area"] = float(area.sum())
     if out["area"] <= 0.0:
         return out
-    occupied, filled = _voxels(v, tri, area, cfg.voxel_resolution, cfg.seed, surface_points)
+    occupied, filled = _voxels(v, f, area, cfg.voxel_resolution, cfg.seed, surface_points)
     closed = _is_closed(f)
     vs = 2.0 * C.GRID_BOUND / cfg.voxel_resolution
     volume = abs(float(np.einsum("ij,ij->i", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6.0)) if closed \

@@ -29,18 +29,12 @@ from curation.errors import Reject
 from curation.filters.geometry import GeometryFilterConfig, decide_geometry, score_geometry
 from curation import render
 from curation.io.load import LoadConfig, load_mesh
-from curation.geometry.normalize import NormalizeConfig
+from curation.geometry.normalize import NormalizeConfig, normalize
 
 GRID_LABELS = ["front (+Z)", "+X", "back (-Z)", "-X"]
 COLUMNS = [("n_parts", "parts"), ("n_scene_objects", "objects"), ("thickness", "thick"),
            ("occupied_voxels", "voxels"), ("axis_aligned_frac", "axis"), ("n_face_directions", "dirs"),
            ("hull_fill", "hull"), ("sphere_dev", "sphere"), ("ground_cover", "ground")]
-
-
-def normalize(vertices: np.ndarray, margin: float) -> np.ndarray:
-    """(n, 3) float64: bounding-box centre at the origin, longest side 2 * (1 - margin)."""
-    lo, hi = vertices.min(0), vertices.max(0)
-    return (vertices - (lo + hi) / 2) * (2 * (1 - margin) / max(float((hi - lo).max()), C.MIN_EXTENT))
 
 
 def _files(corpus: Path) -> list[str]:
@@ -64,11 +58,11 @@ def _row(path: Path, args, vae) -> dict:
     t0 = time.perf_counter()
     try:
         asset, _ = load_mesh(str(path), LoadConfig())
+        v, f = normalize(asset.vertices, NormalizeConfig())[0], asset.faces
     except Reject as exc:
         row.update(verdict=exc.code, detail=exc.detail)
         return row
     row["t"]["load"] = time.perf_counter() - t0
-    v, f = normalize(asset.vertices, NormalizeConfig().margin), asset.faces
     row["faces_raw"], raw = len(f), (v, f)
     if args.repair_resolution:
         from curation.repair.watertight import RepairConfig, make_watertight

@@ -33,7 +33,9 @@ import scipy.ndimage
 
 from curation import constants as C
 from curation.errors import ConfigError, Reject
+from curation.geometry import distance
 from curation.geometry.metrics import chamfer_fscore
+from curation.sampling.sample import sample_surface as _sample_surface
 
 MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
 DEFAULT_POINTS = 8192          # encoder rows when neither the config, the graph nor vae.json says
@@ -69,16 +71,9 @@ def _model_path(path: str, default: str) -> str:
 
 
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int = 0) -> np.ndarray:
-    """(n, 7) float32 area-weighted surface samples: xyz, unit face normal, curvature flag 0."""
-    tri = np.asarray(vertices, np.float64)[np.asarray(faces, np.int64)]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = np.linalg.norm(cross, axis=1)
-    rng = np.random.default_rng(seed)
-    idx = rng.choice(len(tri), size=n, p=area / area.sum())
-    r1, r2 = rng.random((2, n, 1))
-    s = np.sqrt(r1)
-    pts = tri[idx, 0] * (1 - s) + tri[idx, 1] * (s * (1 - r2)) + tri[idx, 2] * (s * r2)
-    normals = cross[idx] / np.maximum(area[idx], 1e-30)[:, None]
+    """(n, 7) float32 area-weighted surface samples (``curation.sampling.sample.sample_surface``): xyz,
+    unit face normal, curvature flag 0 (the encoder's input layout)."""
+    pts, normals, _ = _sample_surface(vertices, faces, n, seed)
     return np.concatenate([pts, normals, np.zeros((n, 1))], 1).astype(np.float32)
 
 
@@ -97,11 +92,7 @@ def _components(inside: np.ndarray, min_frac: float) -> int:
 
 
 def _inside_input(vertices, faces, points) -> np.ndarray:
-    import open3d as o3d
-    scene = o3d.t.geometry.RaycastingScene(nthreads=1)
-    scene.add_triangles(o3d.core.Tensor(np.asarray(vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(faces, np.uint32)))
-    return scene.compute_occupancy(o3d.core.Tensor(points), nthreads=1).numpy() > 0.5
+    return distance.inside(points, vertices, faces, n_threads=1)
 
 
 class VaeFilter:

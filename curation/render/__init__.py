@@ -19,6 +19,7 @@ import numpy as np
 
 from curation import constants as C
 from curation.errors import ConfigError
+from curation.geometry.distance import mesh_scene, tensor
 from curation.io.asset import Asset
 
 
@@ -207,10 +208,8 @@ def render_views(vertices: np.ndarray, faces: np.ndarray, cam2world: np.ndarray,
 
 
 def _cast(vertices: np.ndarray, faces: np.ndarray, rays: np.ndarray, threads: int) -> dict:
-    import open3d as o3d  # imported here: it is slow to import and only the open3d backend needs it
-    scene = o3d.t.geometry.RaycastingScene(nthreads=threads)
-    scene.add_triangles(o3d.core.Tensor(vertices.astype(np.float32)), o3d.core.Tensor(faces.astype(np.uint32)))
-    out = scene.cast_rays(o3d.core.Tensor(rays), nthreads=threads)
+    scene = mesh_scene(vertices, faces, threads)
+    out = scene.cast_rays(tensor(rays), nthreads=threads)
     return {"t": out["t_hit"].numpy(), "prim": out["primitive_ids"].numpy(), "bary": out["primitive_uvs"].numpy()}
 
 

@@ -148,7 +148,8 @@ def surface_deviation(va: np.ndarray, fa: np.ndarray, vb: np.ndarray, fb: np.nda
     One-sided on purpose: b is small (an Open3D BVH over it costs little), while a search over a's
     millions of triangles would cost as much as the budget itself.
     """
-    from curation.repair.watertight import _point_mesh_distance, sample_surface
+    from curation.geometry.distance import surface_distance
+    from curation.sampling.sample import sample_surface
 
-    pa, _ = sample_surface(va, fa, n, np.random.default_rng(seed))
-    return _point_mesh_distance(pa, vb, fb).astype(np.float64)
+    pa, _, _ = sample_surface(va, fa, n, np.random.default_rng(seed))
+    return surface_distance(pa, vb, fb).astype(np.float64)

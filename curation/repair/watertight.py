@@ -22,11 +22,12 @@ from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS,
 from curation.errors import Reject
 from curation.geometry.metrics import normal_consistency
 from curation.repair.simplify import budget_faces
-from curation.geometry.distance import point_surface_distance
-from curation.repair.check import check_topology, count_parts, cross_rows, drop_cavities, face_areas
+from curation.geometry.distance import surface_distance
+from curation.repair.check import check_topology, count_parts, drop_cavities
 from curation.repair.crossings import count_crossings, find_crossings, lattice_coords
 from curation.repair.field import build_field
 from curation.repair.surface import extract_surface
+from curation.sampling.sample import sample_surface
 
 
 @dataclasses.dataclass(frozen=True)
@@ -152,10 +153,9 @@ def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
     if cfg.quality_metrics:
         metrics["components_in"] = count_parts(fin, len(vin))
         rng = np.random.default_rng(cfg.seed)
-        pa, na = sample_surface(vout, fout, cfg.metric_points, rng)
-        pb, nb = sample_surface(vin, fin, cfg.metric_points, rng)
-        metrics.update(surface_chamfer(pa, pb, (vout, fout), (vin, fin), (0.005, 0.01),
-                                       cells=(4.0 / metrics["resolution"], None)))   # two voxels
+        pa, na, _ = sample_surface(vout, fout, cfg.metric_points, rng)
+        pb, nb, _ = sample_surface(vin, fin, cfg.metric_points, rng)
+        metrics.update(surface_chamfer(pa, pb, (vout, fout), (vin, fin), (0.005, 0.01)))
         metrics.update(normal_consistency(pa, na, pb, nb))
     timer("metrics")
     metrics["peak_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
@@ -164,40 +164,16 @@ def _add_metrics(vin, fin, vout, fout, st, cfg, metrics, timer):
     metrics["seconds_total"] = sum(v for k, v in metrics.items() if k.startswith("seconds_") and k != "seconds_repair")
 
 
-def sample_surface(v: np.ndarray, f: np.ndarray, n: int, rng: np.random.Generator):
-    """Area-weighted surface samples: (points (n, 3) float64, unit face normals (n, 3)), same frame as v.
-
-    Faces are drawn by inverse transform of the cumulative area (one compiled pass for the areas),
-    so millions of faces cost about as much as their index arrays.
-    """
-    area = face_areas(v, f)
-    cdf = np.cumsum(area)
-    if not cdf[-1] > 0:
-        raise Reject("repair.failed", "zero surface area")
-    idx = np.minimum(np.searchsorted(cdf, rng.random(n) * cdf[-1], side="right"), len(f) - 1)
-    a, b, c = (np.asarray(v, np.float64)[np.asarray(f)[idx, k]] for k in range(3))
-    r1, r2 = rng.random(n), rng.random(n)
-    s = np.sqrt(r1)
-    pts = (1 - s)[:, None] * a + (s * (1 - r2))[:, None] * b + (s * r2)[:, None] * c
-    cr = cross_rows(b - a, c - a)
-    nrm = cr / np.maximum(np.linalg.norm(cr, axis=1), 1e-300)[:, None]
-    return pts, nrm
-
-
-def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01), scenes=(None, None),
-                    cells=(None, None)) -> dict:
+def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01), scenes=(None, None)) -> dict:
     """Chamfer-L1 and F-scores from point-to-surface distances (not point-to-point).
 
     points_a: (n, 3) samples of mesh_a = (vertices, faces); points_b likewise of mesh_b; same frame.
     Distances of a's samples to b's triangles and back (exact, Open3D), so the figure does not
     depend on the sampling density. Keys as ``metrics.chamfer_fscore``. scenes: optional prebuilt
-    ``mesh_scene`` of (mesh_a, mesh_b), to share one BVH between several queries. cells: optional
-    triangle scale of (mesh_a, mesh_b) (the voxel of a repaired mesh): its distances then come from
-    ``surface_distance`` (the same exact distances, without building a BVH over millions of faces).
+    ``curation.geometry.distance.mesh_scene`` of (mesh_a, mesh_b), to share one BVH between several queries.
     """
-    d_ab, d_ba = (_point_mesh_distance(p, *m, scene=sc) if sc is not None or cell is None
-                  else point_surface_distance(p, *m, cell)
-                  for p, m, sc, cell in ((points_a, mesh_b, scenes[1], cells[1]), (points_b, mesh_a, scenes[0], cells[0])))
+    d_ab, d_ba = (surface_distance(p, *m, scene=sc)
+                  for p, m, sc in ((points_a, mesh_b, scenes[1]), (points_b, mesh_a, scenes[0])))
     out = {"chamfer_a_to_b": float(d_ab.mean()), "chamfer_b_to_a": float(d_ba.mean())}
     out["chamfer_l1"] = 0.5 * (out["chamfer_a_to_b"] + out["chamfer_b_to_a"])
     for tau in taus:
@@ -205,23 +181,6 @@ def surface_chamfer(points_a, points_b, mesh_a, mesh_b, taus=(0.005, 0.01), scen
         out[f"precision@{tau:g}"], out[f"recall@{tau:g}"] = p, r
         out[f"fscore@{tau:g}"] = 0.0 if p + r == 0 else 2 * p * r / (p + r)
     return out
-
-
-def mesh_scene(v: np.ndarray, f: np.ndarray):
-    """An Open3D ray-casting scene (BVH) of one triangle mesh, for distance and ray queries."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(v, np.float32)),
-                        o3d.core.Tensor(np.ascontiguousarray(f, np.uint32)))
-    return scene
-
-
-def _point_mesh_distance(points: np.ndarray, v: np.ndarray, f: np.ndarray, scene=None) -> np.ndarray:
-    import open3d as o3d
-
-    scene = mesh_scene(v, f) if scene is None else scene
-    return scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(points, np.float32)), nthreads=1).numpy()
 
 
 class _Timer:

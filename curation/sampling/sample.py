@@ -20,6 +20,11 @@ shuffled (the same law as independent draws). On a smooth fine mesh ``w_f ~ A_f 
 CAD shape the faces along creases dominate.
 
 Signed distances come from :mod:`curation.sampling.sdf` (negative inside), exact within ``sdf_band``.
+
+:func:`sample_surface` is the area-uniform sampler of every other stage (repair's quality metrics and
+face budget, the geometry and VAE filters). The shards' draw (``_Surface.draw``)
+is a second algorithm for the same law, kept for speed (multinomial face counts and one compiled
+float32 pass: bench/bench_sampling.py ``--draws``) and because the shards' points are fixed by it.
 """
 
 import dataclasses
@@ -31,6 +36,7 @@ from numba import njit
 from curation.constants import (GRID_BOUND, SDF_BAND, SDF_GRID_RESOLUTION, SDF_RAYS, SIGN_CHECK_SIGMAS,
                                 SIGN_CHECK_SLACK, VOXEL_GRID_TOKENS)
 from curation.errors import Reject
+from curation.repair.check import cross_rows, face_areas
 from curation.sampling.pseudo_normals import edge_order
 from curation.sampling.sdf import MeshDistance
 
@@ -53,6 +59,37 @@ class SampleConfig:
     sdf_rays: int = SDF_RAYS            # parity rays per point for the sign (odd)
     n_threads: int = 1                  # Open3D / distance threads (0 = all cores; a funnel worker has one CPU)
     check_sign: bool = True             # reject when the space points' inside fraction contradicts the volume
+
+
+def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng, area: np.ndarray | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """n area-uniform surface samples: points (n, 3) float64, unit face normals (n, 3) float64 (winding
+    as given) and the (n,) int64 faces they lie on.
+
+    vertices (v, 3), faces (m, 3), any frame; rng: a ``np.random.Generator`` or an int seed
+    (``default_rng(seed)``); area: optional (m,) face areas (any common scale), else computed (one
+    compiled pass, so millions of faces cost about their index arrays). The draw, for a given
+    generator: faces by ``rng.choice(m, n, p=area / area.sum())``, then ``r1, r2 = rng.random((2, n))``
+    and the point ``(1 - sqrt r1) a + sqrt r1 (1 - r2) b + sqrt r1 r2 c``. Zero-area faces are never
+    drawn. Raises Reject("sample.failed") when the mesh has no area. Hand-written, not
+    ``trimesh.sample.sample_surface``: that one draws other points for the same seed (a folded
+    parallelogram), which would move every seeded figure downstream, and is ~1.2x slower (bench ``--draws``).
+    """
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces).reshape(-1, 3)
+    if not isinstance(rng, np.random.Generator):
+        rng = np.random.default_rng(rng)
+    area = face_areas(v, f) if area is None else np.asarray(area, np.float64)
+    total = area.sum()
+    if not total > 0:
+        raise Reject("sample.failed", "the mesh has no surface area")
+    idx = rng.choice(len(f), n, p=area / total)
+    r1, r2 = rng.random((2, n, 1))
+    a, b, c = (v[f[idx, k]] for k in range(3))
+    s = np.sqrt(r1)
+    points = a * (1 - s) + b * (s * (1 - r2)) + c * (s * r2)
+    cross = cross_rows(b - a, c - a)
+    return points, cross / np.maximum(np.linalg.norm(cross, axis=1), 1e-300)[:, None], idx
 
 
 class _Surface:
@@ -83,6 +120,7 @@ class _Surface:
     def draw(self, rng: np.random.Generator, n: int, curvature: bool) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """n points (n, 3) float32 on the surface, their (n, 3) float32 unit outward face normals and
         (n,) int64 face ids."""
+        # kept beside sample_surface for speed: 3-4x less CPU for 600 K points (bench_sampling.py --draws)
         # multinomial face counts, then a uniform shuffle: the same law as n i.i.d. face draws, without
         # a binary search per point; then one compiled pass makes the points (no temporaries)
         face = np.repeat(np.arange(len(self.area)), rng.multinomial(n, self._p[curvature]))

@@ -61,25 +61,12 @@ from scipy import ndimage
 
 from curation.constants import (SDF_BAND, SDF_COVER_FRACTION, SDF_GRID_RESOLUTION, SDF_MAX_COVER_SAMPLES,
                                 SDF_RAYS, SDF_TREE_MAX_FACES, SIGN_CHECK_CLEARANCE, SIGN_CHECK_MAX_DISAGREE, SIGN_CHECK_POINTS)
+from curation.geometry.distance import inside, mesh_scene, tensor
 from curation.sampling.bvh import TriangleBVH, aligned_f32, morton_codes
 from curation.sampling.pseudo_normals import PseudoNormals
 
 
 _REGION_RAYS = 9   # parity rays cast from one voxel centre per surface-free grid region (its sign)
-
-
-def _o3d():
-    """Open3D, imported lazily (it is slow to import and only this module needs it)."""
-    import open3d as o3d
-    return o3d
-
-
-def _scene(vertices: np.ndarray, faces: np.ndarray, n_threads: int):
-    o3d = _o3d()
-    scene = o3d.t.geometry.RaycastingScene(nthreads=n_threads)
-    scene.add_triangles(o3d.core.Tensor(np.ascontiguousarray(vertices, np.float32)),
-                        o3d.core.Tensor(np.ascontiguousarray(faces, np.uint32)))
-    return scene
 
 
 def morton_order(points: np.ndarray, bits: int = 10) -> np.ndarray:
@@ -269,7 +256,7 @@ class MeshDistance:
         vertices = np.asarray(vertices, np.float64)
         faces = np.asarray(faces, np.int64)
         self.band, self.n_rays, self.n_threads = float(band), int(n_rays), int(n_threads)
-        self.scene = _scene(vertices, faces, self.n_threads)
+        self.scene = mesh_scene(vertices, faces, self.n_threads)
         self.pseudo = PseudoNormals(vertices, faces)
         # The compiled tree wins on meshes up to ~1e5-1e6 faces; on multi-million-face repaired meshes its
         # leaf lists cost more memory and time than Embree's BVH (measured 2026-12-16 on armadillo repaired at
@@ -316,13 +303,9 @@ class MeshDistance:
         self.n_cover_samples = len(samples)
         self.cover_spacing = spacing
 
-    def _tensor(self, points: np.ndarray):
-        return _o3d().core.Tensor(np.ascontiguousarray(points, np.float32))
-
     def is_inside(self, points: np.ndarray) -> np.ndarray:
         """(k,) bool: ray-parity inside test (majority of ``n_rays`` rays) for (k, 3) points."""
-        occ = self.scene.compute_occupancy(self._tensor(points), nthreads=self.n_threads, nsamples=self.n_rays)
-        return occ.numpy() > 0.5
+        return inside(points, scene=self.scene, n_rays=self.n_rays, n_threads=self.n_threads)
 
     def exact_distance(self, points: np.ndarray, seed_face: np.ndarray | None = None) -> np.ndarray:
         """(k,) float64 exact unsigned distance (closest face, :mod:`curation.sampling.bvh`, or Embree)."""
@@ -335,7 +318,7 @@ class MeshDistance:
         if len(points) == 0:
             return np.zeros(0)
         p32 = np.ascontiguousarray(points, np.float32)
-        r = self.scene.compute_closest_points(_o3d().core.Tensor(p32), nthreads=self.n_threads)
+        r = self.scene.compute_closest_points(tensor(p32), nthreads=self.n_threads)
         diff = p32.astype(np.float64) - r["points"].numpy()
         dist = np.sqrt(np.einsum("ij,ij->i", diff, diff))
         if not signed:
@@ -371,9 +354,8 @@ class MeshDistance:
             rep = np.zeros(self.n_regions + 1, np.int64)
             rep[self.region] = np.arange(len(self.region))           # any voxel of each region
             centre = self.lo + (np.stack(np.unravel_index(rep[1:], self.shape), axis=1) + 0.5) * self.h
-            occ = self.scene.compute_occupancy(self._tensor(centre), nthreads=self.n_threads,
-                                               nsamples=max(self.n_rays, _REGION_RAYS))
-            self._region_inside = np.concatenate([[False], occ.numpy() > 0.5])
+            self._region_inside = np.concatenate([[False], inside(centre, scene=self.scene, n_threads=self.n_threads,
+                                                                  n_rays=max(self.n_rays, _REGION_RAYS))])
         return self._region_inside
 
     def _grid(self, points: np.ndarray, index: np.ndarray) -> tuple:
@@ -523,6 +505,5 @@ def signed_distance_naive(vertices: np.ndarray, faces: np.ndarray, points: np.nd
 
     Same frames and sign as :func:`signed_distance`; returns (k,) float32.
     """
-    scene = _scene(vertices, faces, n_threads)
-    query = _o3d().core.Tensor(np.ascontiguousarray(points, np.float32))
-    return scene.compute_signed_distance(query, nthreads=n_threads).numpy()
+    scene = mesh_scene(vertices, faces, n_threads)
+    return scene.compute_signed_distance(tensor(points), nthreads=n_threads).numpy()

@@ -1,15 +1,9 @@
 """The calibration report runs end to end on a small generated folder."""
 
-import numpy as np
 import trimesh
 
-from curation.filters.report import main, normalize
+from curation.filters.report import main
 from tests import meshes as M
-
-
-def test_normalize_fits_the_frame():
-    v = normalize(np.array([[10.0, 0, 0], [14.0, 1, 2]]), 0.01)
-    assert np.allclose(v.max(0) + v.min(0), 0) and np.isclose(np.ptp(v, 0).max(), 1.98)
 
 
 def test_report_writes_a_table_and_renders(tmp_path):

@@ -1,28 +1,36 @@
-"""Grid ring-search distances equal the exact BVH distances (Open3D), near and far from the surface."""
+"""The Open3D wrapper (curation.geometry.distance): exact distances, inside tests, one shared scene."""
 
 import numpy as np
 
-from curation.geometry.distance import _bvh_distance, point_surface_distance
-from curation.repair.watertight import RepairConfig, make_watertight
+from curation.geometry.distance import inside, mesh_scene, surface_distance, tensor
 from tests import meshes as M
 
 
-def test_matches_bvh_on_a_repaired_mesh():
-    v, f = M.icosphere(3)
-    ov, of, _ = make_watertight(v * 0.8, f, RepairConfig(resolution=128, quality_metrics=False))
-    rng = np.random.default_rng(0)
-    near = ov[rng.integers(0, len(ov), 3000)] + rng.normal(0, 0.01, (3000, 3))
-    far = rng.uniform(-1, 1, (500, 3))                         # inside and outside: many need the fallback
-    pts = np.concatenate([near, far])
-    got = point_surface_distance(pts, ov, of, cell=2 / 128)
-    want = _bvh_distance(pts, ov, of)
-    assert np.allclose(got, want, atol=2e-6)                   # the BVH works in float32
+def _box_distance(p, h):
+    """Exact unsigned distance from points (k, 3) to the surface of the cube [-h, h]^3."""
+    q = np.abs(p) - h
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=1)
+    return np.where((q <= 0).all(axis=1), -q.max(axis=1), outside)
 
 
-def test_large_triangles_use_the_bvh():
+def test_distance_matches_the_cube_inside_and_out():
     v, f = M.box((1.0, 1.0, 1.0))
-    pts = np.random.default_rng(1).uniform(-1, 1, (200, 3))
-    assert np.allclose(point_surface_distance(pts, v, f, cell=0.01), _bvh_distance(pts, v, f))
+    h = np.abs(v).max()
+    pts = np.random.default_rng(1).uniform(-1.5, 1.5, (2000, 3))
+    got = surface_distance(pts, v, f)
+    assert got.dtype == np.float32 and got.shape == (2000,)
+    np.testing.assert_allclose(got, _box_distance(pts, h), atol=2e-6)    # Embree works in float32
+    assert np.array_equal(surface_distance(pts, scene=mesh_scene(v, f)), got)
+
+
+def test_inside_by_ray_parity():
+    v, f = M.box((1.0, 1.0, 1.0))
+    h = np.abs(v).max()
+    pts = np.random.default_rng(2).uniform(-1.5, 1.5, (2000, 3))
+    pts = pts[np.abs(np.abs(pts).max(axis=1) - h) > 1e-3]             # clear of the faces
+    want = (np.abs(pts) < h).all(axis=1)
+    assert np.array_equal(inside(pts, v, f), want)
+    assert np.array_equal(inside(pts, scene=mesh_scene(v, f, 1), n_rays=3), want)
 
 
 def test_zero_area_faces_are_measured_by_their_edges():
@@ -33,6 +41,15 @@ def test_zero_area_faces_are_measured_by_their_edges():
     n = len(v)
     f = np.concatenate([f, [[n - 4, n - 3, n - 2], [n - 1, n - 1, n - 1]]])
     pts = np.array([[0.7, 0.05, 0.0], [0.0, 0.72, 0.0], [0.0, 0.0, 0.6]])
-    got = point_surface_distance(pts, v, f, cell=0.05)
+    got = surface_distance(pts, v, f)
     assert np.all(np.isfinite(got))
     np.testing.assert_allclose(got, [0.05, 0.02, 0.1], atol=1e-6)  # the last: to the sphere, whose facets sit inside it
+
+
+def test_rays_hit_the_cube():
+    v, f = M.box((1.0, 1.0, 1.0))
+    h = np.abs(v).max()
+    rays = np.array([[0, 0, 5, 0, 0, -1], [5, 0, 0, -1, 0, 0], [5, 5, 5, 1, 0, 0]], np.float64)
+    t = mesh_scene(v, f, 1).cast_rays(tensor(rays), nthreads=1)["t_hit"].numpy()
+    np.testing.assert_allclose(t[:2], 5 - h, atol=1e-6)
+    assert np.isinf(t[2])

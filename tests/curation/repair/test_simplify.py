@@ -11,6 +11,7 @@ import pytest
 
 from curation.geometry.metrics import mesh_stats
 from curation.sampling.sample import SampleConfig, sample_object
+from curation.geometry.distance import surface_distance
 from curation.sampling.sdf import signed_distance_naive
 from curation.repair.simplify import budget_faces, remove_fins
 from curation.repair.watertight import RepairConfig, make_watertight
@@ -22,11 +23,7 @@ BOUND = RepairConfig().max_deviation_voxels * 2.0 / RES     # the default deviat
 
 
 def _unsigned_distance(points, v, f):
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)), o3d.core.Tensor(f.astype(np.uint32)))
-    return scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
+    return surface_distance(points, v, f, n_threads=0)
 
 
 @pytest.fixture(scope="module")

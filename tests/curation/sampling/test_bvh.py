@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 
+from curation.geometry.distance import surface_distance
 from curation.sampling.bvh import TriangleBVH, _point_triangle
 from curation.sampling.pseudo_normals import PseudoNormals
 from curation.sampling.sdf import signed_distance_naive
@@ -20,10 +21,7 @@ def _around(rng, vertices, faces, n=4000):
 
 
 def _open3d_distance(vertices, faces, points):
-    import open3d as o3d
-    from curation.sampling.sdf import _scene
-    scene = _scene(vertices, faces, 1)
-    return scene.compute_distance(o3d.core.Tensor(np.ascontiguousarray(points, np.float32))).numpy()
+    return surface_distance(points, vertices, faces, n_threads=0)
 
 
 def _segments(points, p, q):

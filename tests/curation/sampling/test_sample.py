@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from curation.errors import Reject
-from curation.sampling.sample import SampleConfig, occupied_voxels, sample_object
+from curation.sampling.sample import SampleConfig, occupied_voxels, sample_object, sample_surface
 from curation.sampling.sdf import signed_distance_naive
 from schemas.samples import SDF_SETS, SURFACE, sdf_columns
 from tests import meshes
@@ -119,3 +119,21 @@ def test_rejects_no_area_and_broken_sign():
         sample_object(v, f, SampleConfig(n_surface_uniform=100, n_surface_curvature=100, n_near_uniform=100,
                                          n_near_curvature=60, n_space=20000, sdf_grid_resolution=32), seed=0)
     assert "sign" in err.value.detail
+
+
+def test_sample_surface_is_area_uniform_on_the_faces_and_seeded():
+    v, f = meshes.box((2.0, 1.0, 1.0))
+    f = np.concatenate([f, [[0, 0, 1]]])                         # a zero-area face: never drawn
+    p, n, face = sample_surface(v, f, 20000, 3)
+    assert p.dtype == n.dtype == np.float64 and p.shape == n.shape == (20000, 3)
+    assert face.max() < len(f) - 1
+    np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0)
+    a, b, c = (v[f[face, k]] for k in range(3))
+    np.testing.assert_allclose(np.einsum("ij,ij->i", p - a, np.cross(b - a, c - a)), 0.0, atol=1e-9)  # on its face
+    area = 0.5 * np.linalg.norm(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]), axis=1)
+    share = np.bincount(face, minlength=len(f)) / len(face)
+    np.testing.assert_allclose(share, area / area.sum(), atol=0.01)
+    again = sample_surface(v, f, 20000, np.random.default_rng(3))       # an int seed is default_rng(seed)
+    assert all(np.array_equal(x, y) for x, y in zip((p, n, face), again))
+    with pytest.raises(Reject):
+        sample_surface(v, f[-1:], 10, 0)
