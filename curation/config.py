@@ -10,12 +10,7 @@ version and the package version; it keys resume and is stamped on every file.
 import dataclasses
 import hashlib
 import json
-import math
-import types
-import typing
 from pathlib import Path
-
-import yaml
 
 from curation import __version__
 from curation import constants as C
@@ -29,6 +24,7 @@ from curation.geometry.normalize import NormalizeConfig
 from curation.render import RenderConfig
 from curation.sampling.sample import SampleConfig
 from curation.repair.watertight import RepairConfig
+from schemas import config as shared
 from schemas.version import SCHEMA_VERSION
 
 DEFAULT_STAGES = ("load", "normalize", "repair", "canonicalize", "geometry", "vae", "render", "vlm", "sample")
@@ -108,131 +104,22 @@ LIMITS: dict[str, tuple] = {
 
 def validate(cfg) -> None:
     """ConfigError for the first value outside ``LIMITS`` (or a non-finite number anywhere)."""
-    def walk(obj, prefix):
-        for f in dataclasses.fields(obj):
-            key, value = f"{prefix}{f.name}", getattr(obj, f.name)
-            if dataclasses.is_dataclass(value):
-                walk(value, f"{key}.")
-                continue
-            _check_value(key, value, LIMITS.get(key))
-    walk(cfg, "")
+    shared.check_limits(cfg, LIMITS)
     if cfg.sample.sdf_rays % 2 == 0:
         raise ConfigError(f"sample.sdf_rays must be odd (a majority vote), got {cfg.sample.sdf_rays}")
 
 
-def _check_value(key: str, value, limit) -> None:
-    items = value if isinstance(value, tuple) else (value,)
-    for v in items:
-        if isinstance(v, float) and not math.isfinite(v):
-            raise ConfigError(f"{key} must be a finite number, got {v!r}")
-        if limit is None:
-            continue
-        if isinstance(limit[0], str):
-            if v not in limit:
-                raise ConfigError(f"{key} must be one of {', '.join(limit)}; got {v!r}")
-            continue
-        lo, hi = limit
-        if (lo is not None and v < lo) or (hi is not None and v > hi):
-            allowed = f"{lo} to {hi}" if hi is not None else f"at least {lo}"
-            raise ConfigError(f"{key} must be {allowed}; got {v!r}")
-
-
-def _build(cls, data: dict, where: str):
-    if not isinstance(data, dict):
-        raise ConfigError(f"config section {where or 'root'!r} must be a mapping, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = set(data) - set(fields)
-    if unknown:
-        raise ConfigError(f"unknown config key(s) {sorted(f'{where}{k}' for k in unknown)}; "
-                          f"valid keys under {where or 'root'!r}: {sorted(fields)}")
-    hints = typing.get_type_hints(cls)
-    kw = {}
-    for name, value in data.items():
-        typ = hints[name]
-        if dataclasses.is_dataclass(typ):
-            kw[name] = _build(typ, value, f"{where}{name}.")
-        else:
-            kw[name] = _coerce(value, typ, f"{where}{name}")
-    return cls(**kw)
-
-
-def _coerce(value, typ, key: str):
-    origin = typing.get_origin(typ)
-    if origin is tuple:
-        if isinstance(value, str):
-            value = [v.strip() for v in value.split(",") if v.strip()]
-        if not isinstance(value, (list, tuple)):
-            raise ConfigError(f"{key} must be a list, got {value!r}")
-        args = typing.get_args(typ)
-        item = args[0] if args else str
-        return tuple(_coerce(v, item, key) for v in value)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(typ) if a is not type(None)]
-        if value is None:
-            return None
-        return _coerce(value, args[0], key)
-    try:
-        if typ is bool:
-            if isinstance(value, str):
-                if value.lower() in ("true", "1", "yes", "on"):
-                    return True
-                if value.lower() in ("false", "0", "no", "off"):
-                    return False
-                raise ValueError(value)
-            return bool(value)
-        if typ in (int, float, str):
-            if typ is int and isinstance(value, float) and not value.is_integer():
-                raise ValueError(value)
-            return typ(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{key} must be {typ.__name__}, got {value!r}") from None
-    return value
-
-
-def _set_dotted(data: dict, key: str, value) -> None:
-    parts = key.split(".")
-    node = data
-    for p in parts[:-1]:
-        node = node.setdefault(p, {})
-        if not isinstance(node, dict):
-            raise ConfigError(f"--set {key}: {p!r} is not a section")
-    node[parts[-1]] = value
-
-
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple[str, ...] = ()) -> RunConfig:
-    """Resolve a run config from an optional YAML file and ``key=value`` overrides."""
-    data = {}
-    if path:
-        p = Path(path)
-        if not p.is_file():
-            raise ConfigError(f"config file {str(p)!r} does not exist")
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"config file {str(p)!r} is not valid YAML: {e}") from None
-    for item in overrides:
-        if "=" not in item:
-            raise ConfigError(f"--set takes key=value (for example repair.resolution=512), got {item!r}")
-        key, raw = item.split("=", 1)
-        try:
-            value = yaml.safe_load(raw) if raw.strip() else ""
-        except yaml.YAMLError as e:
-            raise ConfigError(f"--set {key.strip()}: {raw!r} is not a YAML value ({e})") from None
-        _set_dotted(data, key.strip(), value)
-    cfg = _build(RunConfig, data, "")
+    """Resolve a run config from an optional YAML file and ``key=value`` overrides (``schemas.config``)."""
+    data = shared.read_yaml(path) if path else {}
+    shared.apply_overrides(data, list(overrides), example="repair.resolution=512")
+    cfg = shared.build(RunConfig, data)
     validate(cfg)
     return cfg
 
 
-def to_dict(cfg) -> dict:
-    """The resolved config as plain data (tuples as lists), for YAML and hashing."""
-    def conv(v):
-        if dataclasses.is_dataclass(v):
-            return {f.name: conv(getattr(v, f.name)) for f in dataclasses.fields(v)}
-        if isinstance(v, (list, tuple)):
-            return [conv(x) for x in v]
-        return v
-    return conv(cfg)
+to_dict = shared.to_dict      # the resolved config as plain data (tuples as lists), for YAML and hashing
+dump_yaml = shared.dump_yaml
 
 
 def fingerprint(cfg: RunConfig) -> str:
@@ -248,7 +135,3 @@ def fingerprint(cfg: RunConfig) -> str:
     walk(to_dict(cfg), "")
     blob = json.dumps({"config": flat, "schema": SCHEMA_VERSION, "package": __version__}, sort_keys=True)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
-
-
-def dump_yaml(cfg: RunConfig) -> str:
-    return yaml.safe_dump(to_dict(cfg), sort_keys=False)

@@ -5,6 +5,7 @@ the stage base class turns it into a ledger reason. Any other exception becomes
 ``error.crashed``. Configuration mistakes raise ``ConfigError`` before Ray starts.
 """
 
+from schemas.config import ConfigError  # noqa: F401  (the one class of both config systems: schemas.config)
 from schemas.reasons import REASONS
 
 
@@ -18,7 +19,3 @@ class Reject(Exception):
         self.code = code
         self.detail = detail
         self.metrics = metrics or {}
-
-
-class ConfigError(ValueError):
-    """A configuration or usage mistake, raised before any work starts, saying how to fix it."""

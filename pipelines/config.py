@@ -2,12 +2,16 @@
 
 A :class:`Config` is frozen and composed of one dataclass per part. ``PRESETS`` maps a
 name (what ``python -m pipelines.train --preset`` offers) to a Config. Overrides use dotted
-keys: ``with_overrides(cfg, {"train.steps": 100})``; unknown keys are an error.
+keys, the same mechanism as ``curate run --set`` (``schemas.config``): ``key=value`` texts
+whose value is YAML (``with_overrides(cfg, ["train.lr=1e-3", "train.token_schedule=[[0, 64]]"])``)
+or a mapping of typed values (``with_overrides(cfg, {"train.steps": 100})``); unknown keys
+are a ``ConfigError`` (a ValueError) naming the valid ones.
 """
 
-import dataclasses
-import json
 from dataclasses import dataclass, field
+
+from schemas import config as shared
+from schemas.config import ConfigError
 
 
 @dataclass(frozen=True)
@@ -86,50 +90,31 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
+# Allowed values, checked whenever a Config is built (``from_dict``, ``with_overrides``): see
+# ``schemas.config.check_limits``. Every number must also be finite.
+LIMITS: dict[str, tuple] = {
+    "image.kind": ("patch", "dinov2"),
+    "train.stage": ("vae", "dit", "refiner"),
+}
+
+
 def to_dict(cfg: Config) -> dict:
-    return dataclasses.asdict(cfg)
+    """The config as plain data (tuples as lists): what checkpoints and ``config.json`` store."""
+    return shared.to_dict(cfg)
 
 
 def from_dict(d: dict) -> Config:
-    """Inverse of :func:`to_dict` (lists become tuples); unknown keys raise ValueError."""
-    parts = {}
-    for f in dataclasses.fields(Config):
-        if f.name == "name":
-            continue
-        sub = f.default_factory
-        parts[f.name] = _build(sub, d.get(f.name, {}), f.name)
-    return Config(name=d.get("name", "custom"), **parts)
+    """Inverse of :func:`to_dict` (lists or tuples become tuples; a missing name is "custom");
+    unknown keys and values outside ``LIMITS`` raise ConfigError (a ValueError)."""
+    cfg = shared.build(Config, {**d, "name": d.get("name", "custom")})
+    shared.check_limits(cfg, LIMITS)
+    return cfg
 
 
-def _build(cls, d: dict, prefix: str):
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = set(d) - names
-    if unknown:
-        raise ValueError(f"unknown config keys under {prefix!r}: {sorted(unknown)}; known: {sorted(names)}")
-    return cls(**{k: _tuplify(v) for k, v in d.items()})
-
-
-def _tuplify(v):
-    return tuple(_tuplify(x) for x in v) if isinstance(v, list) else v
-
-
-def with_overrides(cfg: Config, overrides: dict[str, object]) -> Config:
-    """Apply dotted overrides such as ``{"train.steps": 100, "vae.width": 128}``."""
-    d = to_dict(cfg)
-    for key, value in overrides.items():
-        part, _, leaf = key.partition(".")
-        if part not in d or not isinstance(d[part], dict) or leaf not in d[part]:
-            raise ValueError(f"unknown config key {key!r}; use part.field, e.g. train.steps")
-        d[part][leaf] = json.loads(value) if isinstance(value, str) and _is_json(value) else value
-    return from_dict(d)
-
-
-def _is_json(s: str) -> bool:
-    try:
-        json.loads(s)
-        return True
-    except ValueError:
-        return False
+def with_overrides(cfg: Config, overrides) -> Config:
+    """Apply dotted overrides: ``key=value`` texts (``--set``; values read as YAML) such as
+    ``["train.steps=100", "train.lr=1e-3"]``, or a mapping such as ``{"train.steps": 100}``."""
+    return from_dict(shared.apply_overrides(to_dict(cfg), overrides, example="train.steps=100"))
 
 
 # ----------------------------------------------------------------------------- presets
@@ -169,7 +154,7 @@ INFER_TOKENS = {"tiny": 1024, "paper": 32_768}    # test-time token counts (more
 
 def get_preset(name: str) -> Config:
     if name not in PRESETS:
-        raise ValueError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
+        raise ConfigError(f"unknown preset {name!r}; choose one of {sorted(PRESETS)}")
     return PRESETS[name]
 
 

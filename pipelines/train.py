@@ -15,6 +15,7 @@ import dataclasses
 import json
 import math
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -23,7 +24,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 
 from pipelines.checkpoint import build_model, load_model, read_checkpoint, save_checkpoint
-from pipelines.config import Config, get_preset, to_dict, tokens_at, with_overrides
+from pipelines.config import Config, ConfigError, get_preset, to_dict, tokens_at, with_overrides
 from pipelines.data import ShardDataset
 from pipelines.flow import flow_loss
 from pipelines.models.vae import vae_loss
@@ -194,7 +195,7 @@ def parse_args(argv=None):
     ap.add_argument("--out", required=True, help="checkpoint and log folder (resumes from OUT/last.pt)")
     ap.add_argument("--steps", type=int, help="shortcut for --set train.steps=N")
     ap.add_argument("--vae", help="shortcut for --set train.vae_checkpoint=PATH")
-    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="dotted override, repeatable")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="dotted override, repeatable; VALUE is YAML (true, 1e-3, [[0, 64]]), as in `curate run --set`")
     ap.add_argument("--stop-at", type=int, help="stop after this step (the schedule stays that of train.steps)")
     ap.add_argument("--no-resume", action="store_true")
     return ap.parse_args(argv)
@@ -202,12 +203,17 @@ def parse_args(argv=None):
 
 def main(argv=None) -> None:
     a = parse_args(argv)
-    overrides = dict(kv.split("=", 1) for kv in a.set)
-    if a.steps is not None:
-        overrides["train.steps"] = a.steps
-    if a.vae:
-        overrides["train.vae_checkpoint"] = a.vae
-    cfg = with_overrides(get_preset(a.preset), overrides)
+    try:
+        cfg = with_overrides(get_preset(a.preset), a.set)     # KEY=VALUE, the value YAML (as `curate run --set`)
+        typed = {}                                           # the shortcuts' values are typed: a path is never parsed
+        if a.steps is not None:
+            typed["train.steps"] = a.steps
+        if a.vae:
+            typed["train.vae_checkpoint"] = a.vae
+        cfg = with_overrides(cfg, typed)
+    except ConfigError as e:
+        print(f"pipelines.train: {e}", file=sys.stderr)
+        raise SystemExit(2) from None
     train(cfg, a.data, a.out, resume=not a.no_resume, stop_at=a.stop_at)
     if dist.is_initialized():
         dist.destroy_process_group()

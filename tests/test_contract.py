@@ -27,13 +27,41 @@ def test_only_the_driver_imports_ray():
     assert not offenders, f"only curation/engine/driver.py may import ray: {offenders}"
 
 
-def test_generator_reads_shards_only_through_schemas():
-    offenders = []
-    for p in (REPO / "pipelines").rglob("*.py"):
-        src = p.read_text()
-        if re.search(r"^\s*(from|import)\s+curation\.(engine|sink|stages)", src, re.M):
-            offenders.append(str(p.relative_to(REPO)))
-    assert not offenders, offenders
+def test_generator_imports_schemas_never_curation():
+    """pipelines/ shares only the contract package with the funnel: schemas/ (shards, reason codes, the
+    config mechanism) and third-party libraries, never curation (statically, at any depth of a file)."""
+    offenders = {str(p.relative_to(REPO)): sorted(n) for p in (REPO / "pipelines").rglob("*.py")
+                 if (n := _imports(p) & {"curation"} | {m for m in _dynamic_imports(p) if m.split(".")[0] == "curation"})}
+    assert not offenders, f"pipelines/ may import schemas and third-party libraries only: {offenders}"
+    shared = {str(p.relative_to(REPO)): sorted(n) for p in (REPO / "schemas").rglob("*.py")
+              if (n := _imports(p) & {"curation", "pipelines"})}
+    assert not shared, f"schemas/ is the contract both sides import; it imports neither: {shared}"
+
+
+def _dynamic_imports(path: Path) -> set[str]:
+    """Module names given as string literals to importlib.import_module / __import__."""
+    names = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Call) and node.args and isinstance(node.args[0], ast.Constant) \
+                and isinstance(node.args[0].value, str):
+            f = node.func
+            name = f.attr if isinstance(f, ast.Attribute) else getattr(f, "id", "")
+            if name in ("import_module", "__import__"):
+                names.add(node.args[0].value)
+    return names
+
+
+def test_config_fingerprint_of_the_default_config_is_pinned():
+    """Existing output folders resume only while the same config gives the same fingerprint: a change to the
+    config mechanism (schemas.config) or to curation.config must leave this value alone. Change it only with a
+    deliberate change of a default, the schema version or the package version (and say so)."""
+    from curation.config import RunConfig, fingerprint, load_config
+
+    assert fingerprint(RunConfig()) == "2a81cecc58ada1d5"
+    assert fingerprint(load_config(REPO / "configs" / "default.yaml")) == "2a81cecc58ada1d5"
+    assert fingerprint(load_config(None, ["engine.num_workers=3", "vlm.concurrency=2"])) == "2a81cecc58ada1d5"
+    assert fingerprint(load_config(None, ["repair.resolution=128", "canonicalize.enabled=true",
+                                          "engine.in_process=true"])) == "1560aec289224e16"
 
 
 def test_every_reason_code_in_the_source_is_documented():
