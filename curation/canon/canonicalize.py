@@ -98,7 +98,7 @@ class CanonicalizeConfig:
     rest_com: str = "surface"       # the rest poses' centre of mass: "surface" (the samples' centroid) or "solid" (a closed,
                                     # consistently wound mesh's volume centroid, canon_stability.solid_centroid; else surface)
     open_base: bool = True          # a scan's ragged hole under an up (its blind side, where it stood) favours that up
-                                    # (canon_stability.open_holes / open_base; curation/canon/README.md, fourteenth session)
+                                    # (stability.open_holes / open_base; curation/canon/README.md)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
     ensemble_front: str = "learned"   # ensemble: the front from the learned model alone (geometric front cues are weak), or "combined"
     ensemble_weights: tuple[float, ...] = ()  # ensemble: (w_geometric, w_learned) of the two log-probabilities; () = the model

@@ -44,22 +44,19 @@ def _axis_id(v) -> int:
 def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Area-weighted surface samples: points (n, 3) float64 and their unit face normals (n, 3) float64.
 
-    vertices (v, 3) float64, faces (m, 3) int64, any frame; seeded (numpy default_rng(seed)).
-    Degenerate faces are never drawn; an all-degenerate mesh returns the vertices themselves.
+    vertices (v, 3) float64, faces (m, 3) int64, any frame; seeded (numpy default_rng(seed)): the funnel's
+    sampler (:func:`curation.sampling.sample.sample_surface`). A mesh without finite positive area (a loaded
+    mesh may be all degenerate; canonicalization still has to answer) returns n of its vertices, zero normals.
     """
+    from curation.sampling.sample import sample_surface as draw
+
     tri = vertices[faces]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    area = np.linalg.norm(cross, axis=1)
+    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
     rng = np.random.default_rng(seed)
     if not np.isfinite(area).all() or area.sum() <= 0:
         idx = rng.integers(0, len(vertices), n)
         return vertices[idx].astype(float), np.zeros((n, 3))
-    fi = rng.choice(len(faces), n, p=area / area.sum())
-    r1, r2 = rng.random((2, n))
-    s = np.sqrt(r1)
-    w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    pts = np.einsum("ni,nij->nj", w, tri[fi])
-    nrm = cross[fi] / np.maximum(area[fi], 1e-300)[:, None]
+    pts, nrm, _ = draw(vertices, faces, n, rng)
     return pts, nrm
 
 
