@@ -19,6 +19,7 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from curation import constants as K
+from curation.errors import Reject
 from curation.canon import features as cf
 from curation.canon import stability as cs
 from curation.canon.training import procedural
@@ -97,7 +98,11 @@ def folder_meshes(folder: str, split: str = "all"):
         m = trimesh.load(str(path), force="mesh", process=False)
         if not len(getattr(m, "faces", [])):
             continue
-        yield path.stem, normalized(np.asarray(m.vertices, float)), np.asarray(m.faces, np.int64)
+        try:
+            v = normalized(np.asarray(m.vertices, float))
+        except Reject:                                  # all its vertices at one point: nothing to learn from
+            continue
+        yield path.stem, v, np.asarray(m.faces, np.int64)
 
 
 def folder_no_front(folder: str) -> set[str]:
@@ -121,9 +126,8 @@ def augmented(meshes, copies: int, seed: int, warp: float = 0.0):
 
 
 def normalized(v: np.ndarray) -> np.ndarray:
-    """v (n, 3) with its bbox centre at the origin and its longest half-side 1."""
-    lo, hi = v.min(0), v.max(0)
-    return (v - (lo + hi) / 2) / max((hi - lo).max() / 2, K.CANON_EPS)
+    """v (n, 3) with its bbox centre at the origin and its longest half-side 1 (the funnel's normalizer, no margin)."""
+    return procedural.normalized(v)
 
 
 def build(meshes, rotations_per_mesh: int, seed: int, keep_points: int = K.CANON_NET_POINTS,

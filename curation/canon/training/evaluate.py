@@ -80,8 +80,10 @@ def load_normalized(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 
 def normalize(v: np.ndarray) -> np.ndarray:
-    lo, hi = v.min(0), v.max(0)
-    return (v - (lo + hi) / 2) / max((hi - lo).max() / 2, 1e-12)
+    """v (n, 3) with its bbox centre at the origin and its longest half-side 1 (the funnel's normalizer, no margin)."""
+    from curation.canon.training.procedural import normalized
+
+    return normalized(v)
 
 
 def true_rotation(front) -> np.ndarray:

@@ -387,9 +387,15 @@ def make_object(category: str, rng: np.random.Generator, warp: float = 0.0,
     f = np.asarray(mesh.faces, np.int64)
     if augment:
         v, f = augment_mesh(v, f, rng)
-    lo, hi = v.min(0), v.max(0)
-    v = (v - (lo + hi) / 2) / ((hi - lo).max() / 2)
-    return v, f
+    return normalized(v), f
+
+
+def normalized(v: np.ndarray) -> np.ndarray:
+    """v (n, 3) float64 with its bbox centre at the origin and its longest half-side 1: the funnel's normalizer
+    (``curation.geometry.normalize``) without a margin. Raises Reject("normalize.zero_extent") for a point."""
+    from curation.geometry.normalize import NormalizeConfig, normalize
+
+    return normalize(v, NormalizeConfig(margin=0.0))[0]
 
 
 def smooth_warp(v: np.ndarray, rng: np.random.Generator, warp: float) -> np.ndarray:
