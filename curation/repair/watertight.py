@@ -23,7 +23,7 @@ from curation.errors import Reject
 from curation.geometry.metrics import normal_consistency
 from curation.repair.simplify import budget_faces
 from curation.geometry.distance import surface_distance
-from curation.repair.check import check_topology, count_parts, drop_cavities
+from curation.repair.check import count_parts, drop_cavities
 from curation.repair.crossings import count_crossings, find_crossings, lattice_coords
 from curation.repair.field import build_field
 from curation.repair.surface import extract_surface
