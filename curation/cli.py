@@ -12,6 +12,7 @@ import sys
 from pathlib import Path
 
 from curation.errors import ConfigError
+from curation.io.storage import StorageError
 
 
 def _config(args):
@@ -139,11 +140,23 @@ def cmd_export(args) -> int:
     return 0
 
 
+def storage_url(location: str) -> bool:
+    """True for an ``s3://``/``gs://``/``hf://`` URL (``curation.io.storage``)."""
+    from curation.io.storage import is_remote
+
+    return is_remote(location)
+
+
 def cmd_card(args) -> int:
     from curation.outputs.card import dataset_card
 
     text = dataset_card(args.output)
-    if args.to:
+    if args.to and storage_url(args.to):
+        from curation.io import storage
+
+        fs, key = storage.resolve(args.to)
+        storage.put_bytes(fs, key, text.encode())
+    elif args.to:
         Path(args.to).write_text(text)
     else:
         print(text, end="")
@@ -224,6 +237,9 @@ def main(argv=None) -> int:
     except ConfigError as e:
         print(f"curate: {e}", file=sys.stderr)
         return 2
+    except StorageError as e:   # the output's object storage kept failing: nothing is lost, rerun to resume
+        print(f"curate: storage error: {e}; rerun the same command to resume", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -47,8 +47,41 @@ Every Parquet file carries key-value metadata `schema_version`, `config_fingerpr
   `sdf_near_curvature_*`: six equal consecutive groups with sigma 0.001, 0.003, 0.006, 0.01, 0.02, 0.04.
 - **Source keys.** `source_uri` is the input's absolute path, or for a manifest line that could not be read
   `<manifest>#L<line>`. A path that is not valid UTF-8 is stored as a `file://` URI with its raw bytes
-  percent-encoded (RFC 8089), which `curation.io.ids.local_path` turns back into the same bytes.
+  percent-encoded (RFC 8089), which `curation.io.ids.local_path` turns back into the same bytes. An input on
+  object storage keeps its URL (`s3://bucket/key`, `gs://...`, `hf://...`).
 - **Encoding.** zstd; float arrays BYTE_STREAM_SPLIT without dictionary; one row group per object.
+
+## Object storage
+
+`--output` may be an `s3://`, `gs://` or `hf://` prefix (`curation/io/storage.py`, on `pyarrow.fs`): the layout
+above is the same, under that prefix. Object storage has no rename, atomic or not, so the commit protocol
+holds there like this:
+
+- **Every object is written whole under its final name.** A shard, a ledger part, a compacted ledger
+  file, a history file or a mesh is serialized in memory and uploaded in one PUT (or a multipart upload completed
+  only once every byte is sent); the store makes an object visible only when its upload completes, so a
+  reader sees the whole file or nothing, and a writer killed mid-upload leaves nothing under the name. An
+  overwrite (a shard whose dedup-dropped rows are removed, a retried object's mesh) is one such upload too:
+  readers see the old file or the new one, never a mix. Locally the same guarantee comes from a temporary name
+  and `os.replace`.
+- **Names are never reused for different contents.** Shards and ledger parts are named
+  `part-<UTC time>-<random>.parquet`; a history file is named after the set of ledger files its rows come
+  from, so a reconcile redone after a crash overwrites it with the same rows instead of adding a copy.
+- **The ledger part is the commit point.** It is written after the block's meshes and shard. A shard
+  that no current ledger row names (the writer died between the two uploads) is an orphan: reconcile
+  moves it to `history/orphans/` at the next start and end of a run, by a copy then a delete, both idempotent
+  (a move cut short between them is redone). Readers count rows from the ledger, so an orphan is never counted.
+- **Compaction writes first and deletes last.** A compacted file names the files it replaces in its
+  metadata; readers skip those until they are deleted; deleting an object that is already gone is not an error.
+- **Listings are strongly consistent** (S3 since December 2020, GCS always): a file written is seen by
+  the next listing, which the resume and reconcile steps rely on.
+
+Reads of remote inputs: the object's size is asked first (a HEAD) and checked against `load.max_bytes`;
+companions (glTF buffers and images, `.mtl`, textures) are sized the same way and share that budget; no more
+than the checked size is ever downloaded. Every storage call is retried with exponential backoff (4 tries);
+one that still fails leaves the object `failed` with `error.storage`, retried by the next run; a missing
+object (404) is `load.not_found`. Credentials come from the file system's usual environment (`AWS_*`,
+`AWS_ENDPOINT_URL`, `~/.aws`, GCS application credentials, `HF_TOKEN`), never from the run config.
 """
 
 

@@ -50,18 +50,26 @@ def _arrow_value(v, typ: pa.DataType):
 
 def write_table(tbl: pa.Table, path: str | Path, table: str, fingerprint: str, row_group_size: int = 8,
                 extra_metadata: dict[str, str] | None = None) -> Path:
-    """Write ``tbl`` atomically to ``path`` with the contract's encodings and metadata (plus ``extra_metadata``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``tbl`` atomically to ``path`` with the contract's encodings and metadata (plus ``extra_metadata``).
+
+    ``path`` may instead be a writable binary file object (``curation.io.storage`` serializes a file
+    for object storage in memory, then uploads it whole); it is written and left open."""
+    target = None if isinstance(path, (str, os.PathLike)) else path
+    if target is None:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
     md = file_metadata(table, fingerprint)
     md.update({k.encode(): v.encode() for k, v in (extra_metadata or {}).items()})
     tbl = tbl.replace_schema_metadata(md)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp") if target is None else None
     kw = {}
     if table == "samples":
         float_cols = [f"{c}.list.element" for c in samples_schema.FLOAT_ARRAY_COLUMNS]
         kw = dict(use_dictionary=[c for c in tbl.column_names if c not in samples_schema.FLOAT_ARRAY_COLUMNS],
                   column_encoding={c: "BYTE_STREAM_SPLIT" for c in float_cols})
+    if target is not None:
+        pq.write_table(tbl, target, compression="zstd", row_group_size=row_group_size, **kw)
+        return target
     pq.write_table(tbl, tmp, compression="zstd", row_group_size=row_group_size, **kw)
     os.replace(tmp, path)
     return path

@@ -17,7 +17,7 @@ in, is ``rejected`` (final) with its specific code.
 
 REASONS: dict[str, str] = {
     # --- load -------------------------------------------------------------
-    "load.not_found": "the input path does not exist or is not a file",
+    "load.not_found": "the input path does not exist or is not a file (on object storage: no such object, 404)",
     "load.too_large": "the file is larger than load.max_bytes",
     "load.unsupported_format": "the file extension is not a supported mesh format",
     "load.corrupt": "the file could not be parsed as its format",
@@ -33,7 +33,7 @@ REASONS: dict[str, str] = {
     "load.unsupported_extension": "the glTF needs a decoder the loader lacks (meshopt, normalized quantized positions)",
     "load.extreme_coordinates": "a vertex coordinate beyond 1e15 in magnitude: extents and areas would overflow",
     "load.checksum_mismatch": "the file's bytes do not hash to the sha256 its manifest gives (a corrupt or wrong copy)",
-    "load.unsupported_scheme": "the URI's scheme (s3://, http://, ...) is not read by this version: local paths only",
+    "load.unsupported_scheme": "the URI's scheme is not read by this version (it reads local paths, file://, s3://, gs://, hf://), or its client library is not installed",
     # --- input (refused before running: the folder entry or manifest line itself) ---------------
     "input.symlink": "a symlink inside an input folder: not followed, never read",
     "input.special_file": "a FIFO, socket, device or other non-regular file: never read",
@@ -74,6 +74,7 @@ REASONS: dict[str, str] = {
     "error.memory": "the object's worker exceeded engine.object_memory_mb",
     "error.vlm_endpoint": "the VLM endpoint failed after retries (object retried next run)",
     "error.lost": "the object's result never reached the sink (a driver or node died)",
+    "error.storage": "object storage kept failing (5xx, reset connection, timeout) after retries with backoff",
 }
 
 

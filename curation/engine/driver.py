@@ -17,12 +17,11 @@ import logging
 import os
 import pickle
 import time
-from pathlib import Path
 
 import numpy as np
 
 from curation import config as cfgmod
-from curation.io import ids
+from curation.io import ids, storage
 from curation.errors import ConfigError
 from curation.io.inputs import discover_inputs
 from curation.engine.progress import Progress
@@ -42,16 +41,18 @@ DECIDED_PER_PART = 512         # rows per ledger part for inputs decided without
 # --------------------------------------------------------------------------
 
 
-def prepare_output(out: Path, cfg) -> str:
-    """Create the folder, check it was made with the same config, write config.yaml; return the fingerprint."""
+def prepare_output(out, cfg) -> str:
+    """Create the folder, check it was made with the same config, write config.yaml; return the fingerprint.
+    ``out``: a local folder or an object-storage URL (``curation.io.storage.Folder``)."""
+    out = storage.folder(out)
     fp = cfgmod.fingerprint(cfg)
-    out.mkdir(parents=True, exist_ok=True)
+    out.mkdir()
     stamp = out / "fingerprint.txt"
-    if stamp.exists() and stamp.read_text().strip() != fp:
-        raise ConfigError(f"{out} holds results of another config (fingerprint {stamp.read_text().strip()}, "
+    if out.is_file(stamp) and out.read_text(stamp).strip() != fp:
+        raise ConfigError(f"{out} holds results of another config (fingerprint {out.read_text(stamp).strip()}, "
                           f"now {fp}); use a new --output folder, or the same config to resume")
-    (out / "config.yaml").write_text(cfgmod.dump_yaml(cfg))
-    stamp.write_text(fp + "\n")
+    out.write_text(out / "config.yaml", cfgmod.dump_yaml(cfg))
+    out.write_text(stamp, fp + "\n")
     return fp
 
 
@@ -181,13 +182,14 @@ def run(cfg, input_path: str, output: str, log=print, uids: list[str] | None = N
     """Run the funnel over ``input_path`` into ``output``; returns the completeness check and timings.
     ``uids``/``limit``: run only the inputs with these uids (or uris), and at most the first ``limit``."""
     build_stages(cfg)  # validate before anything starts
-    out = Path(output).resolve()
+    out = storage.Folder(output).resolved()     # a local folder, or s3:// gs:// hf:// (curation/io/storage.py)
     fp = prepare_output(out, cfg)
     if command:   # every invocation that wrote here, for the dataset card and for whoever resumes it
-        with open(out / "commands.log", "a") as fh:
-            fh.write(f"{dt.datetime.now(dt.timezone.utc):%Y-%m-%dT%H:%M:%SZ}\t{ids.printable(command)}\n")
+        out.append_text(out / "commands.log",
+                        f"{dt.datetime.now(dt.timezone.utc):%Y-%m-%dT%H:%M:%SZ}\t{ids.printable(command)}\n")
     notes: list[str] = []
-    inputs = discover_inputs(input_path, exclude=out, notes=notes, uids=uids, limit=limit)
+    inputs = discover_inputs(input_path, exclude=out.root if out.local else out.uri, notes=notes, uids=uids,
+                             limit=limit)
     for note in notes:
         log(note)
     cur = reconcile(out, fp, dedup=cfg.engine.dedup)
@@ -222,7 +224,7 @@ def run(cfg, input_path: str, output: str, log=print, uids: list[str] | None = N
     return check
 
 
-def _run_in_process(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
+def _run_in_process(cfg, todo: list[dict], out: "storage.Folder", fp: str, log=print) -> None:
     segs = segments(cfg)
     runners = []
     for k, (pool, names) in enumerate(segs):
@@ -301,7 +303,7 @@ def _quiet_native_stderr() -> None:
     _quieted = True
 
 
-def _run_ray(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
+def _run_ray(cfg, todo: list[dict], out: "storage.Folder", fp: str, log=print) -> None:
     import ray
     import ray.data
 
@@ -337,7 +339,7 @@ def _run_ray(cfg, todo: list[dict], out: Path, fp: str, log=print) -> None:
     sinks = ray.data.TaskPoolStrategy(size=max(2, int(n * SINK_TASKS_PER_WORKER)))
     ds = ds.map_batches(write_sink, batch_size=cfg.engine.rows_per_shard, batch_format="numpy", num_cpus=0.05,
                         memory=int(cfg.engine.sink_memory_mb * 2**20), compute=sinks,
-                        fn_kwargs={"out_dir": str(out), "fingerprint": fp, "keep_meshes": cfg.engine.keep_meshes})
+                        fn_kwargs={"out_dir": out.uri, "fingerprint": fp, "keep_meshes": cfg.engine.keep_meshes})
     progress = Progress(len(items), log, every_s=cfg.engine.progress_every_s,
                         source=lambda: ray.get(counter.snapshot.remote(), timeout=10)).start()
     compactor = _Compactor(out, fp).start()
@@ -355,7 +357,7 @@ class _Compactor:
     """Merges the ledger's small parts while a Ray run writes them (every ``every_s`` seconds, when
     ``sink.COMPACT_EVERY_FILES`` have piled up), so a long run's ledger stays a handful of files."""
 
-    def __init__(self, out: Path, fp: str, every_s: float = 15.0):
+    def __init__(self, out: "storage.Folder", fp: str, every_s: float = 15.0):
         import threading
 
         self.out, self.fp, self.every_s = out, fp, every_s
@@ -365,7 +367,7 @@ class _Compactor:
     def _loop(self) -> None:
         while not self._stop.wait(self.every_s):
             try:
-                if len(list((self.out / "ledger").glob("*.parquet"))) >= COMPACT_EVERY_FILES:
+                if len(self.out.glob("ledger")) >= COMPACT_EVERY_FILES:
                     compact_ledger(self.out, self.fp, min_files=COMPACT_EVERY_FILES)
             except Exception:  # noqa: BLE001 - compaction is an optimisation; the end-of-run reconcile compacts too
                 pass
@@ -383,7 +385,7 @@ def _default_workers(cpus: float, per_worker: float) -> int:
     return max(1, int((cpus - RESERVED_CPUS) // per_worker))
 
 
-def _write_decided(items: list[dict], out: Path, fp: str, verdict) -> None:
+def _write_decided(items: list[dict], out: "storage.Folder", fp: str, verdict) -> None:
     """Ledger rows for inputs decided without a result: ``verdict(item)`` gives (code, message)."""
     recs = []
     for item in items:
@@ -394,12 +396,12 @@ def _write_decided(items: list[dict], out: Path, fp: str, verdict) -> None:
         write_block(recs[k:k + DECIDED_PER_PART], out, fp, keep_meshes=False)
 
 
-def _record_refused(items: list[dict], out: Path, fp: str) -> None:
+def _record_refused(items: list[dict], out: "storage.Folder", fp: str) -> None:
     """Inputs refused before running (``item["reject"]``) get their rejected rows."""
     _write_decided(items, out, fp, lambda item: item["reject"])
 
 
-def _record_lost(todo: list[dict], out: Path, fp: str, message: str) -> None:
+def _record_lost(todo: list[dict], out: "storage.Folder", fp: str, message: str) -> None:
     """An input that was run but has no ledger row (a node, the sink or the cluster died) gets an error.lost row."""
     tbl = read_ledger(out, columns=["source_uri"])
     have = set(tbl.column("source_uri").to_pylist()) if tbl is not None else set()

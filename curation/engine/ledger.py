@@ -5,42 +5,42 @@ pyarrow: the sink pulls in the whole funnel.
 """
 
 import json
-from pathlib import Path
+from pathlib import Path  # noqa: F401 - type hints
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
-from schemas import io as sio
+from curation.io.storage import folder
 
 LEDGER, HISTORY = "ledger", "history"
 COMPACT_PREFIX = "compact-"     # a compacted ledger file; its metadata names the files it replaces
 
 
-def ledger_files(out_dir: str | Path) -> tuple[list[Path], list[Path]]:
+def ledger_files(out_dir) -> tuple[list[Path], list[Path]]:
     """(live ledger files, files a compacted file replaces).
 
     A compacted file (``compact-*.parquet``) names in its metadata (``replaces``) the files it was made
     from; those are deleted after it is in place, and skipped until they are, so that a compaction cut
     short at any moment (SIGKILL included) never counts a row twice or loses one.
     """
-    folder = Path(out_dir) / LEDGER
-    files = sorted(folder.glob("*.parquet"))
+    out = folder(out_dir)
+    files = out.glob(LEDGER)
     replaced: set[str] = set()
     for f in files:
         if f.name.startswith(COMPACT_PREFIX):
-            replaced.update(json.loads(sio.read_metadata(f).get("replaces", "[]")))
+            replaced.update(json.loads(out.metadata(f).get("replaces", "[]")))
     return [f for f in files if f.name not in replaced], [f for f in files if f.name in replaced]
 
 
-def read_ledger(out_dir: str | Path, include_history: bool = False, columns: list[str] | None = None) -> pa.Table | None:
-    """All ledger rows of an output folder (current files; plus history if asked); ``columns`` to read fewer."""
-    out = Path(out_dir)
+def read_ledger(out_dir, include_history: bool = False, columns: list[str] | None = None) -> pa.Table | None:
+    """All ledger rows of an output folder (current files; plus history if asked); ``columns`` to read fewer.
+    ``out_dir``: a local folder, an ``s3://``/``gs://``/``hf://`` URL or a ``curation.io.storage.Folder``."""
+    out = folder(out_dir)
     files, _ = ledger_files(out)
     if include_history:
-        files += sorted((out / HISTORY).glob("ledger-*.parquet"))
-    tables = [pq.read_table(f, columns=columns) for f in files]
+        files += out.glob(HISTORY, "ledger-*.parquet")
+    tables = [out.read_parquet(f, columns=columns) for f in files]
     return pa.concat_tables(tables) if tables else None
 
 

@@ -1,27 +1,29 @@
 """The two-table sink and the ledger's bookkeeping (resume, retries, reconciliation).
 
-Per block of finished records the sink writes, each atomically (temporary name,
-then rename), in this order: the watertight meshes (``meshes/<uid>.ply``), the
+Per block of finished records the sink writes, each atomically (locally a temporary
+name, then rename; on object storage one upload of the whole file, which appears
+all at once), in this order: the watertight meshes (``meshes/<uid>.ply``), the
 samples shard (``samples/part-*.parquet``, accepted rows) and last the ledger
 part (``ledger/part-*.parquet``, every row). The ledger part is the commit
 point: an object is done once its ledger row exists. A shard that no ledger row
-names (the process died between the two renames) is an orphan and is moved to
+names (the process died between the two writes) is an orphan and is moved to
 ``history/orphans/`` by :func:`reconcile`, so no object is ever counted twice.
+Every file goes through ``curation.io.storage.Folder``: the output may be a local
+folder or an ``s3://``/``gs://``/``hf://`` prefix.
 """
 
 import datetime as dt
 import hashlib
 import json
-import os
 import uuid
 from pathlib import Path
 
 import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
 from curation.io.ids import file_stem, printable
+from curation.io.storage import Folder, folder
 from curation.engine.stages import Record, info_json
 from schemas import io as sio
 from schemas.ledger import FINAL_STATUSES
@@ -96,13 +98,14 @@ def _ledger_row_table(rec: Record, fingerprint: str, shard: str | None) -> pa.Ta
     return _storable(sio.to_table([ledger_row(rec, fingerprint, shard)], "ledger"))
 
 
-def write_block(records: list[Record], out_dir: str | Path, fingerprint: str, keep_meshes: bool = True) -> list[dict]:
+def write_block(records: list[Record], out_dir: "str | Path | Folder", fingerprint: str,
+                keep_meshes: bool = True) -> list[dict]:
     """Write one block's meshes, samples shard and ledger part; return the ledger rows.
 
     Every row is converted alone, an accepted one's ledger row before its shard is written, so a row
     that cannot be stored fails alone (``error.crashed``, or its minimal failed row), never the block.
     """
-    out = Path(out_dir)
+    out = folder(out_dir)
     part = f"part-{_now():%Y%m%dT%H%M%S}-{uuid.uuid4().hex[:12]}.parquet"
     shard = f"{SAMPLES}/{part}"
     samples, ledger = [], {}
@@ -115,7 +118,7 @@ def write_block(records: list[Record], out_dir: str | Path, fingerprint: str, ke
         except Exception as e:  # noqa: BLE001 - a record the sink cannot store fails alone
             r.decide("error.crashed", f"sink: {type(e).__name__}: {e}")
     if samples:
-        sio.write_table(pa.concat_tables(samples), out / shard, "samples", fingerprint, row_group_size=1)
+        out.write_parquet(pa.concat_tables(samples), out / shard, "samples", fingerprint, row_group_size=1)
     rows = []
     for r in records:
         if r.status == "accepted":
@@ -126,21 +129,17 @@ def write_block(records: list[Record], out_dir: str | Path, fingerprint: str, ke
         except Exception as e:  # noqa: BLE001 - one unstorable row must not cost the block its rows
             rows.append(sio.to_table([_minimal_row(r, fingerprint, e)], "ledger"))
     table = pa.concat_tables(rows)
-    sio.write_table(table, out / LEDGER / part, "ledger", fingerprint, row_group_size=4096)
+    out.write_parquet(table, out / LEDGER / part, "ledger", fingerprint, row_group_size=4096)
     return table.to_pylist()
 
 
-def write_mesh(out: Path, uid: str, vertices: np.ndarray, faces: np.ndarray) -> str:
+def write_mesh(out: "Path | Folder", uid: str, vertices: np.ndarray, faces: np.ndarray) -> str:
     """Binary PLY of the watertight mesh (normalized frame); returns its path relative to ``out``."""
     import trimesh
 
+    out = folder(out)
     rel = f"{MESHES}/{file_stem(uid)}.ply"
-    path = out / rel
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex}.tmp")
-    data = trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
+    out.write_atomic(out / rel, trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply"))
     return rel
 
 
@@ -149,11 +148,12 @@ def write_mesh(out: Path, uid: str, vertices: np.ndarray, faces: np.ndarray) -> 
 # --------------------------------------------------------------------------
 
 
-def _live_files(out_dir: str | Path) -> list[Path]:
+def _live_files(out_dir) -> list[Path]:
     """The live ledger files, after deleting those a compacted file replaces (a compaction cut short)."""
-    live, replaced = ledger_files(out_dir)
+    out = folder(out_dir)
+    live, replaced = ledger_files(out)
     for f in replaced:
-        f.unlink(missing_ok=True)
+        out.unlink(f)
     return live
 
 
@@ -168,22 +168,22 @@ def compact_ledger(out_dir: str | Path, fingerprint: str, min_files: int = 2) ->
     Safe beside sink tasks that are writing new parts (only the files listed when it starts are merged) and
     against being killed at any moment (see :func:`ledger_files`). Returns how many files were merged.
     """
-    folder = Path(out_dir) / LEDGER
-    small = [f for f in _live_files(out_dir) if pq.read_metadata(f).num_rows < COMPACT_SMALL_ROWS]
+    out = folder(out_dir)
+    small = [f for f in _live_files(out) if out.parquet_metadata(f).num_rows < COMPACT_SMALL_ROWS]
     if len(small) < max(2, min_files):
         return 0
-    tbl = pa.concat_tables([pq.read_table(f) for f in small])
-    _write_compacted(tbl, folder, fingerprint, small)
+    tbl = pa.concat_tables([out.read_parquet(f) for f in small])
+    _write_compacted(tbl, out, fingerprint, small)
     return len(small)
 
 
-def _write_compacted(tbl: pa.Table, folder: Path, fingerprint: str, replaces: list[Path]) -> Path:
+def _write_compacted(tbl: pa.Table, out: Folder, fingerprint: str, replaces: list[Path]) -> Path:
     """Write ``tbl`` as a compacted ledger file that replaces ``replaces``; then delete them."""
     names = sorted(f.name for f in replaces)
-    path = sio.write_table(tbl, folder / f"{COMPACT_PREFIX}{_now():%Y%m%dT%H%M%S}-{_files_key(replaces)}.parquet",
-                           "ledger", fingerprint, row_group_size=4096, extra_metadata={"replaces": json.dumps(names)})
+    path = out.write_parquet(tbl, out / LEDGER / f"{COMPACT_PREFIX}{_now():%Y%m%dT%H%M%S}-{_files_key(replaces)}.parquet",
+                             "ledger", fingerprint, row_group_size=4096, extra_metadata={"replaces": json.dumps(names)})
     for f in replaces:
-        f.unlink(missing_ok=True)
+        out.unlink(f)
     return path
 
 
@@ -199,7 +199,7 @@ def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = No
     current accepted row names move to ``history/orphans/``. Returns the
     current ledger rows that remain.
     """
-    out = Path(out_dir)
+    out = folder(out_dir)
     files = _live_files(out)
     # Decide on the key columns (a 10K-row ledger: 20 MB in full, most of it metrics and messages); read the
     # full rows only when some of them move to history.
@@ -214,9 +214,9 @@ def reconcile(out_dir: str | Path, fingerprint: str, retry: set[str] | None = No
     if rewrite:
         # Named after the files they come from: a rewrite cut short and redone writes the same history file
         # again (replacing it), never a second copy; the compacted file is the commit point.
-        sio.write_table(old, out / HISTORY / f"ledger-{_files_key(files)}.parquet", "ledger", fingerprint,
-                        row_group_size=4096)
-        _write_compacted(cur, out / LEDGER, fingerprint, files)
+        out.write_parquet(old, out / HISTORY / f"ledger-{_files_key(files)}.parquet", "ledger", fingerprint,
+                          row_group_size=4096)
+        _write_compacted(cur, out, fingerprint, files)
     elif len(files) > 1:
         compact_ledger(out, fingerprint)
     _move_orphan_shards(out, cur, recheck)
@@ -265,12 +265,12 @@ def dedup_accepted(cur: pa.Table) -> tuple[pa.Table, pa.Table | None]:
     return pa.concat_tables([cur.filter(pc.invert(mask)), replaced]), superseded
 
 
-def _drop_duplicate_meshes(out: Path, cur: pa.Table, superseded: pa.Table) -> None:
+def _drop_duplicate_meshes(out: Folder, cur: pa.Table, superseded: pa.Table) -> None:
     """Delete the kept mesh file of a rejected duplicate unless an accepted row shares its uid."""
     kept = set(cur.filter(pc.equal(cur.column("status"), "accepted")).column("uid").to_pylist())
     for uid in set(superseded.column("uid").to_pylist()) - kept:
         if uid:
-            (out / MESHES / f"{file_stem(uid)}.ply").unlink(missing_ok=True)
+            out.unlink(out / MESHES / f"{file_stem(uid)}.ply")
 
 
 def _concat(a, b):
@@ -282,7 +282,7 @@ def _concat(a, b):
     return pa.concat_tables([a, b])
 
 
-def _move_orphan_shards(out: Path, cur: pa.Table | None, recheck: set[str] | None = None) -> None:
+def _move_orphan_shards(out: Folder, cur: pa.Table | None, recheck: set[str] | None = None) -> None:
     """Shards no current row names move to history/orphans; the ``recheck`` ones lose their unnamed rows.
 
     A block's shard is named by the ledger part written after it, for all its rows; only a dedup
@@ -291,32 +291,30 @@ def _move_orphan_shards(out: Path, cur: pa.Table | None, recheck: set[str] | Non
     named = set()
     if cur is not None:
         named = {s for s in cur.column("shard").to_pylist() if s}
-    for f in sorted((out / SAMPLES).glob("*.parquet")):
+    for f in out.glob(SAMPLES):
         rel = f"{SAMPLES}/{f.name}"
         if rel in named:
             if recheck is None or rel in recheck:
                 _drop_unnamed_rows(out, f, cur)
             continue
-        dest = out / HISTORY / "orphans" / f.name
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(f, dest)
+        out.replace(f, out / HISTORY / "orphans" / f.name)
 
 
-def _drop_unnamed_rows(out: Path, path: Path, cur: pa.Table) -> None:
+def _drop_unnamed_rows(out: Folder, path: Path, cur: pa.Table) -> None:
     """Rewrite a shard keeping only rows whose current ledger row names this shard."""
     rel = f"{SAMPLES}/{path.name}"
     mine = cur.filter(pc.equal(cur.column("shard"), rel))
     keep = set(mine.column("source_uri").to_pylist())
-    uris = pq.read_table(path, columns=["source_uri"]).column("source_uri").to_pylist()
+    uris = out.read_parquet(path, columns=["source_uri"]).column("source_uri").to_pylist()
     if all(u in keep for u in uris) and len(set(uris)) == len(uris):
         return
-    tbl = pq.read_table(path)
+    tbl = out.read_parquet(path)
     seen, mask = set(), []
     for u in uris:
         mask.append(u in keep and u not in seen)
         seen.add(u)
-    fp = sio.read_metadata(path).get("config_fingerprint", "")
-    sio.write_table(tbl.filter(pa.array(mask)), path, "samples", fp, row_group_size=1)
+    fp = out.metadata(path).get("config_fingerprint", "")
+    out.write_parquet(tbl.filter(pa.array(mask)), path, "samples", fp, row_group_size=1)
 
 
 def plan(inputs: list[dict], cur: pa.Table | None, max_attempts: int) -> tuple[list[dict], dict]:
@@ -348,7 +346,7 @@ def retry_set(todo: list[dict], cur: pa.Table | None) -> set[str]:
 
 def check_complete(out_dir: str | Path, inputs: list[dict]) -> dict:
     """Exactly one current ledger row per input, and every accepted row in exactly one shard."""
-    out = Path(out_dir)
+    out = folder(out_dir)
     tbl = read_ledger(out, columns=["source_uri", "status"])
     uris = tbl.column("source_uri").to_pylist() if tbl is not None else []
     want = {i["uri"] for i in inputs}
@@ -356,11 +354,10 @@ def check_complete(out_dir: str | Path, inputs: list[dict]) -> dict:
     for u in uris:
         counts[u] = counts.get(u, 0) + 1
     shard_uris = []
-    for f in sorted((out / SAMPLES).glob("*.parquet")):
+    for f in out.glob(SAMPLES):
         # one column of each shard, without pre-buffering the file: 1.5 s and +9 MB for the 1,252 shards of a
         # 10K-object run (pyarrow.dataset's threaded scan: 2.7 s and +430 MB, which the allocator keeps)
-        pf = pq.ParquetFile(f, pre_buffer=False)
-        shard_uris += pf.read(columns=["source_uri"]).column("source_uri").to_pylist()
+        shard_uris += out.read_column(f, "source_uri")
     accepted = []
     if tbl is not None:
         accepted = tbl.filter(pc.equal(tbl.column("status"), "accepted")).column("source_uri").to_pylist()

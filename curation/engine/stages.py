@@ -147,18 +147,28 @@ class LoadStage(Stage):
     name = "load"
 
     def run(self, record):
+        from curation.constants import MESH_EXTENSIONS
+        from curation.io import storage
         from curation.io.ids import local_path
         from curation.io.load import load_mesh, sha256_file
         from curation.io.checks import check_file
 
         path = local_path(record.source_uri)
-        check_file(path, self.cfg.load.max_bytes)  # refused by size before a single byte is hashed
-        record.sha256 = sha256_file(path)
-        record.uid = record.uid or record.sha256
-        if record.expected_sha256 and record.sha256 != record.expected_sha256.lower():
-            raise Reject("load.checksum_mismatch", f"the file's sha256 is {record.sha256}; "
-                         f"the manifest gives {record.expected_sha256[:64]}")
-        asset, metrics = load_mesh(path, self.cfg.load)
+        fetched = None
+        try:
+            if storage.is_remote(path):    # sized with an info call, then downloaded whole (never over max_bytes)
+                fetched = storage.read_object(path, self.cfg.load.max_bytes, MESH_EXTENSIONS)
+                record.sha256 = hashlib.sha256(fetched.data).hexdigest()
+            else:
+                check_file(path, self.cfg.load.max_bytes)  # refused by size before a single byte is hashed
+                record.sha256 = sha256_file(path)
+            record.uid = record.uid or record.sha256
+            if record.expected_sha256 and record.sha256 != record.expected_sha256.lower():
+                raise Reject("load.checksum_mismatch", f"the file's sha256 is {record.sha256}; "
+                             f"the manifest gives {record.expected_sha256[:64]}")
+            asset, metrics = load_mesh(path, self.cfg.load, fetched)
+        except storage.StorageError as e:   # may pass: failed, retried on the next run
+            raise Reject("error.storage", str(e)) from None
         record.add_metrics(self.name, metrics)
         for k, v in (asset.info or {}).items():
             record.info[f"load.{k}"] = v if isinstance(v, (str, int, float, bool, list, dict)) else str(v)

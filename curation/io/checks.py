@@ -5,6 +5,9 @@ large, or declares too many triangles in its header. A glTF's buffer and image U
 be relative paths inside the asset's own folder: remote URIs (any scheme), absolute paths
 and ``..`` escapes are refused with ``load.external_uri`` and never opened or fetched.
 ``FolderResolver`` gives trimesh companion files (.bin, .mtl, textures) on the same terms.
+The folder is a ``LocalDir`` (a local path) or a ``curation.io.storage.RemoteDir`` (a prefix on
+object storage, whose sizes are asked before any byte is downloaded): both offer ``resolve``,
+``is_file``, ``size``, ``read``, ``names`` and ``child``.
 """
 
 import json
@@ -98,9 +101,10 @@ def check_gltf(data: bytes, fmt: str, folder: str, info: dict, budget: int | Non
     return header
 
 
-def _check_uris(header: dict, folder: str, budget: int | None = None) -> None:
+def _check_uris(header: dict, folder, budget: int | None = None) -> None:
     """Every buffer/image URI is data: or a path inside ``folder``; buffers must exist; and all of them
     together (files by their size, data URIs by their length) fit in ``budget`` bytes."""
+    where = as_dir(folder)
     total = 0
     for kind in ("buffers", "images"):
         for item in header.get(kind, []):
@@ -110,11 +114,11 @@ def _check_uris(header: dict, folder: str, budget: int | None = None) -> None:
             if uri.startswith("data:"):
                 total += len(uri)
                 continue
-            target = resolve_inside(folder, uri)
-            if kind == "buffers" and not os.path.isfile(target):
+            target = where.resolve(uri)
+            if kind == "buffers" and not where.is_file(target):
                 raise Reject("load.missing_resource", f"buffer {uri!r} not found")
-            if os.path.isfile(target):
-                total += os.path.getsize(target)
+            if where.is_file(target):
+                total += where.size(target)
     if budget is not None and total > budget:
         raise Reject("load.too_large", f"companion buffers and images hold {total} bytes; with the file "
                      f"that is over load.max_bytes")
@@ -193,34 +197,75 @@ def stl_binary_count(data: bytes) -> int | None:
     return n
 
 
+class LocalDir:
+    """A local companion folder: targets are real paths confined by :func:`resolve_inside`."""
+
+    def __init__(self, folder: str):
+        self.folder = folder
+
+    def __str__(self) -> str:
+        return self.folder
+
+    def resolve(self, uri: str) -> str:
+        return resolve_inside(self.folder, uri)
+
+    def is_file(self, target: str) -> bool:
+        return os.path.isfile(target)
+
+    def size(self, target: str) -> int:
+        return os.path.getsize(target)
+
+    def read(self, target: str) -> bytes:
+        with open(target, "rb") as fh:
+            return fh.read()
+
+    def names(self) -> list[str]:
+        return sorted(os.listdir(self.folder))
+
+    def child(self, namespace: str) -> "LocalDir":
+        resolve_inside(self.folder, namespace)
+        return LocalDir(os.path.join(self.folder, namespace))
+
+
+def as_dir(folder):
+    """A companion folder object for a local path (``LocalDir``); folder objects pass through."""
+    return LocalDir(folder) if isinstance(folder, (str, os.PathLike)) else folder
+
+
 class FolderResolver:
     """trimesh resolver reading companion files only inside one folder (see resolve_inside).
 
     ``budget`` bounds the bytes all companions may add (shared with namespaced children): a
     companion that would pass it is not read; it is listed in ``info["dropped"]`` instead.
+    ``folder``: a local path, or a folder object (``LocalDir``, ``curation.io.storage.RemoteDir``).
     """
 
-    def __init__(self, folder: str, info: dict, budget: int | None = None):
-        self.folder, self.info = folder, info
+    def __init__(self, folder, info: dict, budget: int | None = None):
+        self.dir = as_dir(folder)
+        self.folder, self.info = str(self.dir), info
         self._left = [budget]   # one counter shared by namespaced resolvers
 
     def get(self, name: str) -> bytes:
+        from curation.io.storage import StorageError
+
         try:
-            target = resolve_inside(self.folder, name)
+            target = self.dir.resolve(name)
         except Reject as exc:
             self.info.setdefault("refused", []).append(name[:120])
             raise FileNotFoundError(str(exc)) from None
-        if not os.path.isfile(target):
-            self.info.setdefault("missing", []).append(name[:120])
-            raise FileNotFoundError(name)
-        size = os.path.getsize(target)
-        if self._left[0] is not None:
-            if size > self._left[0]:
-                self.info.setdefault("dropped", []).append(f"{name[:120]} ({size} bytes: over load.max_bytes)")
-                raise FileNotFoundError(f"{name}: over the byte budget")
-            self._left[0] -= size
-        with open(target, "rb") as fh:
-            return fh.read()
+        try:
+            if not self.dir.is_file(target):
+                self.info.setdefault("missing", []).append(name[:120])
+                raise FileNotFoundError(name)
+            size = self.dir.size(target)
+            if self._left[0] is not None:
+                if size > self._left[0]:
+                    self.info.setdefault("dropped", []).append(f"{name[:120]} ({size} bytes: over load.max_bytes)")
+                    raise FileNotFoundError(f"{name}: over the byte budget")
+                self._left[0] -= size
+            return self.dir.read(target)
+        except StorageError as exc:   # kept in the folder's ``errors``: the loader fails the object (error.storage)
+            raise FileNotFoundError(f"{name}: {exc}") from None
 
     __getitem__ = get
 
@@ -228,11 +273,10 @@ class FolderResolver:
         return self.folder
 
     def keys(self):
-        return iter(sorted(os.listdir(self.folder)))
+        return iter(self.dir.names())
 
     def namespaced(self, namespace: str) -> "FolderResolver":
-        resolve_inside(self.folder, namespace)
-        child = FolderResolver(os.path.join(self.folder, namespace), self.info)
+        child = FolderResolver(self.dir.child(namespace), self.info)
         child._left = self._left
         return child
 

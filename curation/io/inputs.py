@@ -23,19 +23,25 @@ keyed ``<manifest>#L<line>``; a ``uri`` repeated with other metadata is
 reported (the first line wins); a uid repeated for another uri gets
 ``input.duplicate_uid``; a URI scheme the loader cannot read gets
 ``load.unsupported_scheme``.
+
+Object storage (``curation/io/storage.py``): ``--input`` may be an ``s3://``, ``gs://`` or ``hf://``
+URL of a manifest or of a folder (a prefix: every object under it with a mesh extension, hidden names
+skipped, the output prefix excluded), and a manifest's ``uri`` may be such a URL (a relative ``uri``
+in a remote manifest resolves against the manifest's folder URL). Local paths and ``file://`` as before.
 """
 
 import csv
 import io
 import json
 import os
+import posixpath
 import stat
 import urllib.parse
 from pathlib import Path
 
 import numpy as np
 
-from curation.io import ids
+from curation.io import ids, storage
 from curation.constants import MESH_EXTENSIONS
 from curation.errors import ConfigError
 
@@ -52,6 +58,8 @@ def discover_inputs(path: str | Path, exclude: str | Path | None = None, notes: 
     from curation.io import objaverse
 
     notes = notes if notes is not None else []
+    if storage.is_remote(os.fspath(path)):
+        return objaverse.select(discover_remote(os.fspath(path), exclude, notes), uids, limit, notes)
     p = Path(path)
     layout = objaverse.layout(p)
     if layout is not None:
@@ -61,6 +69,47 @@ def discover_inputs(path: str | Path, exclude: str | Path | None = None, notes: 
     if not p.is_file():
         raise ConfigError(f"--input {str(p)!r}: no such file or folder")
     return objaverse.select(discover_manifest(p, notes), uids, limit, notes)
+
+
+# --------------------------------------------------------------------------
+# Object storage
+# --------------------------------------------------------------------------
+
+
+def discover_remote(url: str, exclude: str | None, notes: list) -> list[dict]:
+    """Inputs of a remote manifest (an object) or a remote folder (a prefix holding objects)."""
+    reason = storage.unavailable(storage.scheme_of(url))
+    if reason:
+        raise ConfigError(f"--input {url}: {reason}")
+    try:
+        kind = storage.url_kind(url)
+        if kind == "file":
+            return discover_manifest(url, notes)
+        if kind == "none":
+            raise ConfigError(f"--input {url!r}: no such object or prefix")
+        return _remote_folder(url.rstrip("/"), exclude, notes)
+    except storage.StorageError as e:
+        raise ConfigError(f"--input {url}: the storage did not answer: {e}") from None
+
+
+def _remote_folder(url: str, exclude: str | None, notes: list) -> list[dict]:
+    skip = str(exclude).rstrip("/") + "/" if exclude and storage.is_remote(str(exclude)) else None
+    out, hidden, other, excluded = [], 0, 0, 0
+    for obj, _size in storage.list_objects(url):
+        rel = obj[len(url):].lstrip("/")
+        if skip is not None and (obj + "/").startswith(skip):
+            excluded += 1
+        elif any(part.startswith(".") for part in rel.split("/")):
+            hidden += 1
+        elif posixpath.splitext(rel)[1].lower() not in MESH_EXTENSIONS:
+            other += 1
+        else:
+            out.append({"uri": obj, "uid": None, "license": None})
+    for n, what in ((hidden, "hidden objects (a name starting with '.')"), (other, "objects of other types"),
+                    (excluded, "objects of the output prefix")):
+        if n:
+            notes.append(f"skipped {n} {what} under {url}")
+    return out
 
 
 # --------------------------------------------------------------------------
@@ -138,21 +187,25 @@ def _refused(full: bytes | str, code: str, message: str) -> dict:
 # --------------------------------------------------------------------------
 
 
-def discover_manifest(p: Path, notes: list) -> list[dict]:
-    """Items of a manifest, one per distinct uri, plus refused items for lines that cannot run."""
+def discover_manifest(p: Path | str, notes: list) -> list[dict]:
+    """Items of a manifest (a local path, or an object-storage URL), one per distinct uri, plus refused items
+    for lines that cannot run."""
+    remote = storage.is_remote(os.fspath(p))
+    name = posixpath.basename(p) if remote else p.name
+    where = p if remote else p.resolve()
     rows = read_manifest(p)
     good = [r for _, r, _ in rows if isinstance(r, dict)]
     if not good or not any("uri" in r for r in good):
         raise ConfigError(f"manifest {p} needs a 'uri' column (optionally 'uid', 'license')")
     out, by_uri, by_uid, repeats = [], {}, {}, []
     for line, row, error in rows:
-        key = f"{p.resolve()}#L{line}"
+        key = f"{where}#L{line}"
         if error is not None:
-            out.append(_refused(key, "input.bad_manifest_row", f"{p.name} line {line}: {error}"))
+            out.append(_refused(key, "input.bad_manifest_row", f"{name} line {line}: {error}"))
             continue
         uri = _str_or_none(row.get("uri"))
         if uri is None:
-            out.append(_refused(key, "input.bad_manifest_row", f"{p.name} line {line}: empty or missing 'uri'"))
+            out.append(_refused(key, "input.bad_manifest_row", f"{name} line {line}: empty or missing 'uri'"))
             continue
         item = {"uri": _resolve(uri, p), "uid": _str_or_none(row.get("uid")),
                 "license": _str_or_none(row.get("license"))}
@@ -162,40 +215,49 @@ def discover_manifest(p: Path, notes: list) -> list[dict]:
                 repeats.append(f"line {line} repeats the uri of line {first[0]} with another uid/license")
             continue
         by_uri[item["uri"]] = (line, item)
-        scheme = urllib.parse.urlsplit(item["uri"]).scheme if "://" in item["uri"] else ""
-        if scheme not in LOCAL_SCHEMES:
+        scheme = urllib.parse.urlsplit(item["uri"]).scheme.lower() if "://" in item["uri"] else ""
+        if scheme not in LOCAL_SCHEMES + storage.REMOTE_SCHEMES:
             item["reject"] = ("load.unsupported_scheme", f"{scheme}:// URIs are not read by this version "
-                              "(only local paths and file://)")
+                              "(local paths, file://, " + ", ".join(f"{s}://" for s in storage.REMOTE_SCHEMES) + ")")
+        elif storage.unavailable(scheme):
+            item["reject"] = ("load.unsupported_scheme", storage.unavailable(scheme))
         elif item["uid"] is not None and item["uid"] in by_uid:
             item["reject"] = ("input.duplicate_uid", f"uid {item['uid'][:200]!r} is also line {by_uid[item['uid']]}'s")
         elif item["uid"] is not None:
             by_uid[item["uid"]] = line
         out.append(item)
     if repeats:
-        notes.append(f"manifest {p.name}: {len(repeats)} repeated uri(s), the first line of each is used: "
+        notes.append(f"manifest {name}: {len(repeats)} repeated uri(s), the first line of each is used: "
                      + "; ".join(repeats[:5]) + (" ..." if len(repeats) > 5 else ""))
     return out
 
 
-def read_manifest(p: Path) -> list[tuple[int, dict | None, str | None]]:
-    """(line number, row or None, error or None) for each data line of a manifest."""
-    suffix = p.suffix.lower()
+def read_manifest(p: Path | str) -> list[tuple[int, dict | None, str | None]]:
+    """(line number, row or None, error or None) for each data line of a manifest (a path or a remote URL)."""
+    if storage.is_remote(os.fspath(p)):
+        return _read_manifest_bytes(p, posixpath.splitext(p)[1].lower(), storage.read_url(p))
+    return _read_manifest_bytes(p, p.suffix.lower(), None)
+
+
+def _read_manifest_bytes(p, suffix: str, data: bytes | None) -> list:
     if suffix == ".parquet":
+        import pyarrow as pa
         import pyarrow.parquet as pq
 
         try:
-            return [(i + 1, r, None) for i, r in enumerate(pq.read_table(p).to_pylist())]
+            src = pa.BufferReader(data) if data is not None else p
+            return [(i + 1, r, None) for i, r in enumerate(pq.read_table(src).to_pylist())]
         except Exception as e:  # noqa: BLE001 - pyarrow raises several types for a broken file
             raise ConfigError(f"manifest {p}: not a readable Parquet file ({type(e).__name__}: {e})") from None
     if suffix == ".csv":
-        return _read_csv(p)
+        return _read_csv(data if data is not None else p.read_bytes())
     if suffix in (".jsonl", ".json"):
-        return _read_jsonl(p)
+        return _read_jsonl(data if data is not None else p.read_bytes())
     raise ConfigError(f"manifest {p}: use .parquet, .csv or .jsonl")
 
 
-def _read_csv(p: Path) -> list:
-    text = p.read_bytes().decode("utf-8-sig", errors="replace")  # spreadsheets write a byte-order mark
+def _read_csv(data: bytes) -> list:
+    text = data.decode("utf-8-sig", errors="replace")  # spreadsheets write a byte-order mark
     reader = csv.DictReader(io.StringIO(text, newline=""))
     out = []
     try:
@@ -211,9 +273,9 @@ def _read_csv(p: Path) -> list:
     return out
 
 
-def _read_jsonl(p: Path) -> list:
+def _read_jsonl(data: bytes) -> list:
     out = []
-    text = p.read_bytes().decode("utf-8-sig", errors="replace")
+    text = data.decode("utf-8-sig", errors="replace")
     for n, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue
@@ -229,11 +291,13 @@ def _read_jsonl(p: Path) -> list:
     return out
 
 
-def _resolve(uri: str, manifest: Path) -> str:
+def _resolve(uri: str, manifest: Path | str) -> str:
     if "://" in uri:
         return uri
     if os.path.isabs(uri):
         return uri
+    if storage.is_remote(os.fspath(manifest)):   # relative to the remote manifest's folder
+        return storage.join_url(manifest.rsplit("/", 1)[0], uri)
     return os.path.normpath(os.path.join(str(manifest.parent.resolve()), uri))
 
 

@@ -45,21 +45,35 @@ def sha256_file(path: str) -> str:
     return digest.hexdigest()
 
 
-def load_mesh(path: str, cfg: LoadConfig) -> tuple[Asset, dict]:
+def load_mesh(path: str, cfg: LoadConfig, fetched=None) -> tuple[Asset, dict]:
     """Read a mesh file into an ``Asset`` (source frame and units, scene nodes applied).
 
     Returns the asset and numeric metrics (bytes, n_vertices_raw, n_faces_raw, n_faces,
     n_vertices, n_nodes, n_degenerate_faces, n_zero_area_faces, n_duplicate_faces, ...).
     Raises ``Reject`` with a ``load.*`` code for every expected problem with the file.
+    ``fetched``: a remote input already size-checked and downloaded (``curation.io.storage.read_object``);
+    its companions come from its ``RemoteDir`` under the same byte budget, and a storage failure while
+    getting one is ``Reject("error.storage")`` (retried on the next run), never ``load.*``.
     """
-    fmt, n_bytes = check_file(path, cfg.max_bytes)
-    with open(path, "rb") as fh:
-        data = fh.read()
-    folder = os.path.dirname(os.path.abspath(path))
+    if fetched is None:
+        fmt, n_bytes = check_file(path, cfg.max_bytes)
+        with open(path, "rb") as fh:
+            data = fh.read()
+        folder = os.path.dirname(os.path.abspath(path))
+    else:
+        fmt, n_bytes, data, folder = fetched.fmt, fetched.size, fetched.data, fetched.folder
     info = {"format": fmt, "format_detail": fmt, "draco": False, "skinned": False}
     budget = cfg.max_bytes - n_bytes     # what companions (buffers, images, .mtl, textures) may add
     header = check_header(data, fmt, folder, info, cfg.max_faces, budget)
-    parts = _parse_parts(data, fmt, folder, info, cfg.max_faces, header, budget)
+    errors = getattr(folder, "errors", None)    # storage failures seen by a remote folder's resolver
+    try:
+        parts = _parse_parts(data, fmt, folder, info, cfg.max_faces, header, budget)
+    except Reject:
+        if errors:
+            raise Reject("error.storage", f"a companion could not be read: {errors[0]}") from None
+        raise
+    if errors:
+        raise Reject("error.storage", f"a companion could not be read: {errors[0]}")
     asset, metrics = _assemble(parts, cfg, info)
     metrics.update(bytes=n_bytes, n_nodes=len(header.get("nodes", [])) if header else 1,
                    n_skipped_primitives=_count_fans(header))

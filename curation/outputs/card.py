@@ -17,15 +17,13 @@ import subprocess
 from pathlib import Path
 
 import pyarrow.compute as pc
-import pyarrow.parquet as pq
 
+from curation.io.storage import Folder, folder as as_folder
 from curation.outputs.report import funnel
 
 
-def _bytes(path: Path) -> int:
-    if path.is_file():
-        return path.stat().st_size
-    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file()) if path.is_dir() else 0
+def _bytes(run: Folder, sub: str = "") -> int:
+    return sum(size for _, size in run.files(sub))
 
 
 def _human(n: float) -> str:
@@ -50,17 +48,17 @@ def _git_commit() -> str:
         return "unknown (git not available)"
 
 
-def shard_summary(run: Path) -> dict:
+def shard_summary(run) -> dict:
     """Files, rows, versions and per-object sample counts of the samples shards (count columns only)."""
-    files = sorted((run / "samples").glob("*.parquet"))
+    run = as_folder(run)
+    files = run.glob("samples")
     out = {"files": len(files), "rows": 0, "versions": set(), "counts": {}}
     cols = {"surface": "surface_points", "near (uniform)": "sdf_near_uniform_points",
             "near (curvature)": "sdf_near_curvature_points", "space": "sdf_space_points", "views": "render_png"}
     for f in files:
-        md = {k.decode(): v.decode() for k, v in (pq.read_metadata(f).metadata or {}).items()
-              if not k.startswith(b"ARROW")}
+        md = run.metadata(f)
         out["versions"].add((md.get("schema_version"), md.get("package_version")))
-        tbl = pq.read_table(f, columns=list(cols.values()))
+        tbl = run.read_parquet(f, columns=list(cols.values()))
         out["rows"] += tbl.num_rows
         for name, col in cols.items():
             n = pc.fill_null(pc.list_value_length(tbl.column(col)), 0)
@@ -79,16 +77,17 @@ def _common_folder(uris: list[str]) -> str:
         return "INPUT"
 
 
-def _run_command(rows: list[dict], run: Path) -> list[str]:
+def _run_command(rows: list[dict], run) -> list[str]:
     """The ``curate run`` lines recorded in ``commands.log``; for a run without one, a line rebuilt from the
     stored config (a manifest when the ids or licenses show one was used, else the inputs' folder)."""
+    run = as_folder(run)
     log = run / "commands.log"
-    if log.is_file():
-        lines = [ln.split("\t", 1) for ln in log.read_text().splitlines() if "\t" in ln]
+    if run.is_file(log):
+        lines = [ln.split("\t", 1) for ln in run.read_text(log).splitlines() if "\t" in ln]
         return [f"# {when}\n{cmd}" for when, cmd in lines]
     folder = _common_folder([r["source_uri"] for r in rows])
     from_manifest = any(r["license"] or (r["uid"] and r["sha256"] and r["uid"] != r["sha256"]) for r in rows)
-    tail = f"--output {run} --config {run / 'config.yaml'}"
+    tail = f"--output {run} --config {run.url(run / 'config.yaml')}"
     if from_manifest:
         return [f"# the uids and licenses came from a manifest (uri, uid, license); its files lie under {folder}",
                 f"curate run --input MANIFEST {tail}"]
@@ -107,13 +106,13 @@ def dataset_card(run_dir: str) -> str:
     from curation.engine.ledger import current_rows, read_ledger
     from schemas.reasons import REASONS
 
-    run = Path(run_dir).resolve()
+    run = Folder(run_dir).resolved()     # a local folder or an s3:// gs:// hf:// prefix
     tbl, _ = current_rows(read_ledger(run))
     rows = tbl.to_pylist() if tbl is not None else []
     f = funnel(tbl)
     sh = shard_summary(run)
-    fp = (run / "fingerprint.txt").read_text().strip() if (run / "fingerprint.txt").is_file() else "unknown"
-    config = (run / "config.yaml").read_text() if (run / "config.yaml").is_file() else ""
+    fp = run.read_text(run / "fingerprint.txt").strip() if run.is_file(run / "fingerprint.txt") else "unknown"
+    config = run.read_text(run / "config.yaml") if run.is_file(run / "config.yaml") else ""
     formats, src_bytes = {}, 0.0
     for r in rows:
         m = dict(r["metrics"] or [])
@@ -133,10 +132,10 @@ def dataset_card(run_dir: str) -> str:
          f"- {sh['files']} samples shards, {sh['rows']} rows; per object: " + ", ".join(
              f"{k} {min(v)}" + (f"-{max(v)}" if max(v) != min(v) else "") for k, v in sh["counts"].items() if v), ""]
     L += _table(["what", "bytes", "size"], [
-        ["samples shards (`samples/`)", _bytes(run / "samples"), _human(_bytes(run / "samples"))],
-        ["ledger (`ledger/`)", _bytes(run / "ledger"), _human(_bytes(run / "ledger"))],
-        ["watertight meshes (`meshes/`)", _bytes(run / "meshes"), _human(_bytes(run / "meshes"))],
-        ["history (`history/`)", _bytes(run / "history"), _human(_bytes(run / "history"))],
+        ["samples shards (`samples/`)", _bytes(run, "samples"), _human(_bytes(run, "samples"))],
+        ["ledger (`ledger/`)", _bytes(run, "ledger"), _human(_bytes(run, "ledger"))],
+        ["watertight meshes (`meshes/`)", _bytes(run, "meshes"), _human(_bytes(run, "meshes"))],
+        ["history (`history/`)", _bytes(run, "history"), _human(_bytes(run, "history"))],
         ["the whole folder", _bytes(run), _human(_bytes(run))]])
     L += ["", "## Licenses", ""]
     L += _table(["license", "inputs", "accepted"], [[k, *v] for k, v in sorted(license_counts(rows).items())])
@@ -154,8 +153,8 @@ def dataset_card(run_dir: str) -> str:
           "The run (every `curate run` that wrote to the folder, from its `commands.log`):", "",
           "```bash", *_run_command(rows, run), "```", "",
           "Looking at it and exporting it:", "", "```bash",
-          f"curate report {run} --html {run / 'report.html'}",
-          f"curate card {run} --to {run / 'CARD.md'}",
+          f"curate report {run} --html {run.url(run / 'report.html')}",
+          f"curate card {run} --to {run.url(run / 'CARD.md')}",
           f"curate export {run} --to data/dataset --format ultrashape   # UltraShape-1.0 trainers",
           f"curate export {run} --to hunyuan_data --format hunyuan21      # Hunyuan3D-2.1 data layout",
           "```", ""]

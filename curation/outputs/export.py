@@ -43,10 +43,10 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
 from curation.errors import ConfigError
 from curation.io.ids import file_stem
+from curation.io.storage import Folder, folder
 from schemas import io as sio
 
 FORMATS = ("ultrashape", "hunyuan21")
@@ -67,10 +67,10 @@ class ExportError(ConfigError):
     """The run cannot be exported as asked; the message says which config key or flag to change."""
 
 
-def _rows(run: Path):
+def _rows(run: Folder):
     """Every samples row of a run folder, one at a time (as from :func:`schemas.io.table_row`)."""
-    for shard in sorted((run / "samples").glob("*.parquet")):
-        tbl = pq.read_table(shard)
+    for shard in run.glob("samples"):
+        tbl = run.read_parquet(shard)
         for i in range(tbl.num_rows):
             yield sio.table_row(tbl, i)
 
@@ -152,8 +152,9 @@ def check_ultrashape(run_dir: str, resample: bool = False, renders: bool = True)
     import pyarrow.compute as pc
 
     cols = ["uid", "n_surface_uniform", "surface_points", *(f"{c}_points" for c, _ in _US_SDF_SETS.values())]
-    for shard in sorted((Path(run_dir) / "samples").glob("*.parquet")):
-        tbl = pq.read_table(shard, columns=cols + (["render_png"] if renders else []))
+    run = folder(run_dir)
+    for shard in run.glob("samples"):
+        tbl = run.read_parquet(shard, columns=cols + (["render_png"] if renders else []))
         n = {c: pc.divide(pc.list_value_length(tbl.column(c)), 3).to_pylist() for c in cols[2:]}
         views = pc.fill_null(pc.list_value_length(tbl.column("render_png")), 0).to_pylist() if renders else None
         for i, uid in enumerate(tbl.column("uid").to_pylist()):
@@ -188,7 +189,7 @@ def export_ultrashape(run_dir: str, to: str, val_fraction: float = 0.0, resample
     With renders on, every object must have 16 stored views (``render.enabled``, ``render.n_views``).
     """
     check_ultrashape(run_dir, resample=resample, renders=renders)
-    run, out = Path(run_dir), Path(to).resolve()
+    run, out = Folder(run_dir), Path(to).resolve()
     sample_root, render_root = out / "sample", out / "renders"
     sample_root.mkdir(parents=True, exist_ok=True)
     uid_of, render_map, resampled = {}, {}, {}
@@ -222,7 +223,7 @@ def export_ultrashape(run_dir: str, to: str, val_fraction: float = 0.0, resample
 def export_hunyuan21(run_dir: str, to: str, clip: float = 0.0, val_fraction: float = 0.0,
                      command: list[str] | None = None) -> int:
     """Write the Hunyuan3D-2.1 per-object layout (module docstring); returns how many objects."""
-    run, out = Path(run_dir), Path(to).resolve()
+    run, out = Folder(run_dir), Path(to).resolve()
     out.mkdir(parents=True, exist_ok=True)
     uid_of = {}
     for row in _rows(run):
@@ -232,8 +233,10 @@ def export_hunyuan21(run_dir: str, to: str, clip: float = 0.0, val_fraction: flo
         d = out / stem
         _hunyuan_object(row, d, clip)
         mesh = row.get("mesh_path")
-        if mesh and _inside(run, run / mesh) and (run / mesh).is_file():
+        if mesh and run.local and _inside(run.root, run / mesh) and (run / mesh).is_file():
             shutil.copyfile(run / mesh, d / "watertight_mesh.ply")
+        elif mesh and not run.local and _inside_posix(mesh) and run.is_file(run / mesh):
+            (d / "watertight_mesh.ply").write_bytes(run.read_bytes(run / mesh))
         uid_of[stem] = row["uid"]
     train, val = _split(list(uid_of), val_fraction)
     (out / "train.json").write_text(json.dumps(train))
@@ -244,6 +247,14 @@ def export_hunyuan21(run_dir: str, to: str, clip: float = 0.0, val_fraction: flo
 
 def _inside(root: Path, path: Path) -> bool:
     return os.path.commonpath([root.resolve(), path.resolve()]) == str(root.resolve())
+
+
+def _inside_posix(rel: str) -> bool:
+    """A relative path that stays inside its folder (object storage: no links, so a lexical check)."""
+    import posixpath
+
+    norm = posixpath.normpath(rel)
+    return not (norm.startswith(("/", "../")) or norm == ".." or "://" in rel)
 
 
 def _hunyuan_object(row: dict, d: Path, clip: float) -> None:
@@ -271,9 +282,9 @@ def _hunyuan_object(row: dict, d: Path, clip: float) -> None:
                                                     "fov_deg": row.get("render_fov_deg")}))
 
 
-def _write_manifest(out: Path, run: Path, fmt: str, uid_of: dict, resampled: dict, command, options: dict) -> None:
-    fp = (run / "fingerprint.txt").read_text().strip() if (run / "fingerprint.txt").is_file() else None
+def _write_manifest(out: Path, run: Folder, fmt: str, uid_of: dict, resampled: dict, command, options: dict) -> None:
+    fp = run.read_text(run / "fingerprint.txt").strip() if run.is_file(run / "fingerprint.txt") else None
     (out / "export.json").write_text(json.dumps({
-        "format": fmt, "run": str(run.resolve()), "config_fingerprint": fp, "objects": len(uid_of),
+        "format": fmt, "run": run.resolved().uri, "config_fingerprint": fp, "objects": len(uid_of),
         "command": command, "options": options,
         "uids": dict(sorted(uid_of.items())), "resampled": resampled}, indent=1))

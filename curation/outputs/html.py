@@ -20,7 +20,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
 from curation.outputs.report import funnel
 
@@ -99,11 +98,14 @@ def _png_uri(data: bytes, px: int = THUMB_PX) -> str:
     return "data:image/png;base64," + base64.b64encode(buf.getvalue()).decode()
 
 
-def accepted_thumbnails(run: Path, n: int = THUMBS_ACCEPTED) -> list[tuple[str, str]]:
+def accepted_thumbnails(run, n: int = THUMBS_ACCEPTED) -> list[tuple[str, str]]:
     """[(uid, data URI)] of the first stored render of up to ``n`` accepted objects."""
+    from curation.io.storage import folder
+
     out = []
-    for shard in sorted((run / "samples").glob("*.parquet")):
-        pf = pq.ParquetFile(shard)
+    run = folder(run)
+    for shard in run.glob("samples"):
+        pf = run.parquet_file(shard)
         for g in range(pf.num_row_groups):
             tbl = pf.read_row_group(g, columns=["uid", "render_png"])
             for uid, pngs in zip(tbl.column("uid").to_pylist(), tbl.column("render_png").to_pylist()):
@@ -116,13 +118,16 @@ def accepted_thumbnails(run: Path, n: int = THUMBS_ACCEPTED) -> list[tuple[str, 
 
 def source_thumbnail(source_uri: str, cfg) -> str:
     """A data URI of the source asset rendered from the front (load -> normalize -> render); raises on failure."""
+    from curation.constants import MESH_EXTENSIONS
+    from curation.io import storage
     from curation.io.ids import local_path
     from curation import render
     from curation.io.load import load_mesh
     from curation.geometry.normalize import normalize
 
     path = local_path(source_uri)
-    asset, _ = load_mesh(path if isinstance(path, str) else path.decode("utf-8", "surrogateescape"), cfg.load)
+    fetched = storage.read_object(path, cfg.load.max_bytes, MESH_EXTENSIONS) if storage.is_remote(path) else None
+    asset, _ = load_mesh(path if isinstance(path, str) else path.decode("utf-8", "surrogateescape"), cfg.load, fetched)
     v, _, _, _ = normalize(asset.vertices, cfg.normalize)
     asset.vertices = v  # the asset is this function's own copy, loaded just above
     cams = render.orbit_cameras(1, 20.0, cfg.render.distance)
@@ -246,8 +251,10 @@ def build_html(run_dir: str, source_thumbnails: bool = True) -> str:
     from curation.engine.ledger import current_rows, read_ledger
     from schemas.reasons import REASONS
 
-    run = Path(run_dir)
-    cfg = load_config(run / "config.yaml")
+    from curation.io.storage import Folder
+
+    run = Folder(run_dir)
+    cfg = _run_config(run, load_config)
     tbl, _ = current_rows(read_ledger(run))
     rows = tbl.to_pylist() if tbl is not None else []
     for r in rows:
@@ -256,10 +263,10 @@ def build_html(run_dir: str, source_thumbnails: bool = True) -> str:
     steps = funnel_steps(rows, list(cfg.engine.stages))
     gates = gate_scores(rows, cfg)
     lic = license_counts(rows)
-    fp = (run / "fingerprint.txt").read_text().strip() if (run / "fingerprint.txt").is_file() else "?"
+    fp = run.read_text(run / "fingerprint.txt").strip() if run.is_file(run / "fingerprint.txt") else "?"
     reasons = [[k.split(":")[0], k.partition(":")[2] or "-", v, REASONS.get(k.partition(":")[2], "")]
                for k, v in f["by_reason"].items()]
-    parts = [f"<h1>Dataset report</h1><p class='meta'>run <code>{html.escape(str(run.resolve()))}</code> · "
+    parts = [f"<h1>Dataset report</h1><p class='meta'>run <code>{html.escape(run.resolved().uri)}</code> · "
              f"fingerprint <code>{html.escape(fp)}</code> · {f['rows']} inputs · "
              f"{f['by_status'].get('accepted', 0)} accepted · {f['by_status'].get('rejected', 0)} rejected · "
              f"{f['by_status'].get('failed', 0)} failed</p>",
@@ -293,8 +300,26 @@ def build_html(run_dir: str, source_thumbnails: bool = True) -> str:
             f"<script type='application/json' id='gate-data'>{data}</script><script>{_JS}</script></body></html>")
 
 
+def _run_config(run, load_config):
+    """The run's stored config; one on object storage is read through a local copy (the loader takes a path)."""
+    if run.local:
+        return load_config(run / "config.yaml")
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        local = Path(d) / "config.yaml"
+        local.write_text(run.read_text(run / "config.yaml"))
+        return load_config(local)
+
+
 def write_html_report(run_dir: str, path: str, source_thumbnails: bool = True) -> Path:
-    """Write :func:`build_html` of ``run_dir`` to ``path``; returns the path."""
+    """Write :func:`build_html` of ``run_dir`` to ``path`` (a local path or an object-storage URL); returns it."""
+    from curation.io import storage
+
+    if storage.is_remote(path):
+        fs, key = storage.resolve(path)
+        storage.put_bytes(fs, key, build_html(run_dir, source_thumbnails=source_thumbnails).encode("utf-8"))
+        return path
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(build_html(run_dir, source_thumbnails=source_thumbnails), encoding="utf-8")

@@ -5,11 +5,12 @@ the side (+X), shaded by normal, and the SDF samples within a thin slab around
 z = 0, coloured by sign (red inside, blue outside, darker = farther).
 """
 
+import posixpath
 from pathlib import Path
 
 import numpy as np
-import pyarrow.parquet as pq
 
+from curation.io.storage import Folder, is_remote
 from schemas import io as sio
 
 _STAT_COLS = ["uid", "n_faces_in", "n_faces", "n_components", "area", "volume", "n_occupied_voxels_128",
@@ -17,32 +18,38 @@ _STAT_COLS = ["uid", "n_faces_in", "n_faces", "n_components", "area", "volume", 
 
 
 def inspect_path(path: str, png: str | None = None, uid: str | None = None) -> str:
-    p = Path(path)
-    shards = sorted((p / "samples").glob("*.parquet")) if p.is_dir() else [p]
+    """``path``: an output folder or one shard, local or on object storage (``s3://``, ``gs://``, ``hf://``)."""
+    one = path.rstrip("/").endswith(".parquet") if is_remote(path) else not Path(path).is_dir()
+    if one:
+        run = Folder(path.rstrip("/").rsplit("/", 1)[0]) if is_remote(path) else Folder(Path(path).parent)
+        shards = [run / (posixpath.basename(path.rstrip("/")) if is_remote(path) else Path(path).name)]
+    else:
+        run = Folder(path)
+        shards = run.glob("samples")
     lines = []
     if shards:
-        md = sio.read_metadata(shards[0])
+        md = run.metadata(shards[0])
         lines.append(f"schema version: {md.get('schema_version')}   config fingerprint: "
                      f"{md.get('config_fingerprint')}   package: {md.get('package_version')}")
-    rows = sum(pq.read_metadata(s).num_rows for s in shards)
+    rows = sum(run.parquet_metadata(s).num_rows for s in shards)
     lines.append(f"samples shards: {len(shards)}   rows: {rows}")
-    lines += _object_table(shards)
-    if p.is_dir() and (p / "ledger").is_dir():
+    lines += _object_table(run, shards)
+    if not one and run.is_dir("ledger"):
         from curation.outputs.report import format_funnel, funnel
         from curation.engine.sink import read_ledger
 
-        lines += ["", "ledger:", format_funnel(funnel(read_ledger(p)))]
+        lines += ["", "ledger:", format_funnel(funnel(read_ledger(run)))]
     if png:
-        lines.append(draw_object(shards, png, uid))
+        lines.append(draw_object(shards, png, uid, run=run))
     return "\n".join(lines)
 
 
-def _object_table(shards: list[Path]) -> list[str]:
+def _object_table(run: Folder, shards: list) -> list[str]:
     out = [f"{'uid':<18} {'faces in':>9} {'faces':>8} {'parts':>5} {'area':>7} {'volume':>7} {'vox128':>7} "
            f"{'canon':>9} {'closed':>6}"]
     for s in shards:
-        cols = [c for c in _STAT_COLS if c in pq.read_schema(s).names]
-        for r in pq.read_table(s, columns=cols).to_pylist():
+        cols = [c for c in _STAT_COLS if c in run.parquet_metadata(s).schema.to_arrow_schema().names]
+        for r in run.read_parquet(s, columns=cols).to_pylist():
             out.append(f"{str(r['uid'])[:18]:<18} {r['n_faces_in'] or 0:>9} {r['n_faces'] or 0:>8} "
                        f"{r['n_components'] or 0:>5} {r['area'] or 0:>7.3f} {r['volume'] or 0:>7.3f} "
                        f"{r['n_occupied_voxels_128']:>7} {str(r.get('canonical_method')):>9} "
@@ -50,9 +57,9 @@ def _object_table(shards: list[Path]) -> list[str]:
     return out
 
 
-def _find_row(shards: list[Path], uid: str | None) -> dict:
+def _find_row(shards: list, uid: str | None, run: Folder | None = None) -> dict:
     for s in shards:
-        tbl = pq.read_table(s)
+        tbl = (run or Folder(Path(s).parent)).read_parquet(s)
         uids = tbl.column("uid").to_pylist()
         for i, u in enumerate(uids):
             if uid is None or u == uid or u.startswith(uid):
@@ -60,11 +67,11 @@ def _find_row(shards: list[Path], uid: str | None) -> dict:
     raise SystemExit(f"curate inspect: no object {uid!r} in {len(shards)} shard(s)")
 
 
-def draw_object(shards: list[Path], png: str, uid: str | None = None, size: int = 384) -> str:
+def draw_object(shards: list, png: str, uid: str | None = None, size: int = 384, run: Folder | None = None) -> str:
     """Write the three-panel picture of one object; returns a line saying where."""
     from PIL import Image, ImageDraw
 
-    row = _find_row(shards, uid)
+    row = _find_row(shards, uid, run)
     pts, nrm = row["surface_points"], row["surface_normals"]
     f, s = nrm[:, 2] > 0, nrm[:, 0] > 0  # back-face culling: only samples facing the viewer
     front = _splat(pts[f][:, [0, 1]], pts[f, 2], _shade(nrm[f]), size)  # from +Z: x right, nearest = largest z

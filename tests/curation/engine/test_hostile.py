@@ -140,7 +140,8 @@ MANIFEST_CASES = {
     "empty_uid": ({"uri": "e.obj", "uid": ""}, ("accepted", None)),
     "dot_uid": ({"uri": "f.obj", "uid": ".."}, ("accepted", None)),
     "duplicate_uid": ({"uri": "g.obj", "uid": "../../evil"}, ("rejected", "input.duplicate_uid")),
-    "s3": ({"uri": "s3://bucket/key.glb"}, ("rejected", "load.unsupported_scheme")),
+    # s3:// is read (curation/io/storage.py); here no S3 answers, which may pass: failed, retried next run
+    "s3": ({"uri": "s3://bucket/key.glb"}, ("failed", "error.storage")),
     "http": ({"uri": "http://127.0.0.1:9/x.obj"}, ("rejected", "load.unsupported_scheme")),
     "missing": ({"uri": "nowhere.obj"}, ("rejected", "load.not_found")),
     "folder_uri": ({"uri": "."}, ("rejected", "input.special_file")),
@@ -342,6 +343,7 @@ def test_companions_count_against_max_bytes_and_dropped_textures_are_recorded(tm
 def test_only_the_documented_error_codes_are_retried():
     from schemas.reasons import status_for
 
-    retryable = {"error.crashed", "error.timeout", "error.memory", "error.vlm_endpoint", "error.lost"}
+    retryable = {"error.crashed", "error.timeout", "error.memory", "error.vlm_endpoint", "error.lost",
+                 "error.storage"}   # object storage that kept failing after retries (curation/io/storage.py)
     assert {c for c in REASONS if status_for(c) == "failed"} == retryable
     assert all(status_for(c) == "rejected" for c in REASONS if c.startswith(("load.", "input.", "filter.")))
