@@ -410,7 +410,7 @@ def _record_lost(todo: list[dict], out: "storage.Folder", fp: str, message: str)
 
 def run_one(cfg, path: str, isolate: bool = True) -> Record:
     """One object through the chain (no Ray); isolated in a worker process unless ``isolate`` is False."""
-    rec = Record(source_uri=ids.source_uri(os.path.abspath(path)))
+    rec = Record(source_uri=path if storage.is_remote(path) else ids.source_uri(os.path.abspath(path)))
     if isolate:
         sup = Supervisor(cfg)
         try:

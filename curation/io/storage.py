@@ -55,6 +55,7 @@ RETRY = RetryPolicy(attempts=int(os.environ.get("CURATE_STORAGE_ATTEMPTS", "4"))
 
 
 SDK_ATTEMPTS = 3     # tries the S3 client library makes of one request, inside each of ours
+CONNECT_TIMEOUT_S, REQUEST_TIMEOUT_S = 10.0, 60.0    # S3: seconds to connect, and to wait on a request's socket
 
 
 class StorageError(Exception):
@@ -98,7 +99,9 @@ def _filesystem(scheme: str, netloc: str) -> pafs.FileSystem:
         if endpoint is None:    # AWS itself: the bucket's own region
             region = retry(lambda: pafs.resolve_s3_region(netloc), f"region of s3://{netloc}")
         # allow_delayed_open: a file under the part size goes up in one PutObject at close (else 3 requests)
+        # connect/request timeouts: a stalled connection becomes an OSError, retried here, then error.storage
         return pafs.S3FileSystem(region=region or "us-east-1", endpoint_override=endpoint, allow_delayed_open=True,
+                                 connect_timeout=CONNECT_TIMEOUT_S, request_timeout=REQUEST_TIMEOUT_S,
                                  retry_strategy=pafs.AwsStandardS3RetryStrategy(max_attempts=SDK_ATTEMPTS))
     uri = f"{'gs' if scheme == 'gcs' else scheme}://{netloc}"
     fs, _ = retry(lambda: pafs.FileSystem.from_uri(uri), f"connect {uri}")

@@ -153,3 +153,15 @@ def test_the_sink_commits_to_a_bucket_and_reconcile_moves_an_orphan_shard(s3, vi
     check = check_complete(out, inputs)
     assert not (check["missing"] or check["duplicated"] or check["extra"]), check
     assert read_ledger(out).num_rows == 3
+
+
+def test_curate_one_reads_an_object_from_a_bucket(s3, via_proxy):
+    from curation.engine.driver import run_one
+
+    srv, _ = s3
+    uri = _put(srv, "assets/one/box.stl", trimesh.Trimesh(*meshes.box()).export(file_type="stl"))
+    cheap = ["repair.enabled=false", "engine.stages=load,normalize,repair,sample", "sample.n_surface_uniform=100",
+             "sample.n_surface_curvature=100", "sample.n_near_uniform=100", "sample.n_near_curvature=60",
+             "sample.n_space=100", "sample.sdf_grid_resolution=16", "sample.check_sign=false"]
+    rec = run_one(load_config(None, cheap), uri, isolate=False)
+    assert rec.source_uri == uri and rec.status == "accepted" and rec.metrics["load.n_faces"] == 12, rec.message
