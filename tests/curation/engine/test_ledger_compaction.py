@@ -112,7 +112,7 @@ def test_compaction_keeps_big_files_and_merges_the_small_ones(tmp_path, monkeypa
 
 
 def _boxes(folder: Path, n: int) -> None:
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+    sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "bench"))
     from bench_scale import make_objects
 
     make_objects(folder, n, seed=1)
