@@ -43,7 +43,7 @@ class EngineConfig:
     max_attempts: int = 3             # failed objects are retried on later runs up to this many attempts
     keep_meshes: bool = True          # write the watertight mesh to OUT/meshes/<uid>.ply
     dedup: bool = True                # identical file bytes (sha256): one accepted, the rest rejected dedup.exact
-    ray_address: str = ""             # "" = RAY_ADDRESS or a local Ray; "local" forces a new local Ray
+    ray_address: str = ""             # "" = RAY_ADDRESS, else a new local Ray (never a running one: "auto" joins it)
     in_process: bool = False          # run without Ray (debugging, tests)
     sink_memory_mb: float = 1536.0    # memory Ray reserves for each sink task (a block of rows_per_shard samples rows)
     progress_every_s: float = 10.0    # a progress line this often when the output is not a terminal

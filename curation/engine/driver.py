@@ -261,8 +261,10 @@ def _init_ray(cfg) -> None:
     if ray.is_initialized():
         return
     address = cfg.engine.ray_address or None
+    if address is None and not os.environ.get("RAY_ADDRESS"):
+        address = "local"   # never join a cluster some `ray start` left running on this machine (RAY_ADDRESS=auto does)
     kw = {}
-    if address == "local" or (address is None and not os.environ.get("RAY_ADDRESS")):
+    if address == "local":
         kw["include_dashboard"] = False  # a local Ray for this run only
     _quiet_native_stderr()
     ray.init(address=address, log_to_driver=False, logging_level="ERROR", **kw)

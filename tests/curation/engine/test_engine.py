@@ -289,3 +289,25 @@ def test_canonicalize_stage_turns_a_misposed_chair_upright_and_records_it_in_sha
     assert sorted(led) == ["lying_chair.obj", "upright_chair.obj"]
     assert {(r["status"], r["reason"]) for r in led.values()} == {("rejected", "canonicalize.low_confidence")}
     assert json.loads(led["lying_chair.obj"]["info"])["canonicalize.low_confidence"] is True
+
+
+@pytest.mark.parametrize("env, key, want", [
+    (None, "", "local"),                         # nothing said: a Ray of its own, never one `ray start` left running
+    ("127.0.0.1:6379", "", None),                # RAY_ADDRESS (a Ray job's driver): Ray reads it
+    (None, "auto", "auto"),                      # asked to join a running cluster
+    ("127.0.0.1:6379", "10.0.0.1:6379", "10.0.0.1:6379"),
+])
+def test_the_ray_address_a_run_connects_to(monkeypatch, env, key, want):
+    import ray
+
+    calls = []
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", lambda **kw: calls.append(kw))
+    monkeypatch.setattr(engine, "_quiet_native_stderr", lambda: None)
+    if env is None:
+        monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    else:
+        monkeypatch.setenv("RAY_ADDRESS", env)
+    engine._init_ray(load_config(None, [f"engine.ray_address={key}"] if key else []))
+    assert len(calls) == 1 and calls[0]["address"] == want
+    assert calls[0].get("include_dashboard", True) is (want != "local")
