@@ -3,7 +3,7 @@
 Every (mesh, method) pair runs in its own Python process (``--worker``) under a time limit;
 the worker measures its own seconds (wall and CPU) and peak RSS right after the method, then
 scores the output the same way for every method:
-  watertight + manifold (``watertight_check``), Chamfer-L1 and F-score at 0.005 / 0.01 from
+  watertight + manifold (``check``), Chamfer-L1 and F-score at 0.005 / 0.01 from
   point-to-surface distances (``watertight.surface_chamfer``), exterior parts lost (input parts
   visible from outside whose samples are mostly farther than 0.02 from the output) and inner
   shells left (output parts lying inside another output part, by ray parity).

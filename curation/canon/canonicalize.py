@@ -5,7 +5,7 @@ rotation ``R`` (3, 3) float64, det +1, with ``v_canonical = v @ R.T`` (so ``R[1]
 direction that becomes +Y up and ``R[2]`` the one that becomes +Z front), a confidence in [0, 1] and
 a metrics dict of scalars.
 
-Every method first proposes candidate frames ``F_m`` (``canon_features.candidate_frames``: with ``file_axes``
+Every method first proposes candidate frames ``F_m`` (``features.candidate_frames``: with ``file_axes``
 the input's own axes (most misposed files are off by a quarter turn), the object's Manhattan-aligned axes for
 man-made shapes, its principal axes, and one frame per large convex-hull plane, whose inward normal is the up of
 the object resting on it), scores all options ``(m, k)``: the 24
@@ -32,14 +32,14 @@ a flat or shallow base modelled at the bottom (a trunk's foot, a figure's soles;
   among the options sharing the chosen up follows the learned term alone.
 
 With ``rest_prior`` (default) every method adds a physical prior from the object's gravity rest poses
-(``canon_stability.rest_poses``, a quasi-static rolling test on the convex hull): for ``geometric`` (and a
+(``stability.rest_poses``, a quasi-static rolling test on the convex hull): for ``geometric`` (and a
 model JSON without ``cue_weights``) an up that is no rest pose's up gets log CANON_REST_FLOOR; ``learned`` and
-``ensemble`` add ``canon_stability.rest_cues`` (stable, log basin probability, relative centre-of-mass height)
+``ensemble`` add ``stability.rest_cues`` (stable, log basin probability, relative centre-of-mass height)
 weighed by the model's ``cue_weights``, which were trained with it. Candidate frames include the most
 probable rest poses. A sheet (zero thickness: a ground plane, a decal) rests on a face, never on an edge (an up
 along the sheet gets log CANON_SHEET_FLOOR), and, when its faces wind consistently, on its back: the side its
 faces face is up. With ``open_base`` (default) every method also reads the mesh's acquisition holes
-(``canon_stability.open_holes``: ragged holes of a single-surface mesh, which a scanner leaves on the side the
+(``stability.open_holes``: ragged holes of a single-surface mesh, which a scanner leaves on the side the
 object stood on): an up under which such holes cover the bottom gets up to ln 1000 (``open_base``; a closed
 or modelled mesh has none, so nothing changes for it).
 
@@ -390,7 +390,7 @@ def snap_up(rot: np.ndarray, pts: np.ndarray, nrm: np.ndarray | None = None,
     (their mean normal's length, one for a plane, at least cos CANON_SNAP_BASE_SPREAD_DEG: a flat or shallow cap
     modelled at the bottom, such as a trunk's foot or a statue's plinth, is a base even when it is small beside
     the hull; a rounded bottom is not), up becomes their mean normal, reversed. Neither: ``rot`` unchanged. A sheet
-    (``canon_stability.sheet_normal``) rests on its plane: up becomes the plane normal on up's side.
+    (``stability.sheet_normal``) rests on its plane: up becomes the plane normal on up's side.
 
     Up to ``iters`` snaps, each from the last one's up (a base seen from a tilted up is only partly in its band),
     until one moves less than CANON_SNAP_DONE_DEG; the degrees returned are between the first and the last up.

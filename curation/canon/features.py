@@ -128,7 +128,7 @@ def candidate_frames(points: np.ndarray, normals: np.ndarray, file_axes: bool = 
     axes hold the true up even where no shape cue does; a shape frame within the duplicate tolerance of them is
     dropped for them), the object frame, the principal frame, one frame per large convex-hull plane (axis 1 = the plane's inward normal, the resting
     up if the object stands on it; axes 0 and 2 = principal axes of the points projected on the plane) and
-    one per most probable gravity rest pose (``canon_stability.rest_poses``, axis 1 = its up). Duplicates (the same
+    one per most probable gravity rest pose (``stability.rest_poses``, axis 1 = its up). Duplicates (the same
     axes up to order and sign) are dropped. points, normals (n, 3) in the input frame.
     """
     frame, info = find_frame(points, normals)

@@ -1,6 +1,6 @@
 """The sparse signed field of the watertight repair, built from lattice-edge crossings.
 
-Steps (all on band bricks, see ``voxel_bricks``):
+Steps (all on band bricks, see ``bricks``):
 1. shell S: both end nodes of every crossed lattice edge (6-tight: no 6-path crosses the
    surface without passing through S);
 2. wall W = S dilated by r (box); the exterior E_k is the 6-connected flood from the grid

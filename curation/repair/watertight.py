@@ -1,12 +1,12 @@
 """Watertight sparse-voxel repair: any triangle soup -> one closed, manifold, outward exterior surface.
 
 The UltraShape-style repair step. The mesh is scan-converted into exact crossings of
-lattice edges (``voxel_crossings``), a narrow band of 8^3 bricks around them holds all
-per-node data (``voxel_bricks``), the exterior is flood-filled through a wall dilated by
+lattice edges (``crossings``), a narrow band of 8^3 bricks around them holds all
+per-node data (``bricks``), the exterior is flood-filled through a wall dilated by
 ``max_hole_voxels / 2`` and eroded back (holes up to that width are sealed, wider openings
 stay open), shell nodes get their side from uncrossed edges, sheets are thickened, inner
-shells vanish (``watertight_field``), and marching cubes runs per brick with stitched
-borders (``watertight_surface``). Normals and winding of the input are never trusted.
+shells vanish (``field``), and marching cubes runs per brick with stitched
+borders (``surface``). Normals and winding of the input are never trusted.
 Memory and time grow with the surface area at the target resolution, not with R^3.
 
 Frame: input and output in the normalized frame (the input fits in [-1, 1]^3).

@@ -46,7 +46,7 @@ def example(vertices, faces, rng, keep_points: int, with_normals: bool = False, 
     Returns a dict: framed (M, keep_points, 3) float32 points in each candidate frame, normals (same, only
     with_normals), target (int: m * 24 + k of the option nearest the truth), up_err (M, 6) and front_err
     (M, 24) degrees of each option's up / front from the true ones, cues (M, 6, len(REST_CUES)) the rest-pose
-    cues of each frame's 6 ups (``canon_stability.rest_cues``, computed as ``canonicalize`` does).
+    cues of each frame's 6 ups (``stability.rest_cues``, computed as ``canonicalize`` does).
     """
     if axis:
         rr = G24[int(rng.integers(24))]

@@ -1,8 +1,8 @@
 """Rotation-equivariant pose scorer: which of the 24 axis-aligned poses of a framed point cloud is upright.
 
-Input ``points`` (B, N, 3) float32: surface samples in the object's frame (``canon_features.to_frame``:
+Input ``points`` (B, N, 3) float32: surface samples in the object's frame (``features.to_frame``:
 bbox-centred, max |coordinate| = 1), any N. Output ``logits`` (B, 24) float32 over
-``canon_features.rotations_24()`` (index = 4 * up_axis + front_axis).
+``features.rotations_24()`` (index = 4 * up_axis + front_axis).
 
 Encoder: a fixed kernel-point layer turns the points into a soft occupancy field on an L^3 lattice
 (Gaussian kernel per lattice point, mean over points, normalized, square root). Scorer: one MLP gives the
