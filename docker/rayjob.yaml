@@ -2,9 +2,11 @@
 # (the same `curate run` command as the README's cluster section), the cluster deleted when the job ends.
 #   kubectl apply -f docker/rayjob.yaml
 #   kubectl logs -f job/ultrashape-curation        # the submitter's log: the job's output, the funnel table
-# The job's driver joins the cluster through RAY_ADDRESS, which KubeRay sets. Until the sink writes to object
-# storage (issue #23, items 1-2), every pod must see the same input and output folders: here one
-# ReadWriteMany volume (claim `curation-shared`) mounted at /shared on the head and every worker.
+# The job's driver joins the cluster through RAY_ADDRESS, which KubeRay sets. Every pod must reach the same input
+# and output: here one ReadWriteMany volume (claim `curation-shared`) mounted at /shared on the head and every
+# worker; or object storage: give --input/--output as s3:// (gs://, hf://) URLs and the storage credentials in a
+# Secret `curation-storage` (AWS_ACCESS_KEY_ID, AWS_SECRET_ACCESS_KEY, AWS_REGION, AWS_ENDPOINT_URL, HF_TOKEN, ...),
+# which every pod reads into its environment (`envFrom`, optional: absent, the pods start without it).
 # tests/docker/test_cluster_files.py parses this file, its image and its entrypoint (with curate's parser).
 apiVersion: ray.io/v1
 kind: RayJob
@@ -26,6 +28,8 @@ spec:
           containers:
             - name: ray-head
               image: ultrashape-curation:0.1.0
+              envFrom:
+                - secretRef: {name: curation-storage, optional: true}
               resources:
                 requests: {cpu: "2", memory: 8Gi}
                 limits: {cpu: "2", memory: 8Gi}
@@ -49,6 +53,8 @@ spec:
             containers:
               - name: ray-worker
                 image: ultrashape-curation:0.1.0
+                envFrom:
+                  - secretRef: {name: curation-storage, optional: true}
                 # The run starts (4 * 9 - 0.2) // engine.cpus_per_worker (0.9) = 39 funnel actors: 9 CPUs hold 10 of
                 # them per pod, so all of them can be placed; memory for 10 objects at a typical few GiB each
                 # (engine.object_memory_mb, 8 GiB by default, is each object's limit, not a reservation).

@@ -61,6 +61,15 @@ def test_rayjob_entrypoint_parses_with_curates_parser_and_its_paths_are_mounted_
             assert any(path.startswith(m.rstrip("/") + "/") for m in mounts), (path, mounts)
 
 
+def test_every_pod_reads_the_storage_secret_and_none_needs_it():
+    """Object-storage credentials reach every pod's environment (the driver's and each worker's own reads and
+    writes) from one Secret, and a cluster on a shared volume starts without it."""
+    for pod in _pods(_job()):
+        for c in pod["containers"]:
+            refs = [e["secretRef"] for e in c.get("envFrom", []) if "secretRef" in e]
+            assert refs == [{"name": "curation-storage", "optional": True}], c["name"]
+
+
 def test_readme_cluster_section_shows_the_jobs_command_and_the_image():
     readme = (ROOT / "README.md").read_text()
     entry = " ".join(shlex.split(_job()["spec"]["entrypoint"]))
