@@ -132,8 +132,10 @@ def table(rows: list[dict]) -> None:
                   f" max {max([x for x in rss if x] or [0]):.0f}")
             faces = [r.get("faces") for r in ok]
             mb = [r.get("mesh_bytes", 0) / 1e6 for r in ok if r.get("mesh_bytes")]
-            print(f"  faces median {_q(faces, 0.5):.0f}; stored mesh MB median {_q(mb, 0.5):.2f} max {max(mb or [0]):.2f}"
-                  f"; budget fallbacks {sum(bool(r.get('fallback')) for r in ok)}")
+            repaired = [r for r in rs if r.get("faces_before")]          # every object the repair reached
+            print(f"  faces median {_q(faces, 0.5):.0f} (accepted); stored mesh MB median {_q(mb, 0.5):.2f} max "
+                  f"{max(mb or [0]):.2f}; budget fallbacks {sum(bool(r.get('fallback')) for r in repaired)} of "
+                  f"{len(repaired)} repaired")
         both = {}
         for r in rows:
             if r.get("set", "") == s and "cpu_total" in r:
