@@ -140,24 +140,14 @@ def cmd_export(args) -> int:
     return 0
 
 
-def storage_url(location: str) -> bool:
-    """True for an ``s3://``/``gs://``/``hf://`` URL (``curation.io.storage``)."""
-    from curation.io.storage import is_remote
-
-    return is_remote(location)
-
-
 def cmd_card(args) -> int:
     from curation.outputs.card import dataset_card
 
     text = dataset_card(args.output)
-    if args.to and storage_url(args.to):
-        from curation.io import storage
+    if args.to:
+        from curation.io.storage import write_file
 
-        fs, key = storage.resolve(args.to)
-        storage.put_bytes(fs, key, text.encode())
-    elif args.to:
-        Path(args.to).write_text(text)
+        write_file(args.to, text.encode())    # a local path or an s3:// gs:// hf:// URL
     else:
         print(text, end="")
     return 0

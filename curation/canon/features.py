@@ -48,15 +48,15 @@ def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, seed: int) -
     sampler (:func:`curation.sampling.sample.sample_surface`). A mesh without finite positive area (a loaded
     mesh may be all degenerate; canonicalization still has to answer) returns n of its vertices, zero normals.
     """
+    from curation.repair.check import face_areas
     from curation.sampling.sample import sample_surface as draw
 
-    tri = vertices[faces]
-    area = np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    area = face_areas(vertices, faces)
     rng = np.random.default_rng(seed)
     if not np.isfinite(area).all() or area.sum() <= 0:
         idx = rng.integers(0, len(vertices), n)
         return vertices[idx].astype(float), np.zeros((n, 3))
-    pts, nrm, _ = draw(vertices, faces, n, rng)
+    pts, nrm, _ = draw(vertices, faces, n, rng, area=area)     # the areas computed once
     return pts, nrm
 
 

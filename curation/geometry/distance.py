@@ -7,11 +7,10 @@ the renderer). Open3D is imported on first use (it is slow to import).
 Exact distances have two engines: this Embree closest-point query (float32, no build beyond Embree's
 own BVH: the cheaper one for a few queries against a large mesh) and the compiled tree of
 :mod:`curation.sampling.bvh` (float64, seeded: ~2-3x faster per point, for the SDF's ~1 M band
-queries; bench/bench_sampling.py ``--distance`` times both on both workloads). A third, the ring
-search over centroid buckets that repair's Chamfer used on fine unbudgeted meshes, is gone: on 30 K
-points against armadillo repaired at 256 / 512 / 1024 (0.32 / 1.27 / 5.1 M faces) it took 0.65 / 0.98 /
-1.84 CPU-s against Embree's 0.26 / 0.79 / 4.01 (2026-12-20, e685fdb), and budgeted meshes (the default
-face budget) had always fallen back to Embree.
+queries; bench/bench_sampling.py ``--distance`` times both on both workloads). No third engine: a ring
+search over centroid buckets does not pay (30 K points against armadillo repaired at 256 / 512 / 1024 without
+the face budget: 0.65 / 0.98 / 1.84 CPU-s against Embree's 0.26 / 0.79 / 4.01; with the budget, the funnel's
+default, Embree serves anyway).
 """
 
 import numpy as np

@@ -37,15 +37,20 @@ def check_file(path: str, max_bytes: int) -> tuple[str, int]:
         raise Reject("load.not_found", f"{path}: {e.strerror}") from None
     if not stat.S_ISREG(st.st_mode):
         raise Reject("input.special_file", f"{path}: not a regular file")
-    ext = os.path.splitext(path)[1].lower()
-    if ext not in C.MESH_EXTENSIONS:
+    return check_name_and_size(path, st.st_size, max_bytes), st.st_size
+
+
+def check_name_and_size(name: str, size: int, max_bytes: int, extensions=C.MESH_EXTENSIONS) -> str:
+    """The format (extension without the dot) of a file called ``name`` holding ``size`` bytes, or Reject
+    unsupported_format, too_large, empty: the checks made before a byte is read, locally or remotely."""
+    ext = os.path.splitext(name)[1].lower()
+    if ext not in extensions:
         raise Reject("load.unsupported_format", ext or "no extension")
-    size = st.st_size
     if size > max_bytes:
         raise Reject("load.too_large", f"{size} bytes > max_bytes {max_bytes}")
     if size == 0:
         raise Reject("load.empty", "zero-byte file")
-    return ext[1:], size
+    return ext[1:]
 
 
 def _gltf_json(data: bytes, fmt: str) -> dict:

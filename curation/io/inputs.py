@@ -219,8 +219,8 @@ def discover_manifest(p: Path | str, notes: list) -> list[dict]:
         if scheme not in LOCAL_SCHEMES + storage.REMOTE_SCHEMES:
             item["reject"] = ("load.unsupported_scheme", f"{scheme}:// URIs are not read by this version "
                               "(local paths, file://, " + ", ".join(f"{s}://" for s in storage.REMOTE_SCHEMES) + ")")
-        elif storage.unavailable(scheme):
-            item["reject"] = ("load.unsupported_scheme", storage.unavailable(scheme))
+        elif why := storage.unavailable(scheme):
+            item["reject"] = ("load.unsupported_scheme", why)
         elif item["uid"] is not None and item["uid"] in by_uid:
             item["reject"] = ("input.duplicate_uid", f"uid {item['uid'][:200]!r} is also line {by_uid[item['uid']]}'s")
         elif item["uid"] is not None:

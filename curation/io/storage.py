@@ -166,6 +166,32 @@ def put_bytes(fs: pafs.FileSystem, path: str, data: bytes) -> None:
     retry(put, f"write {path}")
 
 
+def listing(fs: pafs.FileSystem, path: str, recursive: bool = False) -> list[pafs.FileInfo]:
+    """What lies under ``path`` (files and, not recursive, sub-prefixes); [] when nothing does."""
+    sel = pafs.FileSelector(path, recursive=recursive, allow_not_found=True)
+    return retry(lambda: fs.get_file_info(sel), f"list {path}")
+
+
+def read_whole(fs: pafs.FileSystem, path: str, name: str) -> bytes:
+    """All the bytes of one object (its size asked first); FileNotFoundError(``name``) when it is absent."""
+    st = info(fs, path)
+    if st.type != pafs.FileType.File:
+        raise FileNotFoundError(name)
+    return read_bytes(fs, st, st.size)
+
+
+def write_file(location: str, data: bytes) -> None:
+    """Write a whole file to a local path (its folder made if needed) or an object-storage URL (one upload: it
+    appears complete)."""
+    if is_remote(location):
+        fs, key = resolve(location)
+        put_bytes(fs, key, data)
+    else:
+        p = Path(location)
+        p.parent.mkdir(parents=True, exist_ok=True)
+        p.write_bytes(data)
+
+
 # --------------------------------------------------------------------------
 # Remote inputs
 # --------------------------------------------------------------------------
@@ -189,25 +215,20 @@ def read_object(url: str, max_bytes: int, extensions) -> RemoteObject:
     ``load.empty``) for what is final, ``StorageError`` for what a retry may fix.
     """
     from curation.errors import Reject
+    from curation.io.checks import check_name_and_size
 
     fs, path = resolve(url)
-    ext = posixpath.splitext(path)[1].lower()
     st = info(fs, path)
     if st.type != pafs.FileType.File:
         raise Reject("load.not_found", f"{url}: no such object")
-    if ext not in extensions:
-        raise Reject("load.unsupported_format", ext or "no extension")
-    if st.size > max_bytes:
-        raise Reject("load.too_large", f"{st.size} bytes > max_bytes {max_bytes}")
-    if st.size == 0:
-        raise Reject("load.empty", "zero-byte file")
+    fmt = check_name_and_size(path, st.size, max_bytes, extensions)
     try:
         data = read_bytes(fs, st, st.size)
     except FileNotFoundError:
         raise Reject("load.not_found", f"{url}: deleted while being read") from None
     if len(data) != st.size:
         raise StorageError(f"read {path}: {len(data)} bytes of {st.size} (the object changed or the read was cut)")
-    return RemoteObject(url, ext[1:], st.size, data, RemoteDir(fs, posixpath.dirname(path)))
+    return RemoteObject(url, fmt, st.size, data, RemoteDir(fs, posixpath.dirname(path)))
 
 
 class RemoteDir:
@@ -262,9 +283,7 @@ class RemoteDir:
             raise
 
     def names(self) -> list[str]:
-        sel = pafs.FileSelector(self.prefix, allow_not_found=True)
-        return sorted(posixpath.basename(i.path) for i in retry(lambda: self.fs.get_file_info(sel),
-                                                                 f"list {self.prefix}"))
+        return sorted(posixpath.basename(i.path) for i in listing(self.fs, self.prefix))
 
     def child(self, namespace: str) -> "RemoteDir":
         return RemoteDir(self.fs, self.resolve(namespace), self.errors)
@@ -273,19 +292,15 @@ class RemoteDir:
 def list_objects(url: str) -> list[tuple[str, int]]:
     """(URL, size) of every object under a remote folder, sorted, recursively."""
     fs, path = resolve(url)
-    sel = pafs.FileSelector(path, recursive=True, allow_not_found=True)
     head = url.split("://", 1)[0]
-    found = retry(lambda: fs.get_file_info(sel), f"list {path}")
-    return sorted((f"{head}://{i.path}", i.size) for i in found if i.type == pafs.FileType.File)
+    return sorted((f"{head}://{i.path}", i.size) for i in listing(fs, path, recursive=True)
+                  if i.type == pafs.FileType.File)
 
 
 def read_url(url: str) -> bytes:
     """All the bytes of a small remote object (a manifest); FileNotFoundError when it is absent."""
     fs, path = resolve(url)
-    st = info(fs, path)
-    if st.type != pafs.FileType.File:
-        raise FileNotFoundError(url)
-    return read_bytes(fs, st, st.size)
+    return read_whole(fs, path, url)
 
 
 def url_kind(url: str) -> str:
@@ -294,8 +309,7 @@ def url_kind(url: str) -> str:
     st = info(fs, path)
     if st.type == pafs.FileType.File:
         return "file"
-    sel = pafs.FileSelector(path, allow_not_found=True)
-    return "folder" if retry(lambda: fs.get_file_info(sel), f"list {path}") else "none"
+    return "folder" if listing(fs, path) else "none"
 
 
 # --------------------------------------------------------------------------
@@ -346,9 +360,7 @@ class Folder:
         """Sorted files of ``sub`` (not recursive) whose names match ``pattern``."""
         if self.local:
             return sorted((self.root / sub).glob(pattern))
-        sel = pafs.FileSelector(str(self.root / sub), allow_not_found=True)
-        found = retry(lambda: self.fs.get_file_info(sel), f"list {self.root / sub}")
-        return sorted(PurePosixPath(i.path) for i in found
+        return sorted(PurePosixPath(i.path) for i in listing(self.fs, str(self.root / sub))
                       if i.type == pafs.FileType.File and fnmatch.fnmatchcase(posixpath.basename(i.path), pattern))
 
     def files(self, sub: str = "") -> list[tuple[object, int]]:
@@ -358,8 +370,7 @@ class Folder:
             if base.is_file():
                 return [(base, base.stat().st_size)]
             return [(p, p.stat().st_size) for p in sorted(base.rglob("*")) if p.is_file()] if base.is_dir() else []
-        sel = pafs.FileSelector(str(base), recursive=True, allow_not_found=True)
-        found = retry(lambda: self.fs.get_file_info(sel), f"list {base}")
+        found = listing(self.fs, str(base), recursive=True)
         if not found:
             st = info(self.fs, str(base))
             return [(base, st.size)] if st.type == pafs.FileType.File else []
@@ -375,8 +386,7 @@ class Folder:
         base = self.root / sub if sub else self.root
         if self.local:
             return base.is_dir()
-        sel = pafs.FileSelector(str(base), allow_not_found=True)
-        return bool(retry(lambda: self.fs.get_file_info(sel), f"list {base}"))
+        return bool(listing(self.fs, str(base)))
 
     def mkdir(self) -> None:
         if self.local:
@@ -386,13 +396,10 @@ class Folder:
     def read_bytes(self, p) -> bytes:
         if self.local:
             return Path(p).read_bytes()
-        st = info(self.fs, str(p))
-        if st.type != pafs.FileType.File:
-            raise FileNotFoundError(self.url(p))
-        return read_bytes(self.fs, st, st.size)
+        return read_whole(self.fs, str(p), self.url(p))
 
     def read_text(self, p) -> str:
-        return self.read_bytes(p).decode() if not self.local else Path(p).read_text()
+        return Path(p).read_text() if self.local else self.read_bytes(p).decode()
 
     def write_text(self, p, text: str) -> None:
         if self.local:

@@ -22,8 +22,16 @@ from curation.io.storage import Folder, folder as as_folder
 from curation.outputs.report import funnel
 
 
-def _bytes(run: Folder, sub: str = "") -> int:
-    return sum(size for _, size in run.files(sub))
+def _bytes_by_part(run: Folder) -> dict[str, int]:
+    """Bytes under each top-level folder of the run (``samples``, ``ledger``, ...) and in all of it (``""``),
+    from one listing."""
+    out = {"": 0}
+    for path, size in run.files():
+        out[""] += size
+        rel = path.relative_to(run.root).parts
+        if len(rel) > 1:
+            out[rel[0]] = out.get(rel[0], 0) + size
+    return out
 
 
 def _human(n: float) -> str:
@@ -131,12 +139,12 @@ def dataset_card(run_dir: str) -> str:
          f"{st.get('failed', 0)} failed (retried on a rerun)",
          f"- {sh['files']} samples shards, {sh['rows']} rows; per object: " + ", ".join(
              f"{k} {min(v)}" + (f"-{max(v)}" if max(v) != min(v) else "") for k, v in sh["counts"].items() if v), ""]
+    sizes = _bytes_by_part(run)
     L += _table(["what", "bytes", "size"], [
-        ["samples shards (`samples/`)", _bytes(run, "samples"), _human(_bytes(run, "samples"))],
-        ["ledger (`ledger/`)", _bytes(run, "ledger"), _human(_bytes(run, "ledger"))],
-        ["watertight meshes (`meshes/`)", _bytes(run, "meshes"), _human(_bytes(run, "meshes"))],
-        ["history (`history/`)", _bytes(run, "history"), _human(_bytes(run, "history"))],
-        ["the whole folder", _bytes(run), _human(_bytes(run))]])
+        [what, sizes.get(part, 0), _human(sizes.get(part, 0))]
+        for what, part in (("samples shards (`samples/`)", "samples"), ("ledger (`ledger/`)", "ledger"),
+                           ("watertight meshes (`meshes/`)", "meshes"), ("history (`history/`)", "history"),
+                           ("the whole folder", ""))])
     L += ["", "## Licenses", ""]
     L += _table(["license", "inputs", "accepted"], [[k, *v] for k, v in sorted(license_counts(rows).items())])
     L += ["", "## Reasons", ""]

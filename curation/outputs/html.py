@@ -316,14 +316,8 @@ def write_html_report(run_dir: str, path: str, source_thumbnails: bool = True) -
     """Write :func:`build_html` of ``run_dir`` to ``path`` (a local path or an object-storage URL); returns it."""
     from curation.io import storage
 
-    if storage.is_remote(path):
-        fs, key = storage.resolve(path)
-        storage.put_bytes(fs, key, build_html(run_dir, source_thumbnails=source_thumbnails).encode("utf-8"))
-        return path
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text(build_html(run_dir, source_thumbnails=source_thumbnails), encoding="utf-8")
-    return p
+    storage.write_file(path, build_html(run_dir, source_thumbnails=source_thumbnails).encode("utf-8"))
+    return path if storage.is_remote(path) else Path(path)
 
 
 _CSS = """body{font-family:system-ui,sans-serif;margin:24px auto;max-width:1100px;color:#222}

@@ -19,10 +19,12 @@ _STAT_COLS = ["uid", "n_faces_in", "n_faces", "n_components", "area", "volume", 
 
 def inspect_path(path: str, png: str | None = None, uid: str | None = None) -> str:
     """``path``: an output folder or one shard, local or on object storage (``s3://``, ``gs://``, ``hf://``)."""
-    one = path.rstrip("/").endswith(".parquet") if is_remote(path) else not Path(path).is_dir()
+    remote = is_remote(path)
+    one = path.rstrip("/").endswith(".parquet") if remote else not Path(path).is_dir()
     if one:
-        run = Folder(path.rstrip("/").rsplit("/", 1)[0]) if is_remote(path) else Folder(Path(path).parent)
-        shards = [run / (posixpath.basename(path.rstrip("/")) if is_remote(path) else Path(path).name)]
+        parent, name = posixpath.split(path.rstrip("/")) if remote else (Path(path).parent, Path(path).name)
+        run = Folder(parent)
+        shards = [run / name]
     else:
         run = Folder(path)
         shards = run.glob("samples")

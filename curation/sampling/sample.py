@@ -22,7 +22,7 @@ CAD shape the faces along creases dominate.
 Signed distances come from :mod:`curation.sampling.sdf` (negative inside), exact within ``sdf_band``.
 
 :func:`sample_surface` is the area-uniform sampler of every other stage (repair's quality metrics and
-face budget, the geometry and VAE filters). The shards' draw (``_Surface.draw``)
+face budget, the geometry and VAE filters, the canonicalizer's features). The shards' draw (``_Surface.draw``)
 is a second algorithm for the same law, kept for speed (multinomial face counts and one compiled
 float32 pass: bench/bench_sampling.py ``--draws``) and because the shards' points are fixed by it.
 """
