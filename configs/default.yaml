@@ -13,6 +13,7 @@ repair:
   max_hole_voxels: 6
   thicken_voxels: 1.0
   max_crossings: 10000000
+  flat_tolerance_voxels: 0.025
   max_faces: 400000
   max_deviation_voxels: 4.0
   require_watertight: true

@@ -59,8 +59,9 @@ def _tables():
 CORNERS, EDGES, FACE_CORNERS, FACE_EDGES, EDGE_FACES = _tables()
 
 
-def extract_surface(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray, n_nodes: int):
-    """Triangles of the zero level set: (lattice vertices (v, 3) float64, faces (f, 3) int32), outward.
+def extract_surface(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray, n_nodes: int, face_start: bool = False):
+    """Triangles of the zero level set: (lattice vertices (v, 3) float64, faces (f, 3) int32), outward;
+    with ``face_start`` also (nb + 1,) int64: the faces of band brick b are ``faces[face_start[b]:face_start[b + 1]]``.
 
     field: (nb, B, B, B) float32 band values, nonzero (+ outside); coarse_ext: (G, G, G) bool, the sign
     of the bricks outside the band (exterior +1, else -1). Cells are taken from band bricks (their lower
@@ -80,9 +81,9 @@ def extract_surface(field: np.ndarray, bricks: Bricks, coarse_ext: np.ndarray, n
     if base[-1] >= 2**31 - 2**20:
         raise ValueError("more surface vertices than int32 face indices can number")
     prefix = _word_prefix(masks)
-    verts, faces, nv = _mesh(field, fill, index, coords, nbr, masks, prefix, base,
-                             CORNERS, EDGES, FACE_CORNERS, FACE_EDGES, EDGE_FACES)
-    return verts[:nv], faces
+    verts, faces, nv, starts = _mesh(field, fill, index, coords, nbr, masks, prefix, base,
+                                     CORNERS, EDGES, FACE_CORNERS, FACE_EDGES, EDGE_FACES)
+    return (verts[:nv], faces, starts) if face_start else (verts[:nv], faces)
 
 
 def _neighbour_slots(index: np.ndarray, coords: np.ndarray) -> np.ndarray:
@@ -187,7 +188,9 @@ def _mesh(field, fill, index, coords, nbr, masks, prefix, base, corners, edges, 
     loop = np.empty(12, np.int64)
     xs = np.empty(4, np.int64)
     ys = np.empty(4, np.int64)
+    starts = np.empty(nb + 1, np.int64)
     for b in range(nb):
+        starts[b] = nf
         _block(field, fill, coords, nbr, b, blk)
         ox, oy, oz = coords[b, 0] * _B, coords[b, 1] * _B, coords[b, 2] * _B
         vb = base[b]
@@ -317,4 +320,5 @@ def _mesh(field, fill, index, coords, nbr, masks, prefix, base, corners, edges, 
                                 faces[nf, 2] = vid[loop[(s + 1) % n]]
                                 nf += 1
                             nv += 1
-    return verts, faces[:nf].copy(), nv
+    starts[nb] = nf
+    return verts, faces[:nf].copy(), nv, starts

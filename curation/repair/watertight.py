@@ -26,6 +26,7 @@ from curation.geometry.distance import surface_distance
 from curation.repair.check import count_parts, drop_cavities
 from curation.repair.crossings import count_crossings, find_crossings, lattice_coords
 from curation.repair.field import build_field
+from curation.repair.planar import merge_flat_regions
 from curation.repair.surface import extract_surface
 from curation.sampling.sample import sample_surface
 
@@ -38,6 +39,9 @@ class RepairConfig:
     thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
     max_crossings: int = 10_000_000   # memory bound: with more lattice-edge crossings than this at `resolution`
                                       # (they grow as R^2) the resolution is lowered to fit (metrics: resolution); 0 = off
+    flat_tolerance_voxels: float = 0.025  # flat boxes of the surface are retriangulated from their borders when
+                                      # every vertex is within this of one plane (moves the surface <= 2x this;
+                                      # curation.repair.planar); 0 = keep every marching-cubes triangle
     max_faces: int = 400_000          # face budget after repair (0 = keep all): quadric collapse (curation.repair.simplify),
                                       # kept only if still closed, 2-manifold, same parts and genus, and within:
     max_deviation_voxels: float = 4.0  # largest distance of un-budgeted surface samples to the budgeted one, voxels
@@ -86,6 +90,8 @@ def _check_config(cfg: RepairConfig) -> None:
         raise ValueError(f"repair.resolution must be in [16, 4096], got {cfg.resolution}")
     if not 0 <= cfg.max_hole_voxels <= REPAIR_MAX_HOLE:
         raise ValueError(f"repair.max_hole_voxels must be in [0, {REPAIR_MAX_HOLE}] (wall radius <= B / 2)")
+    if not 0.0 <= cfg.flat_tolerance_voxels <= 0.5:
+        raise ValueError("repair.flat_tolerance_voxels must be in [0, 0.5]")
     if not 0.0 < cfg.thicken_voxels <= 2.0:
         raise ValueError("repair.thicken_voxels must be in (0, 2]")
 
@@ -115,11 +121,17 @@ def _repair(vertices, faces, cfg, metrics, timer, shift: float):
     metrics.update(counts)
     if bricks is None:
         raise Reject("repair.failed", "the mesh crosses no lattice edge at this resolution")
-    lat_v, out_f = extract_surface(field, bricks, coarse_ext, n_nodes)
+    lat_v, out_f, face_start = extract_surface(field, bricks, coarse_ext, n_nodes, face_start=True)
     del field
     timer("surface")
     if len(out_f) == 0:
         raise Reject("repair.failed", "the signed field has no zero crossing")
+    metrics["faces_marching_cubes"] = int(len(out_f))
+    if cfg.flat_tolerance_voxels > 0:
+        lat_v, out_f, flat = merge_flat_regions(lat_v, out_f, face_start, bricks.coords, size, cfg.flat_tolerance_voxels)
+        metrics.update(flat)
+        timer("flat")
+    del face_start
     lat_v -= shift                                           # in place: normalized_coords(lat_v - shift)
     lat_v -= pad
     lat_v *= 2.0 / res
