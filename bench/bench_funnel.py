@@ -2,8 +2,9 @@
 
 Every (object, variant) runs in its own Python process (``--worker``), one object at a time (one
 worker), through the in-process stage chain with the default config (no VLM endpoint, so no VLM
-gate) plus the variant's overrides: ``on`` is the default (``repair.max_faces`` 400 K), ``off``
-sets ``repair.max_faces=0``. The worker times each stage with ``time.process_time`` and reads its
+gate) plus the variant's overrides: ``on`` is the default (the flat-box pass, ``repair.flat_tolerance_voxels``
+0.025, then the face budget, ``repair.max_faces`` 400 K), ``noflat`` the budget alone (the previous
+default, for the ratio in the same run), ``off`` neither (the raw marching-cubes repair). The worker times each stage with ``time.process_time`` and reads its
 peak RSS after each stage; the figures include the process's imports and numba loads (cached).
 
 For objects run both ways, the ``on`` run's budgeted mesh and SDF samples are compared with the
@@ -13,7 +14,7 @@ near sets) with |d| <= 0.05, the largest and 99th-percentile |d_on - d_full|, th
 1e-4, and the sign agreement. ``d_full``: unsigned exact distance to the un-budgeted mesh, with the
 sign of Open3D's inside test.
 
-  nice python bench/bench_funnel.py --synth --corpus-subset duck.glb,spot.obj --variants on,off
+  nice python bench/bench_funnel.py --synth --corpus-subset duck.glb,spot.obj --variants on,noflat,off
   python bench/bench_funnel.py --table runs/bench_funnel.jsonl       # the table of earlier runs
   python bench/bench_funnel.py --candidates mesh.npz ...             # the simplifier comparison (npz: v, f)
 """
@@ -33,7 +34,10 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 DEFAULT_CORPUS = REPO.parent / "shared" / "corpus"
-VARIANTS = {"on": [], "off": ["repair.max_faces=0"]}
+# on: the default; noflat: the face budget without the flat-box pass (the previous default); off: neither, the
+# raw marching-cubes repair every comparison is made against
+VARIANTS = {"on": [], "noflat": ["repair.flat_tolerance_voxels=0"],
+            "off": ["repair.max_faces=0", "repair.flat_tolerance_voxels=0"]}
 
 
 def _rss_mb() -> float:
@@ -114,12 +118,12 @@ def table(rows: list[dict]) -> None:
     sets = sorted({r.get("set", "") for r in rows})
     stages = ["load", "normalize", "repair", "geometry", "vae", "render", "sample"]
     for s in sets:
-        for variant in ("on", "off"):
+        for variant in VARIANTS:
             rs = [r for r in rows if r.get("set", "") == s and r["variant"] == variant]
             if not rs:
                 continue
             ok = [r for r in rs if r["status"] == "accepted"]
-            print(f"\n[{s}] budget {variant}: {len(rs)} objects, {len(ok)} accepted, "
+            print(f"\n[{s}] {variant}: {len(rs)} objects, {len(ok)} accepted, "
                   f"{sum(r['status'] in ('timeout', 'crashed') or (r.get('reason') or '').startswith('error.') for r in rs)}"
                   f" error/timeout")
             print("  stage        median CPU-s   p90 CPU-s")
@@ -140,11 +144,14 @@ def table(rows: list[dict]) -> None:
         for r in rows:
             if r.get("set", "") == s and "cpu_total" in r:
                 both.setdefault(r["file"], {})[r["variant"]] = r
+        for other in ("noflat", "off"):
+            twin = [v for v in both.values() if "on" in v and other in v]
+            if twin:
+                ratio = [p[other]["cpu_total"] / p["on"]["cpu_total"] for p in twin]
+                print(f"  {other}/on CPU ratio over {len(twin)} objects: median {_q(ratio, 0.5):.2f} "
+                      f"(min {min(ratio):.2f}, max {max(ratio):.2f})")
         pairs = [v for v in both.values() if "on" in v and "off" in v]
         if pairs:
-            ratio = [p["off"]["cpu_total"] / p["on"]["cpu_total"] for p in pairs]
-            print(f"  off/on CPU ratio over {len(pairs)} objects: median {_q(ratio, 0.5):.2f} "
-                  f"(min {min(ratio):.2f}, max {max(ratio):.2f})")
             cmp_ = [p["on"]["compare"] for p in pairs if p["on"].get("compare")]
             for k in ("fscore@0.005", "chamfer_l1", "sdf_err_max", "sdf_err_p99", "sdf_within_1e-4", "sdf_sign_agree"):
                 vals = [c[k] for c in cmp_]
@@ -204,7 +211,7 @@ def main(argv=None) -> int:
     off_only = set(filter(None, a.off_subset.split(",")))
     for set_name, path in objects:
         name = Path(path).name
-        keep = {v: str(tmp / f"{abs(hash(path))}_{v}.npz") for v in ("on", "off")}
+        keep = {v: str(tmp / f"{abs(hash(path))}_{v}.npz") for v in VARIANTS}
         got = {}
         for variant in a.variants.split(","):
             if variant == "off" and off_only and name not in off_only:
@@ -217,7 +224,7 @@ def main(argv=None) -> int:
             rows.append(row)
             with open(a.out, "a") as fh:
                 fh.write(json.dumps(row) + "\n")
-            print(f"{set_name:6s} {name:28s} {row['variant']:3s} {row['status']:9s} {row.get('reason') or '':22s} "
+            print(f"{set_name:6s} {name:28s} {row['variant']:6s} {row['status']:9s} {row.get('reason') or '':22s} "
                   f"CPU {row.get('cpu_total', float('nan')):7.1f} s  RSS {row.get('peak_rss_mb', float('nan')):6.0f} MB"
                   f"  faces {row.get('faces')}", flush=True)
         for f in keep.values():

@@ -54,6 +54,17 @@ def _attempt(vertices, faces, max_faces, agg, topo_in, metrics):
     topo = check_topology(bv, bf)
     metrics["fallback"] = _topology_change(topo_in, topo, len(vertices), len(faces), len(bv), len(bf))
     metrics["fins_removed"] = fins
+    if metrics["fallback"] == "topology":
+        for turn in (1, -1):                                  # a few pinched edges / vertices: cut them apart
+            cut = cut_pinches(bv, bf, turn)
+            if cut is None:
+                break
+            cv, cf, n_cut = cut
+            cv, cf = keep_largest_parts(cv, cf, topo_in["n_components"])   # what a pinched neck cut off
+            ctopo = check_topology(cv, cf)
+            if not _topology_change(topo_in, ctopo, len(vertices), len(faces), len(cv), len(cf)):
+                bv, bf, topo, metrics["fallback"], metrics["pinches_cut"] = cv, cf, ctopo, "", n_cut
+                break
     metrics["seconds_simplify"] += t1 - t0
     metrics["seconds_check"] += time.process_time() - t1
     return bv, bf, topo
@@ -106,6 +117,92 @@ def _topology_change(a: dict, b: dict, nv_a: int, nf_a: int, nv_b: int, nf_b: in
     return ""
 
 
+def cut_pinches(vertices: np.ndarray, faces: np.ndarray, turn: int = 1, max_edges: int = 256):
+    """Cut a closed, consistently wound mesh apart where it is pinched; None when it cannot be done here.
+
+    Collapse can press two sheets of a thin part together: an edge then has 4 (6, ...) faces, or a vertex
+    two fans. Around each such edge (a, b), a < b, the faces are ordered by angle about a -> b and each
+    face traversing it a -> b is paired with the next face counter-clockwise (``turn`` 1: the wedges on
+    one side of the surface stay whole) or clockwise (-1: those on the other side); every other edge pairs
+    its two half-edges. Corners joined through paired edges form
+    the fans, and each fan gets its own copy of its vertex. A mesh without pinches comes back with the
+    same faces. Returns (vertices (n', 3), faces (m, 3) int64, number of pinched edges and vertices cut),
+    None when more than ``max_edges`` edges are pinched or some edge's faces do not alternate in direction.
+    The caller checks the result's topology (the cut may change the genus or the parts; then it is refused).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    f = np.asarray(faces, np.int64)
+    nv, m = len(vertices), len(f)
+    start, end = f.reshape(-1), np.roll(f, -1, axis=1).reshape(-1)      # half-edge h = 3 face + corner
+    key = np.minimum(start, end) * nv + np.maximum(start, end)
+    order = np.argsort(key, kind="stable")
+    ks = key[order]
+    cut = np.flatnonzero(np.diff(ks)) + 1
+    first, count = np.concatenate([[0], cut]), np.diff(np.concatenate([[0], cut, [len(ks)]]))
+    if np.any(count % 2) or np.sum(count > 2) > max_edges:
+        return None
+    twin = np.empty(3 * m, np.int64)
+    two = first[count == 2]
+    a, b = order[two], order[two + 1]
+    if np.any(start[a] == start[b]):
+        return None                                                      # same direction: mis-wound
+    twin[a], twin[b] = b, a
+    n_edges = 0
+    for g in first[count > 2]:
+        hs = order[g:g + count[first == g][0]]
+        p, q = vertices[start[hs[0]]], vertices[end[hs[0]]]
+        axis = (q - p) / (np.linalg.norm(q - p) or 1.0)
+        third = vertices[f[hs // 3, (hs % 3 + 2) % 3]] - p
+        u = third[0] - axis * (third[0] @ axis)
+        u /= np.linalg.norm(u) or 1.0
+        w = np.cross(axis, u)
+        rel = third - np.outer(third @ axis, axis)
+        ang = np.arctan2(rel @ w, rel @ u)
+        hs = hs[np.argsort(ang)]
+        fwd = start[hs] < end[hs]
+        hs = np.roll(hs, -int(np.argmax(fwd)) - (0 if turn == 1 else 1))
+        fwd = start[hs] < end[hs]
+        if np.any(fwd[0::2] == fwd[1::2]):
+            return None
+        twin[hs[0::2]], twin[hs[1::2]] = hs[1::2], hs[0::2]
+        n_edges += 1
+    h = np.arange(3 * m)
+    nxt = (h // 3) * 3 + (h % 3 + 1) % 3                                 # the corner at the half-edge's end
+    rows = np.concatenate([h, nxt])                                      # corner at start(h) ~ corner at end(twin)
+    cols = np.concatenate([(twin // 3) * 3 + (twin % 3 + 1) % 3, twin])
+    _, label = connected_components(coo_matrix((np.ones(len(rows), np.int8), (rows, cols)),
+                                               shape=(3 * m, 3 * m)), directed=False)
+    owner = np.empty(label.max() + 1, np.int64)
+    owner[label] = start
+    n_split = len(owner) - len(np.unique(start))
+    return np.asarray(vertices)[owner], label.reshape(-1, 3).astype(np.int64), n_edges + n_split
+
+
+def keep_largest_parts(vertices: np.ndarray, faces: np.ndarray, n_parts: int, max_dropped: float = 1e-3):
+    """The n_parts largest parts (by area; parts = vertex-connected faces) when the others hold at most
+    ``max_dropped`` of the area; otherwise the mesh unchanged. Unused vertices are dropped."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from curation.repair.check import face_areas
+
+    nv = len(vertices)
+    n, label = connected_components(coo_matrix((np.ones(2 * len(faces), np.int8),
+                                                (faces[:, [0, 0]].reshape(-1), faces[:, [1, 2]].reshape(-1))),
+                                               shape=(nv, nv)), directed=False)
+    part = label[faces[:, 0]]
+    n = len(np.unique(part))
+    if n <= n_parts:
+        return vertices, faces
+    area = np.bincount(part, weights=face_areas(vertices, faces), minlength=label.max() + 1)
+    keep = np.argsort(area)[::-1][:n_parts]
+    if area.sum() - area[keep].sum() > max_dropped * area.sum():
+        return vertices, faces
+    return drop_unused(vertices, faces[np.isin(part, keep)])
+
+
 def remove_fins(faces: np.ndarray) -> tuple[np.ndarray, int]:
     """Drop every pair of faces on the same three vertices with opposite winding.
 
@@ -113,7 +210,12 @@ def remove_fins(faces: np.ndarray) -> tuple[np.ndarray, int]:
     winding, or more than twice, are kept (the topology check then rejects the mesh).
     """
     key = np.sort(faces, axis=1)
-    _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
+    nv = int(faces.max()) + 1 if len(faces) else 1
+    if nv ** 3 < 2 ** 62:                                     # one int64 per vertex triple: a 1-D unique, ~10x faster
+        key = (key[:, 0] * nv + key[:, 1]) * nv + key[:, 2]
+        _, inverse, counts = np.unique(key, return_inverse=True, return_counts=True)
+    else:
+        _, inverse, counts = np.unique(key, axis=0, return_inverse=True, return_counts=True)
     twice = counts[inverse.reshape(-1)] == 2
     if not twice.any():
         return faces, 0

@@ -5,8 +5,10 @@ lattice edges (``crossings``), a narrow band of 8^3 bricks around them holds all
 per-node data (``bricks``), the exterior is flood-filled through a wall dilated by
 ``max_hole_voxels / 2`` and eroded back (holes up to that width are sealed, wider openings
 stay open), shell nodes get their side from uncrossed edges, sheets are thickened, inner
-shells vanish (``field``), and marching cubes runs per brick with stitched
-borders (``surface``). Normals and winding of the input are never trusted.
+shells vanish (``field``), marching cubes runs per brick with stitched
+borders (``surface``), flat boxes of that surface are retriangulated from their borders
+(``planar``), and a face budget reduces the rest (``simplify``). Normals and winding of the input
+are never trusted.
 Memory and time grow with the surface area at the target resolution, not with R^3.
 
 Frame: input and output in the normalized frame (the input fits in [-1, 1]^3).

@@ -13,7 +13,7 @@ from curation.geometry.metrics import mesh_stats
 from curation.sampling.sample import SampleConfig, sample_object
 from curation.geometry.distance import surface_distance
 from curation.sampling.sdf import signed_distance_naive
-from curation.repair.simplify import budget_faces, remove_fins
+from curation.repair.simplify import budget_faces, cut_pinches, keep_largest_parts, remove_fins
 from curation.repair.watertight import RepairConfig, make_watertight
 from schemas.samples import SDF_SETS, sdf_columns
 from tests import meshes as M
@@ -130,3 +130,76 @@ def test_sdf_of_budgeted_mesh_matches_the_unbudgeted_repair(torus_pair):
         assert np.abs(s[val][near] - full[near]).max() <= bound          # and within the bound of the full repair
         clear = np.abs(full) > 1.25 * bm["budget_deviation_max"]         # farther than the surfaces are apart
         assert np.mean(np.sign(s[val][clear]) == np.sign(full[clear])) >= 0.999
+
+
+def _merged(*meshes):
+    """One mesh of several, vertices at the same position merged (so the parts touch where they meet)."""
+    v = np.concatenate([m[0] for m in meshes])
+    off = np.cumsum([0] + [len(m[0]) for m in meshes[:-1]])
+    f = np.concatenate([np.asarray(m[1]) + o for m, o in zip(meshes, off)])
+    uv, inv = np.unique(np.round(v, 9), axis=0, return_inverse=True)
+    return uv, inv.reshape(-1)[f]
+
+
+@pytest.mark.parametrize("touch", ["edge", "vertex"])
+def test_cut_pinches_separates_two_boxes_that_touch(touch):
+    other = (1.0, 1.0, 0.0) if touch == "edge" else (1.0, 1.0, 1.0)
+    v, f = _merged(M.box(center=(0, 0, 0)), M.box(center=other))
+    st = mesh_stats(v, f)
+    assert not st["is_manifold"] and st["n_boundary_edges"] == 0
+    results = [cut_pinches(v, f, turn) for turn in (1, -1)]
+    split = [r for r in results if r is not None and mesh_stats(r[0], r[1])["is_manifold"]]
+    assert split, "one of the two pairings cuts the boxes apart"
+    cv, cf, n = split[0]
+    cs = mesh_stats(cv, cf)
+    assert cs["is_watertight"] and cs["is_winding_consistent"] and cs["n_components"] == 2 and n >= 1
+    assert len(cf) == len(f) and cs["volume"] == pytest.approx(st["volume"])
+    assert np.allclose(cv[cf], v[f])                 # every face where it was
+
+
+def test_cut_pinches_leaves_a_manifold_mesh_alone():
+    v, f = M.torus(0.6, 0.25, 24, 12)
+    cv, cf, n = cut_pinches(v, f)
+    assert n == 0 and len(cv) == len(v) and np.allclose(cv[cf], np.asarray(v)[f])
+
+
+def test_keep_largest_parts_drops_only_a_negligible_piece():
+    big, small = M.icosphere(2, 0.8), M.icosphere(1, 0.001, center=(0.9, 0, 0))
+    v, f = _merged(big, small)
+    kv, kf = keep_largest_parts(v, f, 1)
+    assert len(kf) == len(big[1]) and mesh_stats(kv, kf)["n_components"] == 1
+    v2, f2 = _merged(big, M.icosphere(1, 0.3, center=(0.9, 0, 0)))
+    kv, kf = keep_largest_parts(v2, f2, 1)             # 14% of the area: not dropped
+    assert len(kf) == len(f2)
+
+
+def test_a_pinch_left_by_the_collapse_is_cut_off_in_the_same_attempt(torus_pair, monkeypatch):
+    """The simplifier's result gets a tiny tetrahedron glued on along one of its edges (an edge with four faces,
+    as collapse leaves when it presses a thin part flat): it is cut off and the budget holds at the first try."""
+    import fast_simplification
+
+    (fv, ff, _), _ = torus_pair
+    real = fast_simplification.simplify
+
+    def pinched(*a, **k):
+        p, t = real(*a, **k)
+        p, t = np.asarray(p, np.float64), np.asarray(t, np.int64)
+        i, j = t[0, 0], t[0, 1]
+        e = p[j] - p[i]
+        n = np.cross(p[t[0, 1]] - p[t[0, 0]], p[t[0, 2]] - p[t[0, 0]])
+        n /= np.linalg.norm(n)
+        s = np.cross(e, n) / np.linalg.norm(e)
+        m, h = 0.5 * (p[i] + p[j]), 0.05 * np.linalg.norm(e)
+        c, d = len(p), len(p) + 1
+        p = np.concatenate([p, [m + h * n + h * s, m + h * n - h * s]])
+        tet = np.array([[i, j, c], [j, i, d], [i, c, d], [j, d, c]])
+        centre = p[[i, j, c, d]].mean(0)
+        for r in tet:                                  # outward
+            if np.dot(np.cross(p[r[1]] - p[r[0]], p[r[2]] - p[r[0]]), p[r].mean(0) - centre) < 0:
+                r[[1, 2]] = r[[2, 1]]
+        return p, np.concatenate([t, tet])
+    monkeypatch.setattr(fast_simplification, "simplify", pinched)
+    ov, of, m = budget_faces(fv, ff, 5000, BOUND)
+    assert m["budgeted"] and m["attempts"] == 1 and m["pinches_cut"] >= 1
+    st = mesh_stats(ov, of)
+    assert st["is_manifold"] and st["n_components"] == 1 and len(of) <= 5000
