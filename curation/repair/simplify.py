@@ -16,7 +16,11 @@ face. :func:`budget_faces` reduces it to ``max_faces`` with Fast-Quadric-Mesh-Si
    most ``max_deviation`` (a guard against collapses that cut off a feature, not an error bound
    between samples).
 
-Step 2 failing, the collapse is tried once more at a lower aggression (``SIMPLIFY_AGGRESSION``).
+Step 2 failing because collapse pressed two sheets of a thin part together (an edge with four faces, a
+vertex with two fans), :func:`cut_pinches` cuts the mesh apart there, :func:`keep_largest_parts` drops
+what that cut off when it is under 1e-3 of the area, and step 2 is repeated; on spot.obj and mug.obj at
+1024 this saves the second collapse (~10 CPU-s each). Step 2 still failing, the collapse is tried once
+more at a lower aggression (``SIMPLIFY_AGGRESSION``).
 A mesh that fails 2 or 3 comes back un-budgeted, with the reason in the metrics (``fallback``).
 
 Choice, measured on the resolution-1024 repairs of spot.obj (5.68 M faces) and duck.glb (7.59 M), CPU-s
