@@ -29,6 +29,8 @@ Frame: lattice units in and out (node spacing 1; the surface extraction's vertic
 import numba
 import numpy as np
 
+from curation.repair.simplify import drop_unused
+
 FLAT_LEVELS = (4, 2, 1)          # box sides, in bricks, tried in turn
 _MIN_FACES = 12                  # a box with fewer triangles is left alone (nothing to gain)
 _COS_MIN = 0.7071                # every face normal within 45 degrees of the box's plane
@@ -72,11 +74,9 @@ def merge_flat_regions(verts: np.ndarray, faces: np.ndarray, face_start: np.ndar
     keep_faces = _kept_faces(faces, face_start, done)
     out_f = np.concatenate([keep_faces] + new_parts) if new_parts else keep_faces
     verts = np.concatenate([np.asarray(verts, np.float64)] + new_verts) if new_verts else verts
-    used = np.zeros(len(verts), np.bool_)
-    used[out_f.reshape(-1)] = True
-    remap = (np.cumsum(used) - 1).astype(np.int32)
     metrics["flat_faces_after"] = int(len(out_f))
-    return np.ascontiguousarray(verts[used]), np.ascontiguousarray(remap[out_f]), metrics
+    verts, out_f = drop_unused(verts, out_f)
+    return np.ascontiguousarray(verts), np.ascontiguousarray(out_f), metrics
 
 
 def _kept_faces(faces, face_start, done):
@@ -146,16 +146,18 @@ def _retriangulate(verts, fl, lo, side, tol):
     fail = np.empty((0, 3), np.int64)
     centre = np.zeros(3)
     k = fl.shape[0]
+    fnorm = np.empty((k, 3))
     nx = 0.0
     ny = 0.0
     nz = 0.0
-    for i in range(k):                                   # area-weighted normal
+    for i in range(k):                                   # face normals (area-weighted) and their sum
         a, b, c = verts[fl[i, 0]], verts[fl[i, 1]], verts[fl[i, 2]]
         ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
         vx, vy, vz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
-        nx += uy * vz - uz * vy
-        ny += uz * vx - ux * vz
-        nz += ux * vy - uy * vx
+        fnorm[i, 0], fnorm[i, 1], fnorm[i, 2] = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        nx += fnorm[i, 0]
+        ny += fnorm[i, 1]
+        nz += fnorm[i, 2]
     nn = np.sqrt(nx * nx + ny * ny + nz * nz)
     if nn == 0.0:
         return fail, centre
@@ -176,10 +178,7 @@ def _retriangulate(verts, fl, lo, side, tol):
             if abs((p[0] - cx) * nx + (p[1] - cy) * ny + (p[2] - cz) * nz) > tol:
                 return fail, centre
     for i in range(k):
-        a, b, c = verts[fl[i, 0]], verts[fl[i, 1]], verts[fl[i, 2]]
-        ux, uy, uz = b[0] - a[0], b[1] - a[1], b[2] - a[2]
-        vx, vy, vz = c[0] - a[0], c[1] - a[1], c[2] - a[2]
-        fx, fy, fz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        fx, fy, fz = fnorm[i, 0], fnorm[i, 1], fnorm[i, 2]
         fn = np.sqrt(fx * fx + fy * fy + fz * fz)
         if fn == 0.0 or fx * nx + fy * ny + fz * nz < _COS_MIN * fn:
             return fail, centre

@@ -154,8 +154,9 @@ def cut_pinches(vertices: np.ndarray, faces: np.ndarray, turn: int = 1, max_edge
         return None                                                      # same direction: mis-wound
     twin[a], twin[b] = b, a
     n_edges = 0
-    for g in first[count > 2]:
-        hs = order[g:g + count[first == g][0]]
+    pinched = count > 2
+    for g, n in zip(first[pinched], count[pinched]):
+        hs = order[g:g + n]
         p, q = vertices[start[hs[0]]], vertices[end[hs[0]]]
         axis = (q - p) / (np.linalg.norm(q - p) or 1.0)
         third = vertices[f[hs // 3, (hs % 3 + 2) % 3]] - p
@@ -193,12 +194,11 @@ def keep_largest_parts(vertices: np.ndarray, faces: np.ndarray, n_parts: int, ma
     from curation.repair.check import face_areas
 
     nv = len(vertices)
-    n, label = connected_components(coo_matrix((np.ones(2 * len(faces), np.int8),
+    _, label = connected_components(coo_matrix((np.ones(2 * len(faces), np.int8),
                                                 (faces[:, [0, 0]].reshape(-1), faces[:, [1, 2]].reshape(-1))),
                                                shape=(nv, nv)), directed=False)
     part = label[faces[:, 0]]
-    n = len(np.unique(part))
-    if n <= n_parts:
+    if len(np.unique(part)) <= n_parts:
         return vertices, faces
     area = np.bincount(part, weights=face_areas(vertices, faces), minlength=label.max() + 1)
     keep = np.argsort(area)[::-1][:n_parts]
@@ -238,12 +238,12 @@ def _parity(f: np.ndarray) -> np.ndarray:
 
 
 def drop_unused(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Vertices that some face uses, in their order, and the faces renumbered to them."""
+    """Vertices that some face uses, in their order, and the faces renumbered to them (same integer dtype)."""
     used = np.zeros(len(vertices), bool)
     used[faces.reshape(-1)] = True
     if used.all():
         return vertices, faces
-    remap = np.cumsum(used) - 1
+    remap = (np.cumsum(used) - 1).astype(faces.dtype)
     return vertices[used], remap[faces]
 
 

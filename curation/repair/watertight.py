@@ -23,7 +23,7 @@ import numpy as np
 from curation.constants import REPAIR_BRICK, REPAIR_MAX_HOLE, REPAIR_PAD_BRICKS, REPAIR_RETRY_SHIFT
 from curation.errors import Reject
 from curation.geometry.metrics import normal_consistency
-from curation.repair.simplify import budget_faces
+from curation.repair.simplify import budget_faces, drop_unused
 from curation.geometry.distance import surface_distance
 from curation.repair.check import count_parts, drop_cavities
 from curation.repair.crossings import count_crossings, find_crossings, lattice_coords
@@ -141,10 +141,7 @@ def _repair(vertices, faces, cfg, metrics, timer, shift: float):
     out_v = lat_v
     out_f, metrics["n_cavities_removed"], topo = drop_cavities(out_v, out_f, orient=True)
     if metrics["n_cavities_removed"]:
-        used = np.zeros(len(out_v), bool)
-        used[out_f.reshape(-1)] = True
-        remap = (np.cumsum(used) - 1).astype(out_f.dtype)
-        out_v, out_f = out_v[used], remap[out_f]
+        out_v, out_f = drop_unused(out_v, out_f)
     timer("check")
     return out_v, out_f, topo
 
