@@ -37,6 +37,10 @@ canonicalize:
   symmetry_front: true
   ensemble_front: learned
   ensemble_weights: []
+  trust_file: true
+  upright_prior: 0.5
+  keep_file_min: -1.0
+  calibration_path: ''
 geometry:
   enabled: true
   score_only: false

@@ -38,7 +38,7 @@ FIELDS: list[tuple[pa.Field, str]] = [
     (pa.field("scale", pa.float64(), nullable=False), "source units -> normalized units factor"),
     (pa.field("rotation", pa.list_(pa.float64(), 9), nullable=False), "(3, 3) row-major proper rotation, normalized frame (+Y up, +Z front)"),
     (pa.field("canonical_method", pa.string()), "how the rotation was found: none, geometric, learned, ensemble"),
-    (pa.field("canonical_confidence", pa.float32()), "confidence of the rotation in [0, 1] (null when none)"),
+    (pa.field("canonical_confidence", pa.float32()), "calibrated probability in [0, 1] that the rotation's up is right (null when none)"),
     (pa.field("n_vertices_in", pa.int64()), "vertices of the loaded mesh after merging by position"),
     (pa.field("n_faces_in", pa.int64()), "triangles of the loaded mesh"),
     (pa.field("n_vertices", pa.int64()), "vertices of the watertight mesh that was sampled"),

@@ -61,6 +61,14 @@ from curation.canon import features as cf
 from curation.canon import stability as cs
 
 DEFAULT_MODEL = Path(__file__).resolve().parents[1] / "models" / "canon.onnx"
+DEFAULT_CALIBRATION = DEFAULT_MODEL.with_name("canon_calibration.json")
+CALIBRATION_FORMAT = "canon-calibration-v1"
+# a file format's conventional ups (in the order ties are broken) and the rotation each makes canonical: glTF is +Y up and
+# +Z front by its specification; OBJ, PLY and OFF files come +Y up (Maya, Blender's default OBJ export, the Stanford
+# scans) or +Z up (CAD tools, 3ds Max), STL mostly +Z up (printing, CAD); a +Z up file's front is -Y (Blender's)
+CONVENTION_FRAMES = {"+y": np.eye(3), "+z": np.array([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])}
+FILE_CONVENTIONS = {"glb": ("+y",), "gltf": ("+y",), "obj": ("+y", "+z"), "ply": ("+y", "+z"), "off": ("+y", "+z"),
+                    "stl": ("+z", "+y")}
 # the geometric method's fitted linear scores, written by `python -m curation.canon.training.fit_geometric --write`
 GEOMETRIC_WEIGHTS = DEFAULT_MODEL.with_name("canon_geometric.json")
 GEOMETRIC_FORMAT = "canon-geometric-linear-v1"
@@ -103,6 +111,15 @@ class CanonicalizeConfig:
     ensemble_front: str = "learned"   # ensemble: the front from the learned model alone (geometric front cues are weak), or "combined"
     ensemble_weights: tuple[float, ...] = ()  # ensemble: (w_geometric, w_learned) of the two log-probabilities; () = the model
                                     # JSON's (fitted with it: curation.canon.training.fit_ensemble), else (1, 1)
+    trust_file: bool = True         # the file format's own up (glTF +Y; OBJ / PLY / OFF / STL +Y or +Z) is evidence: the
+                                    # file keeps its pose unless its calibrated probability of being upright is below
+                                    # keep_file_min (see "Do no harm" in curation/canon/README.md)
+    upright_prior: float = 0.5      # trust_file: the prior probability that a file's conventional axes are upright
+    keep_file_min: float = -1.0     # trust_file: keep the conventional pose while its calibrated probability is >= this;
+                                    # < 0 = the calibration's fitted keep_file_min (chosen on validation sets for >= 99.5%
+                                    # of upright files kept)
+    calibration_path: str = ""      # the confidence calibration (canon-calibration-v1 JSON); "" = curation/models/
+                                    # canon_calibration.json (written by curation.canon.training.protocol fit)
 
 
 def make_canonicalizer(cfg: CanonicalizeConfig):
@@ -148,11 +165,49 @@ class Canonicalizer:
         self._sessions = [ort.InferenceSession(str(p), opts, providers=["CPUExecutionProvider"]) for p in files]
         self._meta = meta
 
-    def __call__(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> tuple[np.ndarray, float, dict]:
+    def __call__(self, vertices: np.ndarray, faces: np.ndarray, seed: int,
+                 file_format: str = "") -> tuple[np.ndarray, float, dict]:
+        """(R, confidence, metrics). With ``trust_file`` and a ``file_format`` of ``FILE_CONVENTIONS`` the file keeps
+        its conventional pose (``CONVENTION_FRAMES``, no snap) unless the calibrated probability of that pose is
+        below ``keep_file_min``; confidence is the calibrated probability that the returned up is right."""
+        a = self.analyse(vertices, faces, seed)
+        ups = FILE_CONVENTIONS.get(file_format.lower(), ()) if self.cfg.trust_file else ()
+        calib = self.calibration()
+        keep_min = self.cfg.keep_file_min if self.cfg.keep_file_min >= 0 else float(calib["keep_file_min"])
+        keep, conf, p_file = file_pose_decision({c: a["evidence"][c] for c in ups}, a["p_model"], calib,
+                                                self.cfg.upright_prior, keep_min)
+        metrics = a["metrics"]
+        metrics.update(model_confidence=a["p_model"], file_up_probability=p_file, kept_file_pose=keep is not None)
+        if ups:
+            metrics["convention"] = keep or "rotated"
+        rot = CONVENTION_FRAMES[keep].copy() if keep else a["rotation"]
+        return rot, conf, metrics
+
+    def analyse(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
+        """The model's own answer and the evidence the file-convention decision reads: ``rotation`` (3, 3, snapped,
+        with its front), ``p_model`` (the probability mass of its up), ``evidence`` {"+y", "+z": {term: the logit
+        of the probability mass that term gives the options whose up is within CANON_SAME_UP_DEG of that input
+        axis}} for the terms ``EVIDENCE`` (``total`` is the method's own distribution; ``rest`` is the best rest
+        term of those options, in log units), ``metrics``."""
         terms = self.score_terms(vertices, faces, seed)
         front = terms["learned"] if self.cfg.method == "ensemble" and self.cfg.ensemble_front == "learned" else None
-        return _decide(self.combine(terms), terms["frames"], terms["pts"], self.cfg, terms["metrics"], front,
-                       terms["nrm"])
+        logp = self.combine(terms)
+        rot, p_model, metrics = _decide(logp, terms["frames"], terms["pts"], self.cfg, terms["metrics"], front,
+                                        terms["nrm"])
+        ups = option_rotations(terms["frames"]).reshape(-1, 3, 3)[:, 1]
+        cos = np.cos(np.radians(K.CANON_SAME_UP_DEG))
+        dists = {"total": logp, "learned": terms.get("learned"), "geometric": terms.get("geometric")}
+        rest = np.broadcast_to(np.asarray(terms.get("rest", 0.0), float), logp.shape).ravel()
+        evidence = {}
+        for c, fr in CONVENTION_FRAMES.items():
+            near = ups @ fr[1] > cos
+            ev = {k: _mass_logit(d.ravel(), near) if d is not None else 0.0 for k, d in dists.items()}
+            ev["rest"] = float(np.clip(rest[near].max(), -EVIDENCE_CLIP, EVIDENCE_CLIP)) if near.any() else -EVIDENCE_CLIP
+            evidence[c] = ev
+        return {"rotation": rot, "p_model": p_model, "evidence": evidence, "metrics": metrics}
+
+    def calibration(self) -> dict:
+        return load_calibration(self.cfg.calibration_path or DEFAULT_CALIBRATION)
 
     def score_terms(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
         """The per-option terms (M, 24) the method adds up: ``geometric`` / ``learned`` log-distributions over
@@ -234,6 +289,79 @@ class Canonicalizer:
         if "learned" in terms:
             logp = logp + wl * terms["learned"]
         return logp + terms.get("rest", 0.0)
+
+
+@functools.cache
+def load_calibration(path) -> dict:
+    """The ``canon-calibration-v1`` maps: {"file_up": {"features", "w", "b"}: a logistic model of the evidence
+    (``b`` is prior-free: the fit's base rate was an offset), "model_up": {"a", "b"}: Platt scaling of the logit of
+    the model's up mass, "keep_file_min"}. Read once per path."""
+    try:
+        meta = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise ConfigError(f"cannot read the canonicalizer's calibration {str(path)!r}: {e}") from None
+    if meta.get("format") != CALIBRATION_FORMAT:
+        raise ConfigError(f"{str(path)!r} is not a {CALIBRATION_FORMAT} file (format {meta.get('format')!r})")
+    if not isinstance(meta.get("keep_file_min"), (int, float)) or not 0.0 <= meta["keep_file_min"] <= 1.0:
+        raise ConfigError(f"{str(path)!r}: keep_file_min must be a number in [0, 1], got {meta.get('keep_file_min')!r}")
+    m, fu = meta.get("model_up") or {}, meta.get("file_up") or {}
+    if not all(isinstance(m.get(x), (int, float)) and np.isfinite(m[x]) for x in ("a", "b")):
+        raise ConfigError(f"{str(path)!r}: model_up needs finite a and b, got {m!r}")
+    feats, w = fu.get("features"), fu.get("w")
+    numbers = isinstance(w, list) and all(isinstance(x, (int, float)) for x in w + [fu.get("b")])
+    if (not isinstance(feats, list) or not set(feats) <= set(EVIDENCE) or not numbers or len(w) != len(feats)
+            or not np.isfinite(np.asarray(w + [fu["b"]], float)).all()):
+        raise ConfigError(f"{str(path)!r}: file_up needs features (of {EVIDENCE}), as many finite w and a finite b, "
+                          f"got {fu!r}")
+    return meta
+
+
+EVIDENCE = ("total", "learned", "geometric", "rest")   # what analyse() measures per conventional up
+EVIDENCE_CLIP = 40.0
+
+
+def _mass_logit(logp: np.ndarray, mask: np.ndarray) -> float:
+    """The logit of the probability mass of the masked entries of a log-score vector, clipped to +-EVIDENCE_CLIP."""
+    if not mask.any():
+        return -EVIDENCE_CLIP
+    top = logp.max()
+    tot = np.log(np.exp(logp - top).sum())
+    a = np.log(np.exp(logp[mask] - top).sum()) - tot                  # log mass, <= 0
+    b = np.log(max(np.exp(logp[~mask] - top).sum(), 1e-300)) - tot if (~mask).any() else -2 * EVIDENCE_CLIP
+    return float(np.clip(a - b, -EVIDENCE_CLIP, EVIDENCE_CLIP))
+
+
+def _logit(p: float) -> float:
+    p = min(max(float(p), 1e-6), 1.0 - 1e-6)
+    return float(np.log(p / (1.0 - p)))
+
+
+def _sigmoid(z: float) -> float:
+    return float(1.0 / (1.0 + np.exp(-z)))
+
+
+def file_pose_decision(evidence: dict, p_model: float, calib: dict, prior: float,
+                       keep_min: float) -> tuple[str | None, float, float]:
+    """Keep the file's conventional pose, or the model's? (kept up key or None, confidence, file probability).
+
+    evidence {conventional up key: {term: value}} (``Canonicalizer.analyse``; empty: no convention, the model
+    decides). Each conventional up's calibrated probability of being the true up is
+    sigmoid(w . x + b + logit(prior / len(evidence))), x the calibration's ``file_up`` features of its evidence; the
+    most probable one is kept when that probability is >= keep_min, and then it is the confidence. Otherwise the
+    model's pose is returned with confidence sigmoid(a logit(p_model) + b) (``calib["model_up"]``). The file
+    probability is -1 without a convention. The evaluation protocol (``curation.canon.training.protocol``) replays
+    its rows through this same function."""
+    m = calib["model_up"]
+    model_conf = _sigmoid(m["a"] * _logit(p_model) + m["b"])
+    if not evidence:
+        return None, model_conf, -1.0
+    fu, offset = calib["file_up"], _logit(prior / len(evidence))
+    w = np.asarray(fu["w"], float)
+    post = {c: _sigmoid(float(w @ [ev[k] for k in fu["features"]]) + fu["b"] + offset) for c, ev in evidence.items()}
+    best = max(post, key=post.get)          # dicts keep the convention's order: ties go to its first up
+    if post[best] >= keep_min:
+        return best, post[best], post[best]
+    return None, model_conf, post[best]
 
 
 def option_rotations(frames: np.ndarray) -> np.ndarray:

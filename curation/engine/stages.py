@@ -240,7 +240,7 @@ class CanonicalizeStage(Stage):
         asset = record.asset            # the loaded mesh, in the working mesh's frame (repair keeps the frame)
         loaded = cfg.geometry == "loaded" and asset is not None and len(asset.faces) > 0
         v, f = (asset.vertices, asset.faces) if loaded else (record.vertices, record.faces)
-        rot, confidence, metrics = self._canon(v, f, seed)
+        rot, confidence, metrics = self._canon(v, f, seed, str(record.info.get("load.format", "")))
         metrics["geometry"] = "loaded" if loaded else "repaired"
         record.add_metrics(self.name, metrics)
         record.add_metrics(self.name, {"confidence": confidence})

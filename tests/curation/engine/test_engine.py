@@ -282,6 +282,11 @@ def test_canonicalize_stage_turns_a_misposed_chair_upright_and_records_it_in_sha
         assert rows[name]["canonical_method"] == "ensemble" and 0.0 <= rows[name]["canonical_confidence"] <= 1.0
         metrics = dict(led[name]["metrics"])
         assert "canonicalize.confidence" in metrics, sorted(metrics)
+        assert metrics["canonicalize.confidence"] == pytest.approx(rows[name]["canonical_confidence"])
+    # do no harm: the upright OBJ keeps its axes exactly (the +Y convention), the lying one is turned by the model
+    assert np.array_equal(np.asarray(rows["upright_chair.obj"]["rotation"], float).reshape(3, 3), np.eye(3))
+    assert json.loads(led["upright_chair.obj"]["info"])["canonicalize.convention"] == "+y"
+    assert json.loads(led["lying_chair.obj"]["info"])["canonicalize.convention"] == "rotated"
     engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true", "canonicalize.min_confidence=1.01",
                     "canonicalize.on_low_confidence=reject", stages=stages), str(src), str(tmp_path / "rej"),
                log=lambda *_: None)

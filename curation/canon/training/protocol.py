@@ -1,0 +1,360 @@
+"""The canonicalizer's evaluation protocol: validation sets to fit and choose on, test sets to report on once.
+
+    python -m curation.canon.training.protocol score --set NAME [--data DIR] --out ROWS.jsonl [--n-rot 2]
+        [--seed 20000] [--every 1] [--sample-seed 0]
+    python -m curation.canon.training.protocol fit --rows A.jsonl,B.jsonl [--write]
+    python -m curation.canon.training.protocol report --rows C.jsonl [--convention gltf|obj] [--prior 0.5]
+
+**Sets** (``SETS``): each has a role. ``validation`` sets (the Sweet Home 3D held-out tenth, the CGAL figures, the
+procedural held-out shapes) are what the calibration is fitted on and every choice is made on; ``fit`` refuses any
+other. ``test`` sets (the 0 A.D. figures and animals, the 0 A.D. static meshes, the Warzone 2100 structures and features,
+the shared corpus) are only
+reported on, once per candidate that is already chosen. No model, weight or threshold of the shipped canonicalizer
+was fitted or chosen on a test set (the corpus was read once before, as a do-no-harm gate: see the canon README).
+
+**Cases.** Every asset, in its canonical pose (+Y up, its front), is scored as the file ``upright`` (as it is), as a
++Z-up export of it (``zup``: ``CONVENTION_FRAMES["+z"]``), under ``--n-rot`` axis-aligned and as many uniformly
+random rotations (``evaluate.test_rotations``). The canonicalizer is run once per case (``Canonicalizer.analyse``);
+a row keeps what the file-convention decision reads (the up masses at +Y and +Z, the model's own up and its mass)
+and the truth, so that decisions under any convention, prior or threshold are replayed from the rows by
+``canonicalize.file_pose_decision``, the function the funnel calls.
+
+**Rates** for a convention (``gltf``: the file's +Y is its up; ``obj``: +Y or +Z): *upright kept* over the cases
+whose conventional up is the true up (the file as it is, a yaw of it, and for ``obj`` its +Z export), *rotated ->
+upright* over the others; an output is upright when its up is within ``evaluate.UP_TOL_DEG`` (10 deg) of the true
+up. Both with Wilson 95% intervals (``scipy.stats.binomtest``), per set and per category. The recorded confidence
+is judged by its expected calibration error (10 equal-width bins, the cases weighed so that the conventional-upright
+ones carry the prior's share).
+"""
+
+import argparse
+import csv
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.optimize import minimize
+from scipy.stats import binomtest
+
+from curation.errors import Reject
+from curation.canon import canonicalize as cc
+from curation.canon.training import dataset, evaluate, procedural, validate
+
+# name -> (role, kind, what it is); kind "folder:SPLIT" reads --data with dataset.folder_meshes
+SETS = {
+    "sh3d": ("validation", "folder:val", "Sweet Home 3D held-out tenth (sh3d.py output; dataset.folder_split)"),
+    "cgal": ("validation", "folder:all", "CGAL figures and animals (cgal.py output)"),
+    "procedural": ("validation", "procedural", "procedural held-out shapes (seed 20000, 2 per category)"),
+    "zeroad": ("test", "folder:all", "0 A.D. figures and animals (zero_ad.py output)"),
+    "zeroad_static": ("test", "folder:all", "0 A.D. static meshes: trees, rocks, buildings, ships (zero_ad.py --static)"),
+    "warzone": ("test", "folder:all", "Warzone 2100 structures and map features (warzone.py output; up only)"),
+    "corpus": ("test", "corpus", "the shared corpus' meshes of known pose (evaluate.KNOWN_POSES)"),
+}
+CONVENTIONS = {"gltf": ("+y",), "obj": ("+y", "+z")}
+ECE_BINS = 10
+KEEP_RULE = 0.99             # fit: the largest keep_file_min whose validation upright-kept rate is at least this
+FEATURE_SETS = (("total",), ("total", "rest"), ("learned", "geometric", "rest"), ("total", "learned", "geometric", "rest"))
+L2 = 1e-2                    # the file_up fit's ridge penalty (features are logits of order 1-40)
+
+
+def categories(folder: Path) -> dict[str, str]:
+    """{mesh stem: category} from a folder's MANIFEST.csv: its ``category`` column, else the source path's
+    first directory below the format's root (0 A.D.: structures, props, trees, ...), else ''."""
+    out = {}
+    man = folder / "MANIFEST.csv"
+    if not man.is_file():
+        return out
+    with open(man, newline="") as fh:
+        for row in csv.DictReader(fh):
+            stem = Path(row.get("file", "")).stem
+            cat = row.get("category", "")
+            if not cat and row.get("source"):
+                parts = [p for p in row["source"].split("/") if p not in ("art", "meshes")]
+                cat = parts[0] if len(parts) > 1 else ""
+                if cat == "skeletal":
+                    name = parts[-1]
+                    cat = "animal" if name.startswith(("animal", "dragon", "bird", "fish")) else "figure"
+            out[stem] = cat
+    return out
+
+
+def assets(name: str, data: str, every: int, seed: int):
+    """Yield (asset, category, vertices, faces, front) of a set (normalized, canonical pose)."""
+    kind = SETS[name][1]
+    if kind.startswith("folder:"):
+        if not data:
+            raise SystemExit(f"--set {name} needs --data (the folder {SETS[name][2]})")
+        cats = categories(Path(data))
+        no_front = dataset.folder_no_front(data)
+        for j, (stem, v, f) in enumerate(dataset.folder_meshes(data, kind.split(":")[1])):
+            if j % max(1, every) == 0:
+                yield stem, cats.get(stem, ""), v, f, None if stem in no_front else (0, 0, 1)
+    elif kind == "procedural":
+        rng = np.random.default_rng(seed)
+        for i in range(2):
+            for cat in procedural.CATEGORIES:
+                v, f = procedural.make_object(cat, rng, warp=0.08 if i % 2 else 0.0, augment=True)
+                yield f"{cat}_{i}", cat, v, f, None if cat in validate.NO_FRONT else (0, 0, 1)
+    else:
+        corpus = Path(data or "../shared/corpus")
+        for stem in evaluate.KNOWN_POSES:
+            if (corpus / stem).is_file():
+                try:
+                    v, f = evaluate.load_normalized(corpus / stem)
+                except Reject:
+                    continue
+                yield stem, "corpus", v, f, evaluate.KNOWN_POSES[stem]
+
+
+def cases(n_rot: int, rng) -> list[tuple[str, np.ndarray]]:
+    """(kind, rotation applied to the canonical asset): the file upright, its +Z-up export, the rotations."""
+    return [("upright", np.eye(3)), ("zup", cc.CONVENTION_FRAMES["+z"].T)] + evaluate.test_rotations(n_rot, rng)
+
+
+def score_set(name: str, canon, data: str = "", n_rot: int = 2, seed: int = 20_000, every: int = 1,
+              sample_seed: int = 0):
+    """Yield one row per case of every asset of set ``name`` (see the module doc)."""
+    for j, (asset, cat, v, f, front) in enumerate(assets(name, data, every, seed)):
+        rng = np.random.default_rng(seed + j)
+        a = evaluate.true_rotation(front)
+        for i, (kind, rt) in enumerate(cases(n_rot, rng)):
+            vr = evaluate.normalize(v @ rt.T)
+            r_true = a @ rt.T                       # the canonicalizing rotation of this case
+            t = time.perf_counter()
+            out = canon.analyse(vr, f, seed * 1000 + j * 100 + i + 10_000_019 * sample_seed)
+            dt = time.perf_counter() - t
+            r = out["rotation"]
+            yield {"set": name, "asset": asset, "category": cat, "case": kind, "has_front": front is not None,
+                   "true_up": [float(x) for x in r_true[1]],
+                   "y_true": evaluate.angle(r_true[1], np.array([0.0, 1.0, 0.0])) <= evaluate.UP_TOL_DEG,
+                   "z_true": evaluate.angle(r_true[1], np.array([0.0, 0.0, 1.0])) <= evaluate.UP_TOL_DEG,
+                   "ev_y": out["evidence"]["+y"], "ev_z": out["evidence"]["+z"], "p_model": out["p_model"],
+                   "model_up_err": evaluate.angle(r[1], r_true[1]), "model_front_err": evaluate.angle(r[2], r_true[2]),
+                   "sample_seed": sample_seed, "seconds": dt}
+
+
+def read_rows(paths: str) -> list[dict]:
+    rows = []
+    for p in [s for s in paths.split(",") if s]:
+        rows += [json.loads(line) for line in Path(p).read_text().splitlines() if line.strip()]
+    return rows
+
+
+def conventional(row: dict, ups) -> bool:
+    """The case's conventional up (one of ``ups``) is its true up."""
+    return ("+y" in ups and row["y_true"]) or ("+z" in ups and row["z_true"])
+
+
+def decide(row: dict, ups, calib: dict, prior: float, keep_min: float) -> tuple[bool, float, bool]:
+    """(output up within tolerance, confidence, kept the file pose) for one row under convention ``ups``."""
+    ev = {"+y": row["ev_y"], "+z": row["ev_z"]}
+    keep, conf, _ = cc.file_pose_decision({c: ev[c] for c in ups}, row["p_model"], calib, prior, keep_min)
+    if keep is not None:
+        return bool(row["y_true"] if keep == "+y" else row["z_true"]), conf, True
+    return row["model_up_err"] <= evaluate.UP_TOL_DEG, conf, False
+
+
+def _logistic(x: np.ndarray, y: np.ndarray, offset: np.ndarray, l2: float = 0.0) -> tuple[np.ndarray, float]:
+    """(w, b) of logistic regression P(y) = sigmoid(x w + b + offset) by maximum likelihood, with an L2 penalty
+    l2 |w|^2 (x (n, d)). A handful of parameters: scipy's BFGS is all it takes."""
+    x = np.atleast_2d(np.asarray(x, float).T).T
+
+    def nll(p):
+        z = x @ p[:-1] + p[-1] + offset
+        e = np.exp(-np.abs(z))
+        g = np.where(z > 0, 1 / (1 + e), e / (1 + e)) - y         # dnll/dz, overflow-free
+        return (float(np.sum(np.logaddexp(0.0, z) - y * z) + l2 * p[:-1] @ p[:-1]),
+                np.append(x.T @ g + 2 * l2 * p[:-1], g.sum()))
+    res = minimize(nll, np.append(np.full(x.shape[1], 0.1), 0.0), jac=True, method="BFGS")
+    return res.x[:-1], float(res.x[-1])
+
+
+def _platt(x: np.ndarray, y: np.ndarray, offset: np.ndarray) -> tuple[float, float]:
+    """(a, b) of P(y) = sigmoid(a x + b + offset) (one feature)."""
+    w, b = _logistic(x[:, None], y, offset)
+    return float(w[0]), b
+
+
+def _file_up_data(rows: list[dict], features) -> tuple[np.ndarray, np.ndarray]:
+    """Features (2n, d) and labels (2n,) of every row's +Y and +Z: is that axis the true up?"""
+    x = np.array([[r[ev][k] for k in features] for ev in ("ev_y", "ev_z") for r in rows], float)
+    y = np.array([r[t] for t in ("y_true", "z_true") for r in rows], float)
+    return x, y
+
+
+def fit_file_up(rows: list[dict], features) -> dict:
+    x, y = _file_up_data(rows, features)
+    base = float(np.clip(y.mean(), 1e-3, 1 - 1e-3))
+    w, b = _logistic(x, y, np.full(len(y), cc._logit(base)), L2)
+    return {"features": list(features), "w": [float(v) for v in w], "b": b}
+
+
+def choose_keep_min(rows: list[dict], calib: dict, rule: float) -> float:
+    """The largest threshold of a grid whose upright-kept rate on ``rows`` (convention gltf, prior 0.5) is >= rule
+    (0 when none is: keep every file)."""
+    ups = CONVENTIONS["gltf"]
+    up_rows = [r for r in rows if conventional(r, ups)]
+    keep_min = 0.0
+    for t in np.concatenate([np.logspace(-8, -1, 71), np.arange(0.105, 0.951, 0.005)]):
+        if np.mean([decide(r, ups, calib, 0.5, t)[0] for r in up_rows]) >= rule:
+            keep_min = float(t)
+    return keep_min
+
+
+def cross_validate(rows: list[dict], features, rule: float, folds: int = 5) -> dict:
+    """Asset-grouped k-fold: fit the file_up model and keep_file_min on k-1 folds, replay the held-out fold;
+    pooled upright-kept and rotated -> upright rates (convention gltf, prior 0.5) and the held-out log-loss."""
+    keys = sorted({(r["set"], r["asset"]) for r in rows})
+    fold = {k: i % folds for i, k in enumerate(np.random.default_rng(0).permutation(len(keys)))}
+    fold = {keys[i]: f for i, f in fold.items()}
+    ups, out, nll = CONVENTIONS["gltf"], [], 0.0
+    for f in range(folds):
+        train = [r for r in rows if fold[(r["set"], r["asset"])] != f]
+        test = [r for r in rows if fold[(r["set"], r["asset"])] == f]
+        calib = {"file_up": fit_file_up(train, features), "model_up": {"a": 1.0, "b": 0.0}}
+        t = choose_keep_min(train, calib, rule)
+        out += [(conventional(r, ups), decide(r, ups, calib, 0.5, t)[0]) for r in test]
+        x, y = _file_up_data(test, features)
+        z = x @ np.asarray(calib["file_up"]["w"]) + calib["file_up"]["b"] + cc._logit(float(np.mean(y)))
+        nll += float(np.sum(np.logaddexp(0.0, z) - y * z))
+    up = np.array([o[0] for o in out])
+    ok = np.array([o[1] for o in out])
+    return {"features": list(features), "upright_kept": float(ok[up].mean()), "rotated_upright": float(ok[~up].mean()),
+            "log_loss": nll / (2 * len(rows))}
+
+
+def fit(rows: list[dict], rule: float = KEEP_RULE, candidates=None) -> dict:
+    """The calibration and keep_file_min from validation rows (refuses rows of a test set).
+
+    1. The ``file_up`` features: among ``candidates`` (``FEATURE_SETS``) the one with the best asset-grouped
+       cross-validated rotated -> upright rate at the rule (ties: lower log-loss), then refitted on all rows:
+       logistic regression of "this axis is the true up" on the evidence of every row's +Y and +Z, with the
+       data's base rate as an offset (so ``b`` is prior-free; the funnel adds logit(prior / #ups)).
+    2. ``keep_file_min``: the largest threshold whose upright-kept rate on the rows (convention gltf, prior 0.5)
+       is >= ``rule``.
+    3. ``model_up``: Platt scaling of logit(p_model) -> the model's up is right, over the rows the rule rotates."""
+    bad = sorted({r["set"] for r in rows if SETS.get(r["set"], ("test",))[0] != "validation"})
+    if bad:
+        raise SystemExit(f"fit reads validation sets only; these are not: {bad}")
+    cands = [cross_validate(rows, f, rule) for f in (candidates or FEATURE_SETS)]
+    best = max(cands, key=lambda c: (round(c["rotated_upright"], 3), -c["log_loss"]))
+    calib = {"format": cc.CALIBRATION_FORMAT, "file_up": fit_file_up(rows, best["features"]),
+             "model_up": {"a": 1.0, "b": 0.0}}
+    keep_min = choose_keep_min(rows, calib, rule)
+    rotated = [r for r in rows if not decide(r, CONVENTIONS["gltf"], calib, 0.5, keep_min)[2]]
+    if len(rotated) >= 10:
+        xm = np.vectorize(cc._logit)(np.array([r["p_model"] for r in rotated]))
+        ym = np.array([r["model_up_err"] <= evaluate.UP_TOL_DEG for r in rotated], float)
+        am, bm = _platt(xm, ym, np.zeros(len(xm)))
+        calib["model_up"] = {"a": am, "b": bm}
+    calib.update(keep_file_min=keep_min, rule=f"largest keep_file_min with validation upright kept >= {rule} "
+                 "(convention gltf, prior 0.5)", candidates=cands,
+                 sets={s: sum(r["set"] == s for r in rows) for s in sorted({r["set"] for r in rows})},
+                 assets=len({(r["set"], r["asset"]) for r in rows}), rows=len(rows), model_up_rows=len(rotated))
+    return calib
+
+
+def wilson(k: int, n: int) -> tuple[float, float]:
+    if n == 0:
+        return float("nan"), float("nan")
+    ci = binomtest(k, n).proportion_ci(0.95, method="wilson")
+    return float(ci.low), float(ci.high)
+
+
+def ece(conf: np.ndarray, ok: np.ndarray, w: np.ndarray, bins: int = ECE_BINS) -> float:
+    """Weighted expected calibration error over equal-width confidence bins."""
+    idx = np.minimum((conf * bins).astype(int), bins - 1)
+    total, w = 0.0, w / w.sum()
+    for b in range(bins):
+        m = idx == b
+        if m.any():
+            total += abs(np.average(conf[m], weights=w[m]) - np.average(ok[m], weights=w[m])) * w[m].sum()
+    return float(total)
+
+
+def rates(rows: list[dict], ups, calib: dict, prior: float, keep_min: float) -> dict:
+    """Upright kept / rotated -> upright (with Wilson intervals), the model alone on the same cases, and the ECE."""
+    res = [decide(r, ups, calib, prior, keep_min) for r in rows]
+    up = np.array([conventional(r, ups) for r in rows])
+    ok = np.array([x[0] for x in res])
+    conf = np.array([x[1] for x in res])
+    model_ok = np.array([r["model_up_err"] <= evaluate.UP_TOL_DEG for r in rows])
+    out = {"n": len(rows), "assets": len({(r["set"], r["asset"]) for r in rows})}
+    for key, m in (("upright_kept", up), ("rotated_upright", ~up)):
+        k, n = int(ok[m].sum()), int(m.sum())
+        out[key] = (k, n, *wilson(k, n))
+        out[f"model_{key}"] = (int(model_ok[m].sum()), n, *wilson(int(model_ok[m].sum()), n))
+    w = np.where(up, prior / max(up.sum(), 1), (1 - prior) / max((~up).sum(), 1))
+    out["ece"] = ece(conf, ok.astype(float), w) if len(rows) else float("nan")
+    out["kept"] = float(np.mean([x[2] for x in res])) if res else float("nan")
+    return out
+
+
+def _cell(t) -> str:
+    k, n, lo, hi = t
+    return f"{k}/{n} = {k / n:.3f} [{lo:.3f}, {hi:.3f}]" if n else "-"
+
+
+def report(rows: list[dict], convention: str, calib: dict, prior: float, keep_min: float) -> str:
+    ups = CONVENTIONS[convention]
+    lines = [f"convention {convention} (conventional ups {', '.join(ups)}), prior {prior}, keep_file_min {keep_min}",
+             "", "| set | group | assets | cases | upright kept | rotated -> upright | model alone: kept | "
+             "model alone: rotated | ECE |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for s in sorted({r["set"] for r in rows}):
+        rs = [r for r in rows if r["set"] == s]
+        groups = [("all", rs)] + [(c or "-", [r for r in rs if r["category"] == c])
+                                  for c in sorted({r["category"] for r in rs})]
+        for g, grs in groups if len(groups) > 2 else groups[:1]:
+            m = rates(grs, ups, calib, prior, keep_min)
+            lines.append(f"| {s} | {g} | {m['assets']} | {m['n']} | {_cell(m['upright_kept'])} | "
+                         f"{_cell(m['rotated_upright'])} | {_cell(m['model_upright_kept'])} | "
+                         f"{_cell(m['model_rotated_upright'])} | {m['ece']:.3f} |")
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description="the canonicalizer's validation / test protocol")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sc = sub.add_parser("score", help="run the canonicalizer on every case of a set, one JSON row per case")
+    sc.add_argument("--set", required=True, choices=sorted(SETS))
+    sc.add_argument("--data", default="", help="the set's folder (folder sets) or the corpus (corpus)")
+    sc.add_argument("--out", required=True)
+    sc.add_argument("--n-rot", type=int, default=2)
+    sc.add_argument("--seed", type=int, default=20_000)
+    sc.add_argument("--every", type=int, default=1, help="every k-th asset of the set")
+    evaluate.add_canonicalizer_args(sc)
+    fi = sub.add_parser("fit", help="fit the calibration and keep_file_min on validation rows")
+    fi.add_argument("--rows", required=True, help="comma-separated JSONL files of validation sets")
+    fi.add_argument("--write", action="store_true", help=f"write {cc.DEFAULT_CALIBRATION}")
+    rp = sub.add_parser("report", help="rates, intervals and ECE of the shipped decision on rows")
+    rp.add_argument("--rows", required=True)
+    rp.add_argument("--convention", default="gltf", choices=sorted(CONVENTIONS))
+    rp.add_argument("--prior", type=float, default=cc.CanonicalizeConfig.upright_prior)
+    rp.add_argument("--keep-file-min", type=float, default=-1.0, help="< 0: the calibration's fitted value")
+    rp.add_argument("--calibration", default="", help="a canon-calibration-v1 JSON ('' = the shipped one)")
+    a = ap.parse_args(argv)
+    if a.cmd == "score":
+        canon = evaluate.canonicalizers(["ensemble"], a)["ensemble"]
+        n = 0
+        with open(a.out, "w") as fh:
+            for row in score_set(a.set, canon, a.data, a.n_rot, a.seed, a.every, a.sample_seed):
+                fh.write(json.dumps(row) + "\n")
+                n += 1
+        print(f"{a.set}: {n} rows -> {a.out}")
+    elif a.cmd == "fit":
+        calib = fit(read_rows(a.rows))
+        calib["command"] = "python -m curation.canon.training.protocol fit --rows " + a.rows + " --write"
+        print(json.dumps(calib, indent=1))
+        if a.write:
+            Path(cc.DEFAULT_CALIBRATION).write_text(json.dumps(calib, indent=1) + "\n")
+    else:
+        calib = cc.load_calibration(a.calibration or cc.DEFAULT_CALIBRATION)
+        keep_min = a.keep_file_min if a.keep_file_min >= 0 else float(calib["keep_file_min"])
+        print(report(read_rows(a.rows), a.convention, calib, a.prior, keep_min))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,244 @@
+"""Do no harm: the file format's own up as evidence, the calibrated confidence, and the evaluation protocol."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from curation.errors import ConfigError
+from curation.canon import canonicalize as cc
+from curation.canon.training import procedural, protocol
+
+CALIB = {"format": cc.CALIBRATION_FORMAT, "file_up": {"features": ["total"], "w": [0.6], "b": 0.3},
+         "model_up": {"a": 0.8, "b": 0.5}, "keep_file_min": 0.05}
+
+
+def _ev(p):
+    """Evidence of an up mass p (its logit as the 'total' term)."""
+    return {"total": float(np.log(p / (1 - p)))}
+
+
+def _canon(**kw):
+    c = cc.make_canonicalizer(cc.CanonicalizeConfig(enabled=True, **kw))
+    c.setup()
+    return c
+
+
+def _up_err(r, r0):
+    """Degrees between the canonical up +Y and where r puts the object's true up (r0 turned it away)."""
+    up = r @ r0 @ np.array([0.0, 1.0, 0.0])
+    return float(np.degrees(np.arccos(np.clip(up[1], -1.0, 1.0))))
+
+
+def test_the_shipped_calibration_loads_and_fits_in_its_ranges():
+    calib = cc.load_calibration(cc.DEFAULT_CALIBRATION)
+    assert 0.0 <= calib["keep_file_min"] <= 1.0 and calib["model_up"]["a"] > 0
+    assert set(calib["sets"]) <= {n for n, (role, _, _) in protocol.SETS.items() if role == "validation"}
+
+
+@pytest.mark.parametrize("bad", [{"format": "x"}, {**CALIB, "file_up": {"features": ["total"], "w": ["1"], "b": 0}},
+                                 {**CALIB, "file_up": {"features": ["nope"], "w": [1.0], "b": 0}},
+                                 {**CALIB, "file_up": {"features": ["total"], "w": [1.0, 2.0], "b": 0}},
+                                 {**CALIB, "keep_file_min": 2}])
+def test_a_bad_calibration_is_a_config_error(tmp_path, bad):
+    p = tmp_path / "c.json"
+    p.write_text(json.dumps(bad))
+    with pytest.raises(ConfigError):
+        cc.load_calibration(str(p))
+
+
+def test_decision_is_monotone_in_the_evidence_and_the_prior():
+    """More mass on the file's up, or a higher prior, never turns a kept file into a rotated one, and the kept
+    file's confidence rises with both; without a convention the model decides."""
+    masses = np.linspace(1e-6, 1 - 1e-6, 60)
+    for prior in (0.1, 0.5, 0.9):
+        kept = [cc.file_pose_decision({"+y": _ev(m)}, 0.7, CALIB, prior, 0.05)[0] is not None for m in masses]
+        assert kept == sorted(kept)                          # False ... False True ... True
+        conf = [cc.file_pose_decision({"+y": _ev(m)}, 0.7, CALIB, prior, 0.0)[1] for m in masses]
+        assert np.all(np.diff(conf) > 0)
+    for m in masses:
+        lo = cc.file_pose_decision({"+y": _ev(m)}, 0.7, CALIB, 0.2, 0.0)[1]      # kept: the file's probability
+        hi = cc.file_pose_decision({"+y": _ev(m)}, 0.7, CALIB, 0.8, 0.0)[1]
+        assert hi > lo
+    keep, conf, p_file = cc.file_pose_decision({}, 0.7, CALIB, 0.5, 0.05)
+    assert keep is None and p_file == -1.0 and 0 < conf < 1
+
+
+def test_two_conventional_ups_keep_the_one_the_evidence_favours():
+    assert cc.file_pose_decision({"+y": _ev(0.1), "+z": _ev(0.8)}, 0.8, CALIB, 0.5, 0.05)[0] == "+z"
+    assert cc.file_pose_decision({"+y": _ev(0.8), "+z": _ev(0.1)}, 0.8, CALIB, 0.5, 0.05)[0] == "+y"
+
+
+def test_convention_frames_are_proper_and_send_their_up_to_plus_y():
+    for key, r in cc.CONVENTION_FRAMES.items():
+        assert np.allclose(r @ r.T, np.eye(3)) and np.linalg.det(r) == pytest.approx(1.0)
+        axis = {"+y": [0, 1, 0], "+z": [0, 0, 1]}[key]
+        assert np.allclose(r @ axis, [0, 1, 0])
+
+
+@pytest.mark.parametrize("category", ["chair", "car", "table"])
+def test_an_upright_gltf_file_comes_out_unchanged(category):
+    """A file whose axes are upright (glTF: +Y) keeps them: the rotation is exactly the identity."""
+    v, f = procedural.make_object(category, np.random.default_rng(4))
+    r, conf, m = _canon()(v, f, 0, "glb")
+    assert m["kept_file_pose"] and m["convention"] == "+y" and np.array_equal(r, np.eye(3))
+    assert 0.5 < conf <= 1.0 and m["file_up_probability"] == conf
+
+
+def test_a_z_up_obj_export_is_turned_by_its_convention():
+    """The +Z-up export of an upright object, read as OBJ, gets the +Z convention's rotation (its up on +Y)."""
+    v, f = procedural.make_object("chair", np.random.default_rng(4))
+    vz = v @ cc.CONVENTION_FRAMES["+z"]                   # rows: the canonical up lands on +Z
+    r, _, m = _canon()(vz, f, 0, "obj")
+    assert m["convention"] == "+z" and np.array_equal(r, cc.CONVENTION_FRAMES["+z"])
+    assert np.allclose(vz @ r.T, v)
+
+
+def test_randomly_turned_files_are_rotated_and_no_convention_means_the_model():
+    """Random turns of a glTF file are not left as they are (their +Y is no rest pose), and the result is the model's
+    own answer; a format with no convention (or trust_file off) always gets the model's answer."""
+    v, f = procedural.make_object("chair", np.random.default_rng(11))
+    c, off = _canon(), _canon(trust_file=False)
+    ok = 0
+    for k, r0 in enumerate(Rotation.random(4, random_state=3).as_matrix()):
+        r, conf, m = c(v @ r0.T, f, k, "glb")
+        assert not m["kept_file_pose"] and m["convention"] == "rotated" and 0 <= conf <= 1
+        assert np.allclose(r, c.analyse(v @ r0.T, f, k)["rotation"])
+        assert np.allclose(off(v @ r0.T, f, k, "glb")[0], r) and np.allclose(c(v @ r0.T, f, k, "fbx")[0], r)
+        ok += _up_err(r, r0) < 10.0
+    assert ok >= 3
+
+
+def test_platt_fit_recovers_the_generating_parameters():
+    """Labels drawn from a known logistic model: the fit finds its slope and intercept (an independent oracle)."""
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 2, 20000)
+    off = np.full(len(x), -0.4)
+    y = (rng.random(len(x)) < 1 / (1 + np.exp(-(1.7 * x - 0.6 + off)))).astype(float)
+    a, b = protocol._platt(x, y, off)
+    assert a == pytest.approx(1.7, abs=0.08) and b == pytest.approx(-0.6, abs=0.08)
+
+
+def test_ece_is_small_for_calibrated_and_large_for_overconfident_forecasts():
+    rng = np.random.default_rng(1)
+    p = rng.random(20000)
+    y = (rng.random(len(p)) < p).astype(float)
+    w = np.ones(len(p))
+    assert protocol.ece(p, y, w) < 0.02
+    assert protocol.ece(np.clip(p + 0.3, 0, 1), y, w) > 0.2
+    lo, hi = protocol.wilson(0, 10)
+    assert lo == 0.0 and hi == pytest.approx(0.2775, abs=1e-3)      # the textbook Wilson bound
+
+
+def _row(s, y_true, p_y, err=0.0, case="upright", asset="a"):
+    ev = {k: float(np.log(p_y / (1 - p_y))) for k in cc.EVIDENCE}
+    return {"set": s, "asset": asset, "category": "", "case": case, "y_true": y_true, "z_true": False,
+            "ev_y": ev, "ev_z": {k: -20.0 for k in cc.EVIDENCE}, "p_model": 0.9, "model_up_err": err}
+
+
+def test_fit_refuses_test_sets_and_chooses_its_threshold_on_validation_rows():
+    with pytest.raises(SystemExit):
+        protocol.fit([_row("corpus", True, 0.9)])
+    rng = np.random.default_rng(2)
+    rows = [_row("sh3d", True, float(p), asset=f"u{i}") for i, p in enumerate(rng.uniform(0.3, 0.99, 400))]
+    rows += [_row("sh3d", False, float(p), case="random", asset=f"r{i}") for i, p in enumerate(rng.uniform(0.01, 0.2, 400))]
+    calib = protocol.fit(rows, candidates=[("total",)])
+    up = [r for r in rows if r["y_true"]]
+    kept = np.mean([protocol.decide(r, ("+y",), calib, 0.5, calib["keep_file_min"])[0] for r in up])
+    assert kept >= protocol.KEEP_RULE and calib["file_up"]["w"][0] > 0 and calib["candidates"][0]["rotated_upright"] > 0.9
+    m = protocol.rates(rows, ("+y",), calib, 0.5, calib["keep_file_min"])
+    assert m["upright_kept"][1] == 400 and m["rotated_upright"][1] == 400
+    assert m["rotated_upright"][0] > 300                   # separable evidence: most turned files are turned back
+
+
+CUBE_PIE = """PIE 3
+TYPE 10200
+TEXTURE 0 page-1.png 0 0
+LEVELS 2
+LEVEL 1
+POINTS 8
+\t-1 0 -1
+\t1 0 -1
+\t1 0 1
+\t-1 0 1
+\t-1 2 -1
+\t1 2 -1
+\t1 2 1
+\t-1 2 1
+POLYGONS 6
+\t200 4 0 1 2 3 0 0 1 0 1 1 0 1
+\t200 4 7 6 5 4 0 0 1 0 1 1 0 1
+\t200 4 0 4 5 1 0 0 1 0 1 1 0 1
+\t200 4 1 5 6 2 0 0 1 0 1 1 0 1
+\t200 4 2 6 7 3 0 0 1 0 1 1 0 1
+\t200 4 3 7 4 0 0 0 1 0 1 1 0 1
+LEVEL 2
+POINTS 3
+\t0 2 0
+\t0.5 3 0
+\t0 2 0.5
+POLYGONS 1
+\t200 3 0 1 2 0 0 1 0 1 1
+"""
+
+
+def test_pie_reader_fans_polygons_and_merges_levels():
+    """A box of six quads (level 1) and a triangle (level 2): 13 triangles, the box closed with volume 8."""
+    import trimesh
+
+    from curation.canon.training import warzone
+
+    v, f = warzone.read_pie(CUBE_PIE)
+    assert v.shape == (11, 3) and f.shape == (13, 3) and f[-1].tolist() == [8, 9, 10]
+    box = trimesh.Trimesh(v, f[:12], process=True)
+    assert box.is_watertight and abs(box.volume) == pytest.approx(8.0)
+    with pytest.raises(warzone.PieError):
+        warzone.read_pie(CUBE_PIE.replace("\t200 3 0 1 2", "\t200 3 0 1 5"))     # level 2 has 3 points
+    with pytest.raises(warzone.PieError):
+        warzone.read_pie("OBJ 1\n")
+
+
+def test_warzone_extract_writes_upright_frontless_meshes_once(tmp_path):
+    """Structures and features are written once each (a duplicate and a vehicle part are not), +Y up as in the
+    game, all listed frontless; the protocol reads them with their category."""
+    import zipfile
+
+    import trimesh
+
+    from curation.canon.training import warzone
+
+    wz = tmp_path / "base.wz"
+    with zipfile.ZipFile(wz, "w") as z:
+        z.writestr("structs/box.pie", CUBE_PIE)
+        z.writestr("features/box_again.pie", CUBE_PIE)
+        z.writestr("components/prop/box.pie", CUBE_PIE)
+    counts = warzone.extract(str(wz), str(tmp_path / "out"))
+    assert counts["entries"] == 2 and counts["written"] == 1 and counts["duplicate"] == 1
+    m = trimesh.load(tmp_path / "out" / "features_box_again.ply")
+    assert m.vertices[:, 1].min() == pytest.approx(0.0) and m.vertices[:, 1].max() == pytest.approx(3.0)
+    poses = json.loads((tmp_path / "out" / "poses.json").read_text())
+    assert poses["no_front"] == ["features_box_again"]
+    assert protocol.categories(tmp_path / "out") == {"features_box_again": "features"}
+
+
+def test_protocol_scores_a_folder_and_reports_both_rates(tmp_path, capsys):
+    """score writes one row per case (upright, zup, the turns); report replays the shipped decision on them."""
+    import trimesh
+
+    data = tmp_path / "set"
+    data.mkdir()
+    for i, cat in enumerate(("chair", "table")):
+        v, f = procedural.make_object(cat, np.random.default_rng(i))
+        trimesh.Trimesh(v, f, process=False).export(data / f"{cat}.ply")
+    rows = tmp_path / "rows.jsonl"
+    assert protocol.main(["score", "--set", "zeroad", "--data", str(data), "--out", str(rows), "--n-rot", "1"]) == 0
+    got = protocol.read_rows(str(rows))
+    assert len(got) == 2 * 4 and {r["case"] for r in got} == {"upright", "zup", "axis", "random"}
+    assert all(r["y_true"] for r in got if r["case"] == "upright") and all(r["z_true"] for r in got if r["case"] == "zup")
+    capsys.readouterr()
+    assert protocol.main(["report", "--rows", str(rows)]) == 0
+    table = capsys.readouterr().out
+    assert "| zeroad | all | 2 | 8 |" in table
+    with pytest.raises(SystemExit):
+        protocol.main(["fit", "--rows", str(rows)])              # a test set is never fitted on
