@@ -171,13 +171,18 @@ class Canonicalizer:
         its conventional pose (``CONVENTION_FRAMES``, no snap) unless the calibrated probability of that pose is
         below ``keep_file_min``; confidence is the calibrated probability that the returned up is right."""
         a = self.analyse(vertices, faces, seed)
-        ups = FILE_CONVENTIONS.get(file_format.lower(), ()) if self.cfg.trust_file else ()
         calib = self.calibration()
+        metrics = a["metrics"]
+        if calib is None:        # not fitted for this method and model: the model's answer and its own mass
+            metrics.update(model_confidence=a["p_model"], file_up_probability=-1.0, kept_file_pose=False,
+                           calibrated=False)
+            return a["rotation"], float(a["p_model"]), metrics
+        ups = FILE_CONVENTIONS.get(file_format.lower(), ()) if self.cfg.trust_file else ()
         keep_min = self.cfg.keep_file_min if self.cfg.keep_file_min >= 0 else float(calib["keep_file_min"])
         keep, conf, p_file = file_pose_decision({c: a["evidence"][c] for c in ups}, a["p_model"], calib,
                                                 self.cfg.upright_prior, keep_min)
-        metrics = a["metrics"]
-        metrics.update(model_confidence=a["p_model"], file_up_probability=p_file, kept_file_pose=keep is not None)
+        metrics.update(model_confidence=a["p_model"], file_up_probability=p_file, kept_file_pose=keep is not None,
+                       calibrated=True)
         if ups:
             metrics["convention"] = keep or "rotated"
         rot = CONVENTION_FRAMES[keep].copy() if keep else a["rotation"]
@@ -206,8 +211,17 @@ class Canonicalizer:
             evidence[c] = ev
         return {"rotation": rot, "p_model": p_model, "evidence": evidence, "metrics": metrics}
 
-    def calibration(self) -> dict:
-        return load_calibration(self.cfg.calibration_path or DEFAULT_CALIBRATION)
+    def calibration(self) -> dict | None:
+        """The calibration file's maps when it was fitted for this method and model (its ``fitted_for``), else None:
+        a calibration belongs to the scores it was fitted on."""
+        calib = load_calibration(self.cfg.calibration_path or DEFAULT_CALIBRATION)
+        return calib if calib["fitted_for"] == self.fingerprint() else None
+
+    def fingerprint(self) -> dict:
+        """{"method", "model_sha256"} of this canonicalizer's scores (no model for ``geometric``)."""
+        if self.cfg.method == "geometric":
+            return {"method": "geometric", "model_sha256": ""}
+        return {"method": self.cfg.method, "model_sha256": _model_sha256(self.cfg.model_path or DEFAULT_MODEL)}
 
     def score_terms(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
         """The per-option terms (M, 24) the method adds up: ``geometric`` / ``learned`` log-distributions over
@@ -295,13 +309,16 @@ class Canonicalizer:
 def load_calibration(path) -> dict:
     """The ``canon-calibration-v1`` maps: {"file_up": {"features", "w", "b"}: a logistic model of the evidence
     (``b`` is prior-free: the fit's base rate was an offset), "model_up": {"a", "b"}: Platt scaling of the logit of
-    the model's up mass, "keep_file_min"}. Read once per path."""
+    the model's up mass, "keep_file_min", "fitted_for": {"method", "model_sha256"}}. Read once per path."""
     try:
         meta = json.loads(Path(path).read_text())
     except (OSError, ValueError) as e:
         raise ConfigError(f"cannot read the canonicalizer's calibration {str(path)!r}: {e}") from None
     if meta.get("format") != CALIBRATION_FORMAT:
         raise ConfigError(f"{str(path)!r} is not a {CALIBRATION_FORMAT} file (format {meta.get('format')!r})")
+    fitted = meta.get("fitted_for")
+    if not isinstance(fitted, dict) or set(fitted) != {"method", "model_sha256"}:
+        raise ConfigError(f"{str(path)!r}: fitted_for must name the method and model_sha256, got {fitted!r}")
     if not isinstance(meta.get("keep_file_min"), (int, float)) or not 0.0 <= meta["keep_file_min"] <= 1.0:
         raise ConfigError(f"{str(path)!r}: keep_file_min must be a number in [0, 1], got {meta.get('keep_file_min')!r}")
     m, fu = meta.get("model_up") or {}, meta.get("file_up") or {}
@@ -329,6 +346,17 @@ def _mass_logit(logp: np.ndarray, mask: np.ndarray) -> float:
     a = np.log(np.exp(logp[mask] - top).sum()) - tot                  # log mass, <= 0
     b = np.log(max(np.exp(logp[~mask] - top).sum(), 1e-300)) - tot if (~mask).any() else -2 * EVIDENCE_CLIP
     return float(np.clip(a - b, -EVIDENCE_CLIP, EVIDENCE_CLIP))
+
+
+@functools.cache
+def _model_sha256(path) -> str:
+    """sha256 of a model file (of a model set's JSON: its members are named there); '' when missing."""
+    import hashlib
+
+    try:
+        return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+    except OSError:
+        return ""
 
 
 def _logit(p: float) -> float:

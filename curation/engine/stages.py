@@ -234,6 +234,16 @@ class CanonicalizeStage(Stage):
         self._canon = make_canonicalizer(self.cfg.canonicalize)
         self._canon.setup()
 
+    def check(self):
+        """A file-convention decision needs a calibration fitted for the configured method and model."""
+        from curation.canon.canonicalize import make_canonicalizer
+
+        canon = make_canonicalizer(self.cfg.canonicalize)
+        if self.cfg.canonicalize.trust_file and canon.calibration() is None:
+            raise ConfigError("canonicalize.trust_file needs a calibration fitted for this method and model "
+                              f"({canon.fingerprint()}): fit one with `python -m curation.canon.training.protocol "
+                              "fit` and set canonicalize.calibration_path, or set canonicalize.trust_file=false")
+
     def run(self, record):
         seed = object_seed(record.uid, "", self.name)
         cfg = self.cfg.canonicalize
@@ -442,6 +452,9 @@ def build_stages(cfg: RunConfig, names: tuple[str, ...] | list[str] | None = Non
     if not any(isinstance(s, SampleStage) or ":" in n for s, n in zip(stages, cfg.engine.stages)):
         raise ConfigError("engine.stages must include 'sample': an accepted object's samples row comes from it")
     skipped = [s.name for s in stages if not s.is_enabled()]  # reported on every record, whatever the segment
+    for s in stages:
+        if s.is_enabled() and hasattr(s, "check"):     # a stage's own config checks (files, calibrations)
+            s.check()
     if names is not None:
         stages = [s for s, n in zip(stages, cfg.engine.stages) if n in names]
     return [s for s in stages if s.is_enabled()], skipped

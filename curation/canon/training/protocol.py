@@ -47,6 +47,8 @@ SETS = {
     "sh3d": ("validation", "folder:val", "Sweet Home 3D held-out tenth (sh3d.py output; dataset.folder_split)"),
     "cgal": ("validation", "folder:all", "CGAL figures and animals (cgal.py output)"),
     "procedural": ("validation", "procedural", "procedural held-out shapes (seed 20000, 2 per category)"),
+    "zeroad_static_val": ("validation", "folder:val", "the held-out tenth of the 0 A.D. static meshes (its other nine "
+                          "tenths are training data)"),
     "zeroad": ("test", "folder:all", "0 A.D. figures and animals (zero_ad.py output)"),
     "zeroad_static": ("test", "folder:all", "0 A.D. static meshes: trees, rocks, buildings, ships (zero_ad.py --static)"),
     "warzone": ("test", "folder:all", "Warzone 2100 structures and map features (warzone.py output; up only)"),
@@ -116,6 +118,7 @@ def cases(n_rot: int, rng) -> list[tuple[str, np.ndarray]]:
 def score_set(name: str, canon, data: str = "", n_rot: int = 2, seed: int = 20_000, every: int = 1,
               sample_seed: int = 0):
     """Yield one row per case of every asset of set ``name`` (see the module doc)."""
+    scores = canon.fingerprint()
     for j, (asset, cat, v, f, front) in enumerate(assets(name, data, every, seed)):
         rng = np.random.default_rng(seed + j)
         a = evaluate.true_rotation(front)
@@ -132,7 +135,7 @@ def score_set(name: str, canon, data: str = "", n_rot: int = 2, seed: int = 20_0
                    "z_true": evaluate.angle(r_true[1], np.array([0.0, 0.0, 1.0])) <= evaluate.UP_TOL_DEG,
                    "ev_y": out["evidence"]["+y"], "ev_z": out["evidence"]["+z"], "p_model": out["p_model"],
                    "model_up_err": evaluate.angle(r[1], r_true[1]), "model_front_err": evaluate.angle(r[2], r_true[2]),
-                   "sample_seed": sample_seed, "seconds": dt}
+                   "sample_seed": sample_seed, "seconds": dt, "scores": scores}
 
 
 def read_rows(paths: str) -> list[dict]:
@@ -238,10 +241,13 @@ def fit(rows: list[dict], rule: float = KEEP_RULE, candidates=None) -> dict:
     bad = sorted({r["set"] for r in rows if SETS.get(r["set"], ("test",))[0] != "validation"})
     if bad:
         raise SystemExit(f"fit reads validation sets only; these are not: {bad}")
+    fitted_for = [dict(t) for t in {tuple(sorted(r["scores"].items())) for r in rows}]
+    if len(fitted_for) != 1:
+        raise SystemExit(f"the rows come from {len(fitted_for)} different canonicalizers: {fitted_for}")
     cands = [cross_validate(rows, f, rule) for f in (candidates or FEATURE_SETS)]
     best = max(cands, key=lambda c: (round(c["rotated_upright"], 3), -c["log_loss"]))
-    calib = {"format": cc.CALIBRATION_FORMAT, "file_up": fit_file_up(rows, best["features"]),
-             "model_up": {"a": 1.0, "b": 0.0}}
+    calib = {"format": cc.CALIBRATION_FORMAT, "fitted_for": fitted_for[0],
+             "file_up": fit_file_up(rows, best["features"]), "model_up": {"a": 1.0, "b": 0.0}}
     keep_min = choose_keep_min(rows, calib, rule)
     rotated = [r for r in rows if not decide(r, CONVENTIONS["gltf"], calib, 0.5, keep_min)[2]]
     if len(rotated) >= 10:
@@ -351,8 +357,13 @@ def main(argv=None) -> int:
             Path(cc.DEFAULT_CALIBRATION).write_text(json.dumps(calib, indent=1) + "\n")
     else:
         calib = cc.load_calibration(a.calibration or cc.DEFAULT_CALIBRATION)
+        rows = read_rows(a.rows)
+        other = {r["set"] for r in rows if r["scores"] != calib["fitted_for"]}
+        if other:
+            raise SystemExit(f"rows of {sorted(other)} were scored by another canonicalizer than the calibration's "
+                             f"{calib['fitted_for']}")
         keep_min = a.keep_file_min if a.keep_file_min >= 0 else float(calib["keep_file_min"])
-        print(report(read_rows(a.rows), a.convention, calib, a.prior, keep_min))
+        print(report(rows, a.convention, calib, a.prior, keep_min))
     return 0
 
 

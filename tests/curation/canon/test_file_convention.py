@@ -10,7 +10,8 @@ from curation.errors import ConfigError
 from curation.canon import canonicalize as cc
 from curation.canon.training import procedural, protocol
 
-CALIB = {"format": cc.CALIBRATION_FORMAT, "file_up": {"features": ["total"], "w": [0.6], "b": 0.3},
+CALIB = {"format": cc.CALIBRATION_FORMAT, "fitted_for": {"method": "ensemble", "model_sha256": ""},
+         "file_up": {"features": ["total"], "w": [0.6], "b": 0.3},
          "model_up": {"a": 0.8, "b": 0.5}, "keep_file_min": 0.05}
 
 
@@ -40,12 +41,30 @@ def test_the_shipped_calibration_loads_and_fits_in_its_ranges():
 @pytest.mark.parametrize("bad", [{"format": "x"}, {**CALIB, "file_up": {"features": ["total"], "w": ["1"], "b": 0}},
                                  {**CALIB, "file_up": {"features": ["nope"], "w": [1.0], "b": 0}},
                                  {**CALIB, "file_up": {"features": ["total"], "w": [1.0, 2.0], "b": 0}},
-                                 {**CALIB, "keep_file_min": 2}])
+                                 {**CALIB, "keep_file_min": 2}, {**CALIB, "fitted_for": {"method": "ensemble"}}])
 def test_a_bad_calibration_is_a_config_error(tmp_path, bad):
     p = tmp_path / "c.json"
     p.write_text(json.dumps(bad))
     with pytest.raises(ConfigError):
         cc.load_calibration(str(p))
+
+
+def test_a_calibration_serves_only_the_scores_it_was_fitted_on(tmp_path):
+    """The shipped calibration belongs to the ensemble with the shipped model: another method (or model) gets its
+    raw up mass as confidence and no file-convention decision, and the funnel refuses trust_file for it up front."""
+    from curation.config import load_config
+    from curation.engine.stages import build_stages
+
+    shipped, geo = _canon(), _canon(method="geometric")
+    assert shipped.calibration() is not None and geo.calibration() is None
+    v, f = procedural.make_object("chair", np.random.default_rng(4))
+    r, conf, m = geo(v, f, 0, "glb")
+    assert not m["calibrated"] and not m["kept_file_pose"] and conf == m["model_confidence"]
+    with pytest.raises(ConfigError, match="trust_file"):
+        build_stages(load_config(None, ["canonicalize.enabled=true", "canonicalize.method=geometric"]))
+    build_stages(load_config(None, ["canonicalize.enabled=true", "canonicalize.method=geometric",
+                                    "canonicalize.trust_file=false"]))
+    build_stages(load_config(None, ["canonicalize.enabled=true"]))
 
 
 def test_decision_is_monotone_in_the_evidence_and_the_prior():
@@ -134,7 +153,8 @@ def test_ece_is_small_for_calibrated_and_large_for_overconfident_forecasts():
 def _row(s, y_true, p_y, err=0.0, case="upright", asset="a"):
     ev = {k: float(np.log(p_y / (1 - p_y))) for k in cc.EVIDENCE}
     return {"set": s, "asset": asset, "category": "", "case": case, "y_true": y_true, "z_true": False,
-            "ev_y": ev, "ev_z": {k: -20.0 for k in cc.EVIDENCE}, "p_model": 0.9, "model_up_err": err}
+            "ev_y": ev, "ev_z": {k: -20.0 for k in cc.EVIDENCE}, "p_model": 0.9, "model_up_err": err,
+            "scores": {"method": "ensemble", "model_sha256": "x"}}
 
 
 def test_fit_refuses_test_sets_and_chooses_its_threshold_on_validation_rows():
@@ -144,6 +164,7 @@ def test_fit_refuses_test_sets_and_chooses_its_threshold_on_validation_rows():
     rows = [_row("sh3d", True, float(p), asset=f"u{i}") for i, p in enumerate(rng.uniform(0.3, 0.99, 400))]
     rows += [_row("sh3d", False, float(p), case="random", asset=f"r{i}") for i, p in enumerate(rng.uniform(0.01, 0.2, 400))]
     calib = protocol.fit(rows, candidates=[("total",)])
+    assert calib["fitted_for"] == {"method": "ensemble", "model_sha256": "x"}
     up = [r for r in rows if r["y_true"]]
     kept = np.mean([protocol.decide(r, ("+y",), calib, 0.5, calib["keep_file_min"])[0] for r in up])
     assert kept >= protocol.KEEP_RULE and calib["file_up"]["w"][0] > 0 and calib["candidates"][0]["rotated_upright"] > 0.9
