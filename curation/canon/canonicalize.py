@@ -218,10 +218,14 @@ class Canonicalizer:
         return calib if calib["fitted_for"] == self.fingerprint() else None
 
     def fingerprint(self) -> dict:
-        """{"method", "model_sha256"} of this canonicalizer's scores (no model for ``geometric``)."""
-        if self.cfg.method == "geometric":
-            return {"method": "geometric", "model_sha256": ""}
-        return {"method": self.cfg.method, "model_sha256": _model_sha256(self.cfg.model_path or DEFAULT_MODEL)}
+        """What this canonicalizer's scores depend on: {"method", "model_sha256" ('' for ``geometric``), "options":
+        the scoring options of SCORING_OPTIONS, with the ensemble's resolved weights}."""
+        sha = "" if self.cfg.method == "geometric" else _model_sha256(self.cfg.model_path or DEFAULT_MODEL)
+        if sha and not self._meta and self.cfg.method == "ensemble":
+            self._meta = model_files(self.cfg.model_path or DEFAULT_MODEL)[1]    # its JSON's ensemble weights
+        opts = {k: getattr(self.cfg, k) for k in SCORING_OPTIONS}
+        opts["ensemble_weights"] = list(self.ensemble_weights()) if self.cfg.method == "ensemble" else []
+        return {"method": self.cfg.method, "model_sha256": sha, "options": opts}
 
     def score_terms(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
         """The per-option terms (M, 24) the method adds up: ``geometric`` / ``learned`` log-distributions over
@@ -317,8 +321,8 @@ def load_calibration(path) -> dict:
     if meta.get("format") != CALIBRATION_FORMAT:
         raise ConfigError(f"{str(path)!r} is not a {CALIBRATION_FORMAT} file (format {meta.get('format')!r})")
     fitted = meta.get("fitted_for")
-    if not isinstance(fitted, dict) or set(fitted) != {"method", "model_sha256"}:
-        raise ConfigError(f"{str(path)!r}: fitted_for must name the method and model_sha256, got {fitted!r}")
+    if not isinstance(fitted, dict) or set(fitted) != {"method", "model_sha256", "options"}:
+        raise ConfigError(f"{str(path)!r}: fitted_for must name the method, model_sha256 and options, got {fitted!r}")
     if not isinstance(meta.get("keep_file_min"), (int, float)) or not 0.0 <= meta["keep_file_min"] <= 1.0:
         raise ConfigError(f"{str(path)!r}: keep_file_min must be a number in [0, 1], got {meta.get('keep_file_min')!r}")
     m, fu = meta.get("model_up") or {}, meta.get("file_up") or {}
@@ -334,6 +338,9 @@ def load_calibration(path) -> dict:
 
 
 EVIDENCE = ("total", "learned", "geometric", "rest")   # what analyse() measures per conventional up
+# the options that change the scores a calibration was fitted on (besides the method, the model and the ensemble weights)
+SCORING_OPTIONS = ("learned_subsets", "learned_mirror", "file_axes", "rest_prior", "rest_com", "open_base", "snap_up",
+                   "symmetry_front", "ensemble_front")
 EVIDENCE_CLIP = 40.0
 
 

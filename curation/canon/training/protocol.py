@@ -241,7 +241,7 @@ def fit(rows: list[dict], rule: float = KEEP_RULE, candidates=None) -> dict:
     bad = sorted({r["set"] for r in rows if SETS.get(r["set"], ("test",))[0] != "validation"})
     if bad:
         raise SystemExit(f"fit reads validation sets only; these are not: {bad}")
-    fitted_for = [dict(t) for t in {tuple(sorted(r["scores"].items())) for r in rows}]
+    fitted_for = [json.loads(t) for t in {json.dumps(r["scores"], sort_keys=True) for r in rows}]
     if len(fitted_for) != 1:
         raise SystemExit(f"the rows come from {len(fitted_for)} different canonicalizers: {fitted_for}")
     cands = [cross_validate(rows, f, rule) for f in (candidates or FEATURE_SETS)]

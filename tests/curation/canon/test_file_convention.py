@@ -10,7 +10,7 @@ from curation.errors import ConfigError
 from curation.canon import canonicalize as cc
 from curation.canon.training import procedural, protocol
 
-CALIB = {"format": cc.CALIBRATION_FORMAT, "fitted_for": {"method": "ensemble", "model_sha256": ""},
+CALIB = {"format": cc.CALIBRATION_FORMAT, "fitted_for": {"method": "ensemble", "model_sha256": "", "options": {}},
          "file_up": {"features": ["total"], "w": [0.6], "b": 0.3},
          "model_up": {"a": 0.8, "b": 0.5}, "keep_file_min": 0.05}
 
@@ -154,7 +154,7 @@ def _row(s, y_true, p_y, err=0.0, case="upright", asset="a"):
     ev = {k: float(np.log(p_y / (1 - p_y))) for k in cc.EVIDENCE}
     return {"set": s, "asset": asset, "category": "", "case": case, "y_true": y_true, "z_true": False,
             "ev_y": ev, "ev_z": {k: -20.0 for k in cc.EVIDENCE}, "p_model": 0.9, "model_up_err": err,
-            "scores": {"method": "ensemble", "model_sha256": "x"}}
+            "scores": {"method": "ensemble", "model_sha256": "x", "options": {}}}
 
 
 def test_fit_refuses_test_sets_and_chooses_its_threshold_on_validation_rows():
@@ -164,7 +164,7 @@ def test_fit_refuses_test_sets_and_chooses_its_threshold_on_validation_rows():
     rows = [_row("sh3d", True, float(p), asset=f"u{i}") for i, p in enumerate(rng.uniform(0.3, 0.99, 400))]
     rows += [_row("sh3d", False, float(p), case="random", asset=f"r{i}") for i, p in enumerate(rng.uniform(0.01, 0.2, 400))]
     calib = protocol.fit(rows, candidates=[("total",)])
-    assert calib["fitted_for"] == {"method": "ensemble", "model_sha256": "x"}
+    assert calib["fitted_for"] == {"method": "ensemble", "model_sha256": "x", "options": {}}
     up = [r for r in rows if r["y_true"]]
     kept = np.mean([protocol.decide(r, ("+y",), calib, 0.5, calib["keep_file_min"])[0] for r in up])
     assert kept >= protocol.KEEP_RULE and calib["file_up"]["w"][0] > 0 and calib["candidates"][0]["rotated_upright"] > 0.9
@@ -263,3 +263,10 @@ def test_protocol_scores_a_folder_and_reports_both_rates(tmp_path, capsys):
     assert "| zeroad | all | 2 | 8 |" in table
     with pytest.raises(SystemExit):
         protocol.main(["fit", "--rows", str(rows)])              # a test set is never fitted on
+
+
+def test_other_scoring_options_need_their_own_calibration():
+    """The ensemble weights or a scoring option change the scores, so the shipped calibration no longer applies."""
+    assert _canon(ensemble_weights=(1.0, 1.0)).calibration() is None
+    assert _canon(learned_subsets=2).calibration() is None
+    assert _canon(min_confidence=0.9, upright_prior=0.2).calibration() is not None    # decision settings only
