@@ -296,6 +296,30 @@ def test_canonicalize_stage_turns_a_misposed_chair_upright_and_records_it_in_sha
     assert json.loads(led["lying_chair.obj"]["info"])["canonicalize.low_confidence"] is True
 
 
+def test_canonicalize_keeps_a_z_up_stl_by_its_convention_and_a_gltf_upright(tmp_path):
+    """Do no harm through the funnel: an STL exported +Z up (its usual convention) gets exactly the +Z convention's
+    rotation, and the same chair as an upright glb keeps the identity; both are recorded as kept."""
+    import json
+
+    from curation.canon.canonicalize import CONVENTION_FRAMES
+    from curation.canon.training import procedural
+
+    v, f = procedural.make_object("chair", np.random.default_rng(7))
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "chair_zup.stl", (v @ CONVENTION_FRAMES["+z"], f))       # the chair's up is the file's +Z
+    _write(src / "chair.glb", (v, f))
+    engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true",
+                    stages="load,normalize,repair,canonicalize,sample"), str(src), str(tmp_path / "out"),
+               log=lambda *_: None)
+    led, rows = _ledger(tmp_path / "out"), _samples(tmp_path / "out")
+    assert {r["status"] for r in led.values()} == {"accepted"}, led
+    for name, want, conv in (("chair_zup.stl", CONVENTION_FRAMES["+z"], "+z"), ("chair.glb", np.eye(3), "+y")):
+        assert np.allclose(np.asarray(rows[name]["rotation"], float).reshape(3, 3), want, atol=1e-6), name
+        assert json.loads(led[name]["info"])["canonicalize.convention"] == conv
+        assert dict(led[name]["metrics"])["canonicalize.kept_file_pose"] == 1.0
+
+
 @pytest.mark.parametrize("env, key, want", [
     (None, "", "local"),                         # nothing said: a Ray of its own, never one `ray start` left running
     ("127.0.0.1:6379", "", None),                # RAY_ADDRESS (a Ray job's driver): Ray reads it
