@@ -77,6 +77,7 @@ SET_FORMAT = "canon-model-set-v1"
 _S = np.diag([-1.0, 1.0, 1.0])      # the mirror x -> -x (keeps up and front; any mirror is this one and a turn)
 # option j of a frame is option MIRROR_PERM[j] of its mirror image (points S x): G_j = S G_k S turns the original into
 # the mirror image of what G_k makes of the mirrored points, which has the same up and front (an involution)
+_UNRESOLVED = object()                # Canonicalizer._calibration before its first calibration() call
 MIRROR_PERM = np.array([int(np.argmax(np.einsum("kij,ij->k", cf.rotations_24(), _S @ g @ _S)))
                         for g in cf.rotations_24()])
 
@@ -116,7 +117,7 @@ class CanonicalizeConfig:
                                     # keep_file_min (see "Do no harm" in curation/canon/README.md)
     upright_prior: float = 0.5      # trust_file: the prior probability that a file's conventional axes are upright
     keep_file_min: float = -1.0     # trust_file: keep the conventional pose while its calibrated probability is >= this;
-                                    # < 0 = the calibration's fitted keep_file_min (chosen on validation sets for >= 99.5%
+                                    # < 0 = the calibration's fitted keep_file_min (chosen on validation sets for >= 99%
                                     # of upright files kept)
     calibration_path: str = ""      # the confidence calibration (canon-calibration-v1 JSON); "" = curation/models/
                                     # canon_calibration.json (written by curation.canon.training.protocol fit)
@@ -144,6 +145,7 @@ class Canonicalizer:
         self.cfg = cfg
         self._sessions: list = []
         self._meta: dict = {}
+        self._calibration: dict | None | object = _UNRESOLVED
 
     def setup(self) -> None:
         """Read the geometric weights (geometric/ensemble) and load the ONNX sessions (learned/ensemble; a missing
@@ -212,10 +214,13 @@ class Canonicalizer:
         return {"rotation": rot, "p_model": p_model, "evidence": evidence, "metrics": metrics}
 
     def calibration(self) -> dict | None:
-        """The calibration file's maps when it was fitted for this method and model (its ``fitted_for``), else None:
-        a calibration belongs to the scores it was fitted on."""
-        calib = load_calibration(self.cfg.calibration_path or DEFAULT_CALIBRATION)
-        return calib if calib["fitted_for"] == self.fingerprint() else None
+        """The calibration file's maps when it was fitted for these scores (its ``fitted_for`` equals
+        ``fingerprint()``), else None: a calibration belongs to the scores it was fitted on. Resolved on the first
+        call (the config is frozen), so objects do not pay for the comparison."""
+        if self._calibration is _UNRESOLVED:
+            calib = load_calibration(self.cfg.calibration_path or DEFAULT_CALIBRATION)
+            self._calibration = calib if calib["fitted_for"] == self.fingerprint() else None
+        return self._calibration
 
     def fingerprint(self) -> dict:
         """What this canonicalizer's scores depend on: {"method", "model_sha256" ('' for ``geometric``), "options":
@@ -313,13 +318,8 @@ class Canonicalizer:
 def load_calibration(path) -> dict:
     """The ``canon-calibration-v1`` maps: {"file_up": {"features", "w", "b"}: a logistic model of the evidence
     (``b`` is prior-free: the fit's base rate was an offset), "model_up": {"a", "b"}: Platt scaling of the logit of
-    the model's up mass, "keep_file_min", "fitted_for": {"method", "model_sha256"}}. Read once per path."""
-    try:
-        meta = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as e:
-        raise ConfigError(f"cannot read the canonicalizer's calibration {str(path)!r}: {e}") from None
-    if meta.get("format") != CALIBRATION_FORMAT:
-        raise ConfigError(f"{str(path)!r} is not a {CALIBRATION_FORMAT} file (format {meta.get('format')!r})")
+    the model's up mass, "keep_file_min", "fitted_for": {"method", "model_sha256", "options"}}. Read once per path."""
+    meta = _read_format_json(path, CALIBRATION_FORMAT, "the canonicalizer's calibration", ConfigError)
     fitted = meta.get("fitted_for")
     if not isinstance(fitted, dict) or set(fitted) != {"method", "model_sha256", "options"}:
         raise ConfigError(f"{str(path)!r}: fitted_for must name the method, model_sha256 and options, got {fitted!r}")
@@ -487,16 +487,22 @@ def geometric_scores(p: np.ndarray, nrm: np.ndarray) -> np.ndarray:
     return out
 
 
+def _read_format_json(path, fmt: str, what: str, error: type) -> dict:
+    """A JSON file whose "format" must be ``fmt``; an unreadable file or another format raises ``error``."""
+    try:
+        meta = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as e:
+        raise error(f"cannot read {what} {str(path)!r}: {e}") from None
+    if meta.get("format") != fmt:
+        raise error(f"{str(path)!r} is not a {fmt} file (format {meta.get('format')!r})")
+    return meta
+
+
 @functools.cache
 def geometric_weights(path: Path = GEOMETRIC_WEIGHTS) -> tuple[np.ndarray, np.ndarray]:
     """The geometric scores' weights: (up (UP_FEATURES,), front (FRONT_FEATURES,)) float64, read-only, from
     ``canon_geometric.json`` beside the shipped model (read once per process, on first use)."""
-    try:
-        meta = json.loads(Path(path).read_text())
-    except (OSError, ValueError) as e:
-        raise ValueError(f"cannot read the geometric canonicalizer's weights {str(path)!r}: {e}") from None
-    if meta.get("format") != GEOMETRIC_FORMAT:
-        raise ValueError(f"{str(path)!r} is not a {GEOMETRIC_FORMAT} file (format {meta.get('format')!r})")
+    meta = _read_format_json(path, GEOMETRIC_FORMAT, "the geometric canonicalizer's weights", ValueError)
     out = []
     for key, n in (("up_weights", cf.UP_FEATURES), ("front_weights", cf.FRONT_FEATURES)):
         w = np.asarray(meta.get(key, ()), dtype=np.float64)

@@ -210,8 +210,7 @@ def cross_validate(rows: list[dict], features, rule: float, folds: int = 5) -> d
     """Asset-grouped k-fold: fit the file_up model and keep_file_min on k-1 folds, replay the held-out fold;
     pooled upright-kept and rotated -> upright rates (convention gltf, prior 0.5) and the held-out log-loss."""
     keys = sorted({(r["set"], r["asset"]) for r in rows})
-    fold = {k: i % folds for i, k in enumerate(np.random.default_rng(0).permutation(len(keys)))}
-    fold = {keys[i]: f for i, f in fold.items()}
+    fold = {keys[k]: i % folds for i, k in enumerate(np.random.default_rng(0).permutation(len(keys)))}
     ups, out, nll = CONVENTIONS["gltf"], [], 0.0
     for f in range(folds):
         train = [r for r in rows if fold[(r["set"], r["asset"])] != f]
