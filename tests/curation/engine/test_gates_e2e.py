@@ -86,6 +86,8 @@ def test_all_nine_stages_run_and_each_object_gets_its_verdict(tmp_path, inputs, 
         assert ran >= {"load", "normalize", "repair", "canonicalize", "geometry", "vae", "render", "vlm", "sample"}
         metrics = dict(row["metrics"])
         assert metrics["vlm.quality"] == 4 and "vae.chamfer" in metrics and "canonicalize.confidence" in metrics
+        assert metrics["canonicalize.calibrated"] == 1.0 and "canonicalize.kept_file_pose" in metrics  # the file decision ran
+        assert json.loads(row["info"])["canonicalize.convention"] in ("+y", "+z", "rotated")
     assert "vlm" not in {k for k, _ in rows["pair.stl"]["seconds"]}          # a rejected object skips later gates
 
 
