@@ -3,20 +3,23 @@
 Every (object, variant) runs in its own Python process (``--worker``), one object at a time (one
 worker), through the in-process stage chain with the default config (no VLM endpoint, so no VLM
 gate) plus the variant's overrides: ``on`` is the default (the flat-box pass, ``repair.flat_tolerance_voxels``
-0.025, then the face budget, ``repair.max_faces`` 400 K), ``noflat`` the budget alone (the previous
-default, for the ratio in the same run), ``off`` neither (the raw marching-cubes repair). The worker times each stage with ``time.process_time`` and reads its
-peak RSS after each stage; the figures include the process's imports and numba loads (cached).
+0.025, then the error-bounded face budget, ``repair.max_error`` 1e-4 with the cap ``repair.max_faces`` 2 M),
+``prev`` the previous default (no bound, a 400 K cap, for the ratio in the same run), ``noflat`` the default
+without the flat-box pass, ``nobudget`` the repair with the flat-box pass and no budget (the un-budgeted
+repair), ``off`` neither step (the raw marching-cubes repair). The worker times each stage with
+``time.process_time`` and reads its peak RSS after each stage; the figures include the process's imports and
+numba loads (cached).
 
-For objects run both ways, the ``on`` run's budgeted mesh and SDF samples are compared with the
-``off`` run's un-budgeted repair: F-score@0.005 and Chamfer-L1 between the surfaces (exact
-point-to-triangle distances, 30 K samples a side) and, on 20 K near-surface SDF samples (both
-near sets) with |d| <= 0.05, the largest and 99th-percentile |d_on - d_full|, the fraction within
-1e-4, and the sign agreement. ``d_full``: unsigned exact distance to the un-budgeted mesh, with the
-sign of Open3D's inside test.
+For objects run both ways, the ``on`` run's budgeted mesh and SDF samples are compared with the ``nobudget``
+and ``off`` runs' meshes: F-score@0.005 and Chamfer-L1 between the surfaces (exact point-to-triangle
+distances, 30 K samples a side) and, on 20 K near-surface SDF samples (both near sets) with |d| <= 0.05,
+the largest and 99th-percentile |d_on - d_full|, the fraction within 1e-4, and the sign agreement.
+``d_full``: unsigned exact distance to the reference mesh, with the sign of Open3D's inside test.
+``--files`` adds any other files (a held-out set: ``--files-n`` of them drawn with ``--files-seed``).
 
-  nice python bench/bench_funnel.py --synth --corpus-subset duck.glb,spot.obj --variants on,noflat,off
+  nice python bench/bench_funnel.py --synth --corpus-subset duck.glb,spot.obj --variants on,prev,nobudget
   python bench/bench_funnel.py --table runs/bench_funnel.jsonl       # the table of earlier runs
-  python bench/bench_funnel.py --candidates mesh.npz ...             # the simplifier comparison (npz: v, f)
+  python bench/bench_funnel.py --candidates mesh.npz ...             # the budget's phases (npz: v, f)
 """
 
 import argparse
@@ -34,10 +37,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 DEFAULT_CORPUS = REPO.parent / "shared" / "corpus"
-# on: the default; noflat: the face budget without the flat-box pass (the previous default); off: neither, the
-# raw marching-cubes repair every comparison is made against
-VARIANTS = {"on": [], "noflat": ["repair.flat_tolerance_voxels=0"],
-            "off": ["repair.max_faces=0", "repair.flat_tolerance_voxels=0"]}
+# on: the default; prev: the previous default (a 400 K cap, no error bound); noflat: no flat-box pass;
+# nobudget: the un-budgeted repair (flat boxes on); off: neither, the raw marching-cubes repair
+VARIANTS = {"on": [], "prev": ["repair.max_error=0", "repair.max_faces=400000"],
+            "noflat": ["repair.flat_tolerance_voxels=0"], "nobudget": ["repair.max_faces=0", "repair.max_error=0"],
+            "off": ["repair.max_faces=0", "repair.max_error=0", "repair.flat_tolerance_voxels=0"]}
+REFERENCES = ("nobudget", "off")
 
 
 def _rss_mb() -> float:
@@ -65,6 +70,7 @@ def worker(path: str, variant: str, keep: str) -> dict:
            "cpu": cpu, "cpu_total": sum(cpu.values()), "rss_mb": rss, "peak_rss_mb": _rss_mb(),
            "faces": m.get("repair.faces_out"), "faces_before": m.get("repair.budget_faces_before"),
            "budgeted": m.get("repair.budget_budgeted"), "fallback": rec.info.get("repair.budget_fallback", ""),
+           "error_bounded": m.get("repair.budget_error_bounded"), "faces_bounded": m.get("repair.budget_faces_bounded"),
            "deviation_max": m.get("repair.budget_deviation_max"), "resolution": m.get("repair.resolution")}
     if keep and rec.is_pending:
         import trimesh                                    # the sink's encoding (curation.engine.sink.write_mesh)
@@ -139,45 +145,44 @@ def table(rows: list[dict]) -> None:
             repaired = [r for r in rs if r.get("faces_before")]          # every object the repair reached
             print(f"  faces median {_q(faces, 0.5):.0f} (accepted); stored mesh MB median {_q(mb, 0.5):.2f} max "
                   f"{max(mb or [0]):.2f}; budget fallbacks {sum(bool(r.get('fallback')) for r in repaired)} of "
-                  f"{len(repaired)} repaired")
+                  f"{len(repaired)} repaired; error-bounded {sum(bool(r.get('error_bounded')) for r in repaired)}")
         both = {}
         for r in rows:
             if r.get("set", "") == s and "cpu_total" in r:
                 both.setdefault(r["file"], {})[r["variant"]] = r
-        for other in ("noflat", "off"):
+        for other in ("prev", "noflat", "nobudget", "off"):
             twin = [v for v in both.values() if "on" in v and other in v]
             if twin:
                 ratio = [p[other]["cpu_total"] / p["on"]["cpu_total"] for p in twin]
                 print(f"  {other}/on CPU ratio over {len(twin)} objects: median {_q(ratio, 0.5):.2f} "
                       f"(min {min(ratio):.2f}, max {max(ratio):.2f})")
-        pairs = [v for v in both.values() if "on" in v and "off" in v]
-        if pairs:
-            cmp_ = [p["on"]["compare"] for p in pairs if p["on"].get("compare")]
+        for ref in REFERENCES:
+            cmp_ = [v["on"][f"compare_{ref}"] for v in both.values() if "on" in v and v["on"].get(f"compare_{ref}")]
+            if cmp_:
+                print(f"  on vs {ref}, {len(cmp_)} objects:")
             for k in ("fscore@0.005", "chamfer_l1", "sdf_err_max", "sdf_err_p99", "sdf_within_1e-4", "sdf_sign_agree"):
                 vals = [c[k] for c in cmp_]
                 if vals:
-                    print(f"  on vs off {k:16s} median {_q(vals, 0.5):.4g}  min {min(vals):.4g}  max {max(vals):.4g}")
+                    print(f"    {k:16s} median {_q(vals, 0.5):.4g}  min {min(vals):.4g}  max {max(vals):.4g}")
 
 
 def candidates(paths: list[str]) -> None:
-    """Time and check the simplifiers on repaired meshes (npz with v, f) to about 1/14 of their faces."""
-    import fast_simplification
+    """The budget's two phases on repaired meshes (npz with v, f): faces, CPU-s, two-sided deviation."""
+    from curation.repair.simplify import budget_faces, surface_deviation
+    from curation.repair.watertight import RepairConfig
 
-    from curation.repair.simplify import remove_fins
-    from curation.repair.check import check_topology
-
+    cfg = RepairConfig()
     for p in paths:
         d = np.load(p)
         v, f = d["v"], d["f"]
-        target = max(len(f) // 14, 1000)
-        t = time.process_time()
-        bv, bf = fast_simplification.simplify(v, f.astype(np.int32), target_count=target)
-        sec = time.process_time() - t
-        raw = check_topology(bv, bf)
-        fixed, n = remove_fins(bf.astype(np.int64))
-        st = check_topology(bv, fixed)
-        print(f"{Path(p).name}: {len(f)} faces -> fast-simplification {len(bf)} in {sec:.1f} CPU-s; manifold "
-              f"{raw['is_manifold']} as given, {st['is_manifold']} after {n} fins removed", flush=True)
+        for label, cap, err in (("bounded", 0, cfg.max_error), ("capped 400 K", 400_000, 0.0)):
+            t = time.process_time()
+            bv, bf, m = budget_faces(v, f, cap, err, cfg.max_deviation_voxels * 2.0 / cfg.resolution)
+            sec = time.process_time() - t
+            d_ub, d_bu = surface_deviation(v, f, bv, bf, 100_000, 1), surface_deviation(bv, bf, v, f, 100_000, 2)
+            print(f"{Path(p).name}: {label}: {len(f)} -> {len(bf)} faces in {sec:.1f} CPU-s, fallback "
+                  f"'{m['fallback']}'; deviation (100 K samples each way) max {max(d_ub.max(), d_bu.max()):.2e}, "
+                  f"p99 {max(np.quantile(d_ub, 0.99), np.quantile(d_bu, 0.99)):.1e}", flush=True)
 
 
 def main(argv=None) -> int:
@@ -188,7 +193,10 @@ def main(argv=None) -> int:
     ap.add_argument("--synth", action="store_true", help="also the `curate synth` sample corpus")
     ap.add_argument("--synth-subset", default="", help="comma-separated synth files (default all)")
     ap.add_argument("--variants", default="on,off")
-    ap.add_argument("--off-subset", default="", help="objects (file names) to run without the budget (default all)")
+    ap.add_argument("--off-subset", default="", help="objects (file names) to run as nobudget / off (default all)")
+    ap.add_argument("--files", default="", help="a folder (or a comma-separated list) of other files: a held-out set")
+    ap.add_argument("--files-n", type=int, default=0, help="draw this many of --files (0: all)")
+    ap.add_argument("--files-seed", type=int, default=0)
     ap.add_argument("--time-limit", type=float, default=900.0)
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_funnel.jsonl"))
     ap.add_argument("--table", nargs="*")
@@ -214,12 +222,13 @@ def main(argv=None) -> int:
         keep = {v: str(tmp / f"{abs(hash(path))}_{v}.npz") for v in VARIANTS}
         got = {}
         for variant in a.variants.split(","):
-            if variant == "off" and off_only and name not in off_only:
+            if variant in REFERENCES and off_only and name not in off_only:
                 continue
             row = {"set": set_name, **run_one(path, variant, keep[variant], a.time_limit)}
             got[variant] = row
-        if "on" in got and "off" in got and got["on"]["status"] == got["off"]["status"] == "accepted":
-            got["on"]["compare"] = compare(keep["on"], keep["off"])
+        for ref in REFERENCES:
+            if "on" in got and ref in got and got["on"]["status"] == got[ref]["status"] == "accepted":
+                got["on"][f"compare_{ref}"] = compare(keep["on"], keep[ref])
         for row in got.values():
             rows.append(row)
             with open(a.out, "a") as fh:
@@ -242,6 +251,12 @@ def _objects(a) -> list[tuple[str, str]]:
             files = [r["file"] for r in csv.DictReader(fh)]
         wanted = files if a.corpus_subset == "all" else a.corpus_subset.split(",")
         out += [("corpus", str(Path(a.corpus) / f)) for f in wanted]
+    if a.files:
+        root = Path(a.files)
+        files = sorted(str(p) for p in root.rglob("*") if p.is_file()) if root.is_dir() else a.files.split(",")
+        if a.files_n and a.files_n < len(files):
+            files = sorted(np.random.default_rng(a.files_seed).choice(files, a.files_n, replace=False).tolist())
+        out += [("files", f) for f in files]
     if a.synth:
         from curation.tools.synth import write_sample_corpus
         folder = Path(tempfile.mkdtemp(prefix="bench_funnel_synth_"))

@@ -14,7 +14,8 @@ repair:
   thicken_voxels: 1.0
   max_crossings: 10000000
   flat_tolerance_voxels: 0.025
-  max_faces: 400000
+  max_error: 0.0001
+  max_faces: 2000000
   max_deviation_voxels: 4.0
   require_watertight: true
   quality_metrics: true

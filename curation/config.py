@@ -77,7 +77,7 @@ LIMITS: dict[str, tuple] = {
     "normalize.margin": (0.0, 0.5),
     "repair.resolution": (32, 4096), "repair.max_hole_voxels": (0, C.REPAIR_MAX_HOLE),
     "repair.thicken_voxels": (0.0, 4.0), "repair.max_crossings": (0, None), "repair.max_faces": (0, None),
-    "repair.max_deviation_voxels": (0.0, 64.0), "repair.metric_points": (1, 10_000_000),
+    "repair.max_error": (0.0, 1e-2), "repair.max_deviation_voxels": (0.0, 64.0), "repair.metric_points": (1, 10_000_000),
     "repair.flat_tolerance_voxels": (0.0, 0.5),
     "canonicalize.method": ("geometric", "learned", "ensemble"), "canonicalize.geometry": ("loaded", "repaired"),
     "canonicalize.min_confidence": (0.0, 1.01), "canonicalize.on_low_confidence": ("flag", "reject"),

@@ -55,15 +55,15 @@ def test_config_fingerprint_of_the_default_config_is_pinned():
     """Existing output folders resume only while the same config gives the same fingerprint: a change to the
     config mechanism (schemas.config) or to curation.config must leave this value alone. Change it only with a
     deliberate change of a default, the schema version or the package version (and say so). Last changed by
-    the canonicalize keys trust_file, upright_prior, keep_file_min and calibration_path (the file's convention
-    as evidence, curation.canon.canonicalize.file_pose_decision)."""
+    the face budget's error bound, repair.max_error 1e-4 with the cap repair.max_faces raised from 400 K to 2 M
+    (curation.repair.simplify: the collapse stays within the bound, so the SDF does)."""
     from curation.config import RunConfig, fingerprint, load_config
 
-    assert fingerprint(RunConfig()) == "e672f13f40035ac2"
-    assert fingerprint(load_config(REPO / "configs" / "default.yaml")) == "e672f13f40035ac2"
-    assert fingerprint(load_config(None, ["engine.num_workers=3", "vlm.concurrency=2"])) == "e672f13f40035ac2"
+    assert fingerprint(RunConfig()) == "61de0b47401d7cd0"
+    assert fingerprint(load_config(REPO / "configs" / "default.yaml")) == "61de0b47401d7cd0"
+    assert fingerprint(load_config(None, ["engine.num_workers=3", "vlm.concurrency=2"])) == "61de0b47401d7cd0"
     assert fingerprint(load_config(None, ["repair.resolution=128", "canonicalize.enabled=true",
-                                          "engine.in_process=true"])) == "550c8a1b11f214b2"
+                                          "engine.in_process=true"])) == "b0a58a1cf4fbf329"
 
 
 def test_every_reason_code_in_the_source_is_documented():

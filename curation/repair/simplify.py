@@ -1,35 +1,45 @@
-"""Face budget of a repaired mesh: quadric edge collapse that keeps it closed, 2-manifold and outward.
+"""Face budget of a repaired mesh: error-bounded quadric edge collapse that keeps it closed, 2-manifold and outward.
 
 The repair's marching-cubes surface has edges of about one voxel (2e-3 at resolution 1024) and
 millions of nearly coplanar triangles; every later stage (sampling, the gates, storage) pays per
-face. :func:`budget_faces` reduces it to ``max_faces`` with Fast-Quadric-Mesh-Simplification
-(``fast-simplification``), then
+face. :func:`budget_faces` collapses edges with Fast-Quadric-Mesh-Simplification (``pyfqmr``) in two phases:
 
-1. removes the fins that collapse can leave: pairs of faces on the same three vertices with
+1. **Bounded** (``max_error``): an edge is collapsed only while its quadric error, the sum of squared
+   distances of the new vertex to the planes of every input face merged into it, is under
+   ``max_error ** 2``, so no merged plane is farther than ``max_error`` from its vertex. Measured two-sided
+   (100 K samples each way, resolution-1024 repairs of fox, spot, duck, cow, armadillo): at 1e-4 every
+   sample of either surface lies within 5-9e-5 of the other, for 2.9-7.6x fewer faces.
+2. **Cap** (``max_faces``), only when the bounded mesh still has more faces (noisy scans: bunny_scan keeps
+   8.3 M of its 14 M faces at 1e-4): the collapse goes on from the bounded mesh with a threshold that
+   grows from ``max_error ** 2`` by (pass + 1) ** 3, until ``max_faces``. Its mesh is no longer within the
+   bound (``error_bounded`` false in the metrics).
+
+After each collapse:
+
+a. the fins that collapse can leave are removed: pairs of faces on the same three vertices with
    opposite winding (a zero-volume flap hanging off one edge; removing both restores the edge's
-   two-face use and changes neither volume nor area),
-2. checks the result with the project's own topology check (closed, consistently wound,
-   vertex-manifold, positive volume) and that collapse changed no topology: the same number of
-   parts and the same Euler characteristic (so the same genus) as the input,
-3. measures the distance from ``n_check`` samples of the input surface to the budgeted surface
-   (exact point-to-triangle distances) and keeps the budgeted mesh only when the largest is at
-   most ``max_deviation`` (a guard against collapses that cut off a feature, not an error bound
-   between samples).
+   two-face use and changes neither volume nor area);
+b. where collapse pressed two sheets of a thin part together (an edge with four faces, a vertex with two
+   fans), :func:`cut_pinches` cuts the mesh apart, and :func:`keep_largest_parts` drops what that cut off
+   when it is under 1e-3 of the area;
+c. the project's own topology check (closed, consistently wound, vertex-manifold, positive volume) and the
+   same number of parts and Euler characteristic (so the same genus) as the input decide. A bounded
+   collapse refused here is tried again at half the error (office_chair at 1024: pinched at 1e-4, clean at
+   5e-5), a cap collapse at a slower threshold growth.
 
-Step 2 failing because collapse pressed two sheets of a thin part together (an edge with four faces, a
-vertex with two fans), :func:`cut_pinches` cuts the mesh apart there, :func:`keep_largest_parts` drops
-what that cut off when it is under 1e-3 of the area, and step 2 is repeated; on spot.obj and mug.obj at
-1024 this saves the second collapse (~10 CPU-s each). Step 2 still failing, the collapse is tried once
-more at a lower aggression (``SIMPLIFY_AGGRESSION``).
-A mesh that fails 2 or 3 comes back un-budgeted, with the reason in the metrics (``fallback``).
+Last, ``n_check`` samples of the input surface are measured to the kept mesh (exact point-to-triangle
+distances); over ``max_deviation`` (a guard against a cap collapse that cut off a feature) the cap's mesh is
+given up for the bounded one. What is kept comes back with the reason it is not the aim (``fallback``):
+"" (bounded, or capped as asked), ``cap_<why>`` (the bounded mesh, over the cap), or ``<why>`` (nothing
+could be used: the input unchanged); why is topology, parts, genus or deviation.
 
-Choice, measured on the resolution-1024 repairs of spot.obj (5.68 M faces) and duck.glb (7.59 M), CPU-s
-on the shared 2-core machine: fast-simplification to 0.28-0.40 M faces in 12-18 s, 7-45 fins, none
-left after step 1; meshoptimizer 0.2.30a0 at an absolute error of 1e-4: 15-23 s for only 2.5x fewer
-faces, 36-38 non-manifold edges; pymeshlab's topology-preserving quadric collapse: over 210 s on spot
-(stopped). None keeps the error near 1e-4 at a useful budget: at 14x fewer faces fast-simplification
-leaves the un-budgeted surface's samples at p99 6e-4 and at most 3-4e-3 (spot) from the budgeted one,
-hence the guard in voxels. ``bench/bench_funnel.py --candidates`` reruns the fast-simplification part.
+Choice, measured on the resolution-1024 repairs (CPU-s on the shared 2-core machine; noisy, 10-40%):
+pyfqmr's constant threshold (20 passes) against fast-simplification, whose threshold schedule can only be
+held under the bound for all of its 100 passes: the same faces within 1-3% for 1.3-1.7x less CPU (spot
+10.6 / 13.7 s, duck 12.2 / 19.0 s, cow 4.4 / 7.4 s). meshoptimizer 0.2.30a0 at an absolute error of 1e-4:
+15-23 s for 2.5x fewer faces and 36-38 non-manifold edges; VTK's vtkDecimatePro (topology preserved,
+absolute error 1e-4): 12.5 s on fox, non-manifold, 1e-2 off; pymeshlab's topology-preserving quadric
+collapse: over 210 s on spot (stopped). ``bench/bench_funnel.py --candidates`` reruns the two phases.
 
 Frame: the normalized frame in and out; vertices (n, 3) float64, faces (m, 3) int64.
 """
@@ -40,25 +50,39 @@ import numpy as np
 
 from curation.repair.check import check_topology
 
-# fast-simplification's threshold growth per pass (7 its default; higher is faster and coarser), tried in turn
-# while the result is not closed and manifold (fox.glb at 1024: 2 non-manifold edges left at 7, none at 5)
-SIMPLIFY_AGGRESSION = (7.0, 5.0)
+BOUNDED_PASSES = 20          # pyfqmr passes at the constant threshold (spot: 559 K faces after 20, 554 K after 100)
+BOUND_RETRY = (1.0, 0.5)     # fractions of max_error tried in turn while the bounded result is refused
+CAP_GROWTH = (3.0, 2.0)      # the cap's threshold max_error^2 (pass + 1)^g, slower in turn while refused
+CAP_FLOOR = 1e-5             # the cap's starting error when max_error is 0 (no bounded phase)
 
 
-def _attempt(vertices, faces, max_faces, agg, topo_in, metrics):
-    """One simplification and its topology check; sets metrics fallback ("" or why it is refused)."""
-    import fast_simplification
+def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes: int):
+    """pyfqmr: collapse while the quadric error is under alpha (pass + 1) ** growth, to ``target`` faces at most
+    (0: as far as the threshold allows). Returns (vertices (n, 3) float64, faces (m, 3) int)."""
+    import pyfqmr
 
+    s = pyfqmr.Simplify()
+    s.setMesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32))
+    s.simplify_mesh(target_count=int(target), aggressiveness=float(growth), alpha=float(alpha), K=1,
+                    max_iterations=int(passes), preserve_border=False, verbose=False)
+    v, f, _ = s.getMesh()
+    return np.asarray(v, np.float64), np.asarray(f)
+
+
+def _attempt(vertices, faces, target, alpha, growth, passes, ref, metrics):
+    """One collapse, its fins and pinches, its topology check against ``ref`` = (topology, n_vertices, n_faces) of
+    the input. Returns (vertices, faces, topology, why): why "" when the result stands in for the input."""
     t0 = time.process_time()
-    bv, bf = fast_simplification.simplify(np.asarray(vertices, np.float64), faces.astype(np.int32),
-                                          target_count=int(max_faces), agg=agg)
+    bv, bf = _collapse(vertices, faces, target, alpha, growth, passes)
     bf, fins = remove_fins(bf.astype(np.int64))
-    bv, bf = drop_unused(np.asarray(bv, np.float64), bf)
+    bv, bf = drop_unused(bv, bf)
     t1 = time.process_time()
+    topo_in, nv, nf = ref
     topo = check_topology(bv, bf)
-    metrics["fallback"] = _topology_change(topo_in, topo, len(vertices), len(faces), len(bv), len(bf))
-    metrics["fins_removed"] = fins
-    if metrics["fallback"] == "topology":
+    why = _topology_change(topo_in, topo, nv, nf, len(bv), len(bf))
+    metrics["fins_removed"] += fins
+    metrics["attempts"] += 1
+    if why == "topology":
         for turn in (1, -1):                                  # a few pinched edges / vertices: cut them apart
             cut = cut_pinches(bv, bf, turn)
             if cut is None:
@@ -66,47 +90,77 @@ def _attempt(vertices, faces, max_faces, agg, topo_in, metrics):
             cv, cf, n_cut = cut
             cv, cf = keep_largest_parts(cv, cf, topo_in["n_components"])   # what a pinched neck cut off
             ctopo = check_topology(cv, cf)
-            if not _topology_change(topo_in, ctopo, len(vertices), len(faces), len(cv), len(cf)):
-                bv, bf, topo, metrics["fallback"], metrics["pinches_cut"] = cv, cf, ctopo, "", n_cut
+            if not _topology_change(topo_in, ctopo, nv, nf, len(cv), len(cf)):
+                bv, bf, topo, why = cv, cf, ctopo, ""
+                metrics["pinches_cut"] += n_cut
                 break
     metrics["seconds_simplify"] += t1 - t0
     metrics["seconds_check"] += time.process_time() - t1
-    return bv, bf, topo
+    return bv, bf, topo, why
 
 
-def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_deviation: float,
+def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_error: float, max_deviation: float,
                  n_check: int = 30000, seed: int = 0, topology: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
-    """At most about ``max_faces`` faces, closed and 2-manifold, within ``max_deviation`` of the input.
+    """Fewer faces within ``max_error`` of the input, at most about ``max_faces`` (past the bound if need be),
+    closed and 2-manifold with the input's parts and genus.
 
     vertices: (n, 3) float64, normalized frame; faces: (m, 3) int, a closed, 2-manifold, outward mesh.
-    max_deviation: largest allowed distance (normalized units) from a sample of the input surface to the
-    budgeted surface (``n_check`` samples).
-    topology: ``check_topology`` of the input when the caller has it.
-    Returns (vertices (k, 3) float64, faces (l, 3) int64, metrics): budgeted (bool), faces_before,
-    faces_after, fins_removed, attempts (aggressions tried), deviation_max / deviation_p99 (of the input's
-    samples), seconds_simplify, seconds_check (CPU), fallback ("" or why the input came back: topology, parts, genus, deviation).
+    max_faces: the cap (0 = none); max_error: the bounded phase's error (normalized units; 0 = no bounded
+    phase); max_deviation: largest allowed distance (normalized units) from ``n_check`` samples of the input
+    surface to the kept mesh. topology: ``check_topology`` of the input when the caller has it.
+    Returns (vertices (k, 3) float64, faces (l, 3) int64, metrics): budgeted (bool: fewer faces kept),
+    error_bounded (bool: the kept mesh is the bounded phase's), faces_before, faces_bounded, faces_after,
+    fins_removed, pinches_cut, attempts (collapses run), deviation_max / deviation_p99 (of the input's
+    samples to the kept mesh), seconds_simplify, seconds_check (CPU), fallback ("", cap_<why> or <why>, see
+    the module docstring), topology (of the kept mesh).
     """
     faces = np.asarray(faces, np.int64)
-    metrics = {"budgeted": False, "faces_before": int(len(faces)), "faces_after": int(len(faces)), "fallback": ""}
-    if max_faces <= 0 or len(faces) <= max_faces:
+    n = int(len(faces))
+    metrics = {"budgeted": False, "error_bounded": False, "faces_before": n, "faces_bounded": n, "faces_after": n,
+               "fallback": ""}
+    if max_error <= 0 and (max_faces <= 0 or n <= max_faces):
         return vertices, faces, metrics
     topo_in = topology if topology is not None else check_topology(vertices, faces)
-    metrics.update(seconds_simplify=0.0, seconds_check=0.0)
-    for attempt, agg in enumerate(SIMPLIFY_AGGRESSION, 1):   # the next aggression when the topology changed
-        metrics["attempts"] = attempt
-        bv, bf, topo = _attempt(vertices, faces, max_faces, agg, topo_in, metrics)
-        if not metrics["fallback"]:
-            break
-    if not metrics["fallback"]:
-        t1 = time.process_time()
-        dev = surface_deviation(vertices, faces, bv, bf, n_check, seed)
+    ref = (topo_in, len(vertices), n)
+    metrics.update(seconds_simplify=0.0, seconds_check=0.0, fins_removed=0, pinches_cut=0, attempts=0)
+    bounded = None                                            # (vertices, faces, topology) of the bounded phase
+    why = ""
+    if max_error > 0:
+        for frac in BOUND_RETRY:
+            bv, bf, topo, why = _attempt(vertices, faces, 0, (frac * max_error) ** 2, 0.0,
+                                         BOUNDED_PASSES, ref, metrics)
+            if not why:
+                bounded = (bv, bf, topo)
+                break
+    base = bounded if bounded is not None else (vertices, faces, topo_in)
+    metrics["faces_bounded"] = int(len(base[1]))
+    capped = None
+    if max_faces > 0 and len(base[1]) > max_faces:
+        for growth in CAP_GROWTH:
+            cv, cf, ctopo, why = _attempt(base[0], base[1], max_faces, max(max_error, CAP_FLOOR) ** 2, growth, 100,
+                                          ref, metrics)
+            if not why:
+                capped = (cv, cf, ctopo)
+                break
+    t1 = time.process_time()
+    kept = None
+    for cand, label in ((capped, "cap"), (bounded, "bound")):
+        if cand is None:
+            continue
+        dev = surface_deviation(vertices, faces, cand[0], cand[1], n_check, seed)
         metrics.update(deviation_max=float(dev.max()), deviation_p99=float(np.quantile(dev, 0.99)))
-        if not dev.max() <= max_deviation:
-            metrics["fallback"] = "deviation"
-        metrics["seconds_check"] += time.process_time() - t1
-    if metrics["fallback"]:
+        if dev.max() <= max_deviation:
+            kept = (cand, label)
+            break
+        why = why or "deviation"
+    metrics["seconds_check"] += time.process_time() - t1
+    if kept is None:
+        metrics["fallback"] = why or "topology"
         return vertices, faces, metrics
-    metrics.update(budgeted=True, faces_after=int(len(bf)), topology=topo)
+    (bv, bf, topo), label = kept
+    over_cap = max_faces > 0 and len(bf) > max_faces
+    metrics.update(budgeted=True, error_bounded=label == "bound", faces_after=int(len(bf)), topology=topo,
+                   fallback=f"cap_{why or 'topology'}" if over_cap else "")
     return bv, bf, metrics
 
 

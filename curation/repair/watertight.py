@@ -44,9 +44,11 @@ class RepairConfig:
     flat_tolerance_voxels: float = 0.025  # flat boxes of the surface are retriangulated from their borders when
                                       # every vertex is within this of one plane (moves the surface <= 2x this;
                                       # curation.repair.planar); 0 = keep every marching-cubes triangle
-    max_faces: int = 400_000          # face budget after repair (0 = keep all): quadric collapse (curation.repair.simplify),
-                                      # kept only if still closed, 2-manifold, same parts and genus, and within:
-    max_deviation_voxels: float = 4.0  # largest distance of un-budgeted surface samples to the budgeted one, voxels
+    max_error: float = 1e-4           # face budget after repair (0 = none): quadric collapse while every merged face's plane
+                                      # stays within this of its vertex (normalized units; curation.repair.simplify), kept
+                                      # only if still closed, 2-manifold, with the same parts and genus
+    max_faces: int = 2_000_000        # cap (0 = none): a bounded mesh with more faces is collapsed on past the bound
+    max_deviation_voxels: float = 4.0  # largest distance of un-budgeted surface samples to a capped mesh, voxels
     require_watertight: bool = True   # raise Reject("repair.not_watertight") if the output fails the check
     quality_metrics: bool = True      # Chamfer / F-score / normal consistency against the input (costs time)
     metric_points: int = 30000        # surface samples per mesh for the quality metrics
@@ -92,6 +94,8 @@ def _check_config(cfg: RepairConfig) -> None:
         raise ValueError(f"repair.resolution must be in [16, 4096], got {cfg.resolution}")
     if not 0 <= cfg.max_hole_voxels <= REPAIR_MAX_HOLE:
         raise ValueError(f"repair.max_hole_voxels must be in [0, {REPAIR_MAX_HOLE}] (wall radius <= B / 2)")
+    if not 0.0 <= cfg.max_error <= 1e-2:
+        raise ValueError("repair.max_error must be in [0, 0.01]")
     if not 0.0 <= cfg.flat_tolerance_voxels <= 0.5:
         raise ValueError("repair.flat_tolerance_voxels must be in [0, 0.5]")
     if not 0.0 < cfg.thicken_voxels <= 2.0:
@@ -149,7 +153,7 @@ def _repair(vertices, faces, cfg, metrics, timer, shift: float):
 def _budget(v, f, topo, cfg, metrics, timer):
     """The face budget (``simplify.budget_faces``); its metrics go in as ``budget_<key>``."""
     voxel = 2.0 / metrics["resolution"]
-    bv, bf, m = budget_faces(v, f, cfg.max_faces, cfg.max_deviation_voxels * voxel, cfg.metric_points,
+    bv, bf, m = budget_faces(v, f, cfg.max_faces, cfg.max_error, cfg.max_deviation_voxels * voxel, cfg.metric_points,
                              seed=cfg.seed, topology=topo)
     topo = m.pop("topology", topo)
     metrics.update({f"budget_{k}": val for k, val in m.items()})

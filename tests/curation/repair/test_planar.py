@@ -46,7 +46,7 @@ def pairs():
     for name, (v, f) in _shapes().items():
         v = np.asarray(v, np.float64)
         v = v / np.abs(v).max() * 0.9
-        cfg = dict(resolution=RES, max_faces=0, quality_metrics=False)
+        cfg = dict(resolution=RES, max_faces=0, max_error=0.0, quality_metrics=False)
         off = make_watertight(v, f, RepairConfig(flat_tolerance_voxels=0.0, **cfg))
         on = make_watertight(v, f, RepairConfig(**cfg))
         out[name] = (off, on)

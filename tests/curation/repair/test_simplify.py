@@ -1,9 +1,11 @@
 """Tests of curation.repair.simplify (the face budget after repair) and of sampling the budgeted mesh.
 
 Properties: a budgeted repair is closed, 2-manifold and outward by the reference ``mesh_stats``,
-keeps its parts and genus, stays within its deviation bound by an independent distance (Open3D,
-from the un-budgeted mesh's vertices); a mesh that cannot be budgeted comes back unchanged with
-the reason; the SDF sampled from the budgeted mesh agrees with the un-budgeted repair's.
+keeps its parts and genus, stays within ``max_error`` of the un-budgeted repair by an independent
+distance (Open3D, from every vertex of each mesh to the other's triangles); a capped mesh has at most
+``max_faces``; a collapse that is refused is tried again, and what cannot be used comes back with the
+reason (the bounded mesh when only the cap failed, the input when nothing held); the SDF sampled from the
+budgeted mesh is within the data contract's 1e-4 of the un-budgeted repair's.
 """
 
 import numpy as np
@@ -19,7 +21,9 @@ from schemas.samples import SDF_SETS, sdf_columns
 from tests import meshes as M
 
 RES = 192
-BOUND = RepairConfig().max_deviation_voxels * 2.0 / RES     # the default deviation bound at RES
+BOUND = RepairConfig().max_deviation_voxels * 2.0 / RES     # the default deviation guard at RES
+ERR = 1e-3       # the error bound here: 0.1 voxel at RES (the default 1e-4 is 0.05 voxel at 1024; at RES a 1e-4
+                 # bound leaves the marching-cubes surface almost whole: its corners are cut by ~5e-5 on this torus)
 
 
 def _unsigned_distance(points, v, f):
@@ -30,15 +34,15 @@ def _unsigned_distance(points, v, f):
 def torus_pair():
     """(un-budgeted repair, budgeted repair, budgeted metrics) of a torus at RES."""
     v, f = M.torus(0.6, 0.25, 48, 24)
-    full = make_watertight(v, f, RepairConfig(resolution=RES, max_faces=0, quality_metrics=False))
-    budget = make_watertight(v, f, RepairConfig(resolution=RES, max_faces=20000, quality_metrics=False))
+    full = make_watertight(v, f, RepairConfig(resolution=RES, max_faces=0, max_error=0.0, quality_metrics=False))
+    budget = make_watertight(v, f, RepairConfig(resolution=RES, max_error=ERR, quality_metrics=False))
     return full, budget
 
 
 def test_budgeted_repair_is_closed_and_keeps_topology(torus_pair):
     (fv, ff, fm), (bv, bf, bm) = torus_pair
-    assert bm["budget_budgeted"] and bm["budget_fallback"] == ""
-    assert len(bf) <= 20000 < len(ff) == bm["budget_faces_before"]
+    assert bm["budget_budgeted"] and bm["budget_error_bounded"] and bm["budget_fallback"] == ""
+    assert len(bf) < len(ff) / 2 and len(ff) == bm["budget_faces_before"]
     st, full = mesh_stats(bv, bf), mesh_stats(fv, ff)
     assert st["is_watertight"] and st["is_manifold"] and st["is_winding_consistent"] and st["volume"] > 0
     assert st["n_components"] == full["n_components"] == 1
@@ -47,58 +51,88 @@ def test_budgeted_repair_is_closed_and_keeps_topology(torus_pair):
     assert bm["faces_out"] == len(bf) and bm["is_watertight"] and bm["is_manifold"]
 
 
-def test_budgeted_repair_within_its_deviation_bound(torus_pair):
+def test_budgeted_repair_within_its_error_bound(torus_pair):
     (fv, ff, _), (bv, bf, bm) = torus_pair
     d_full = _unsigned_distance(fv, bv, bf)           # every vertex of the un-budgeted mesh
     d_back = _unsigned_distance(bv, fv, ff)           # every vertex of the budgeted one
-    assert max(d_full.max(), d_back.max()) <= BOUND
-    assert bm["budget_deviation_max"] <= BOUND
-    assert np.quantile(d_full, 0.99) <= 0.3 * 2.0 / RES   # the bulk within a third of a voxel
+    assert max(d_full.max(), d_back.max()) <= ERR
+    assert bm["budget_deviation_max"] <= ERR
 
 
-def test_no_budget_below_max_faces_or_off():
+def test_a_tighter_bound_keeps_more_faces_and_stays_within_it(torus_pair):
+    (fv, ff, _), (bv, bf, _) = torus_pair
+    tv, tf, m = budget_faces(fv, ff, 0, ERR / 10, BOUND)
+    assert m["error_bounded"] and len(bf) < len(tf) < len(ff)
+    assert max(_unsigned_distance(fv, tv, tf).max(), _unsigned_distance(tv, fv, ff).max()) <= ERR / 10
+
+
+def test_no_budget_when_off():
     v, f = M.icosphere(3, radius=0.8)
     for max_faces in (0, 10**9):
-        ov, of, m = budget_faces(v, f, max_faces, BOUND)
+        ov, of, m = budget_faces(v, f, max_faces, 0.0, BOUND)
         assert ov is v and np.array_equal(of, f) and not m["budgeted"] and m["fallback"] == ""
 
 
-def test_deviation_over_the_bound_falls_back_to_the_input(torus_pair):
+def test_the_cap_goes_past_the_bound(torus_pair):
+    (fv, ff, _), (_, bf, _) = torus_pair
+    cap = len(bf) // 4
+    cv, cf, m = budget_faces(fv, ff, cap, ERR, BOUND)
+    assert m["budgeted"] and not m["error_bounded"] and m["fallback"] == ""
+    assert len(cf) <= cap < len(bf) == m["faces_bounded"]
+    st = mesh_stats(cv, cf)
+    assert st["is_watertight"] and st["is_manifold"] and st["n_vertices"] - st["n_faces"] // 2 == 0
+    assert m["deviation_max"] <= BOUND and _unsigned_distance(fv, cv, cf).max() > ERR   # the bound is given up
+
+
+def test_deviation_over_the_guard_falls_back_to_the_input(torus_pair):
     (fv, ff, _), _ = torus_pair
-    ov, of, m = budget_faces(fv, ff, 2000, 1e-9)
+    ov, of, m = budget_faces(fv, ff, 2000, ERR, 1e-9)
     assert ov is fv and np.array_equal(of, ff)
     assert not m["budgeted"] and m["fallback"] == "deviation" and m["deviation_max"] > 1e-9
 
 
-def test_broken_simplification_falls_back(torus_pair, monkeypatch):
-    """A simplifier result that is not closed (a face lost) is not used."""
-    import fast_simplification
+def _patched(monkeypatch, change):
+    """simplify._collapse with its result passed through change(call index, alpha, vertices, faces)."""
+    from curation.repair import simplify
 
+    real, calls = simplify._collapse, []
+
+    def collapse(v, f, target, alpha, growth, passes):
+        calls.append((target, alpha, growth))
+        p, t = real(v, f, target, alpha, growth, passes)
+        return change(len(calls) - 1, np.asarray(p, np.float64), np.asarray(t, np.int64))
+    monkeypatch.setattr(simplify, "_collapse", collapse)
+    return calls
+
+
+def test_broken_simplification_falls_back(torus_pair, monkeypatch):
+    """A simplifier result that is not closed (a face lost) is not used: the input comes back."""
     (fv, ff, _), _ = torus_pair
-    real = fast_simplification.simplify
-    monkeypatch.setattr(fast_simplification, "simplify", lambda *a, **k: (lambda p, t: (p, t[1:]))(*real(*a, **k)))
-    ov, of, m = budget_faces(fv, ff, 5000, BOUND)
-    assert ov is fv and np.array_equal(of, ff) and m["fallback"] == "topology" and m["attempts"] == 2
-    v, f, rm = make_watertight(*M.torus(0.6, 0.25, 48, 24), RepairConfig(resolution=RES, max_faces=5000,
+    calls = _patched(monkeypatch, lambda i, p, t: (p, t[1:]))
+    ov, of, m = budget_faces(fv, ff, 5000, ERR, BOUND)
+    assert ov is fv and np.array_equal(of, ff) and m["fallback"] == "topology" and m["attempts"] == len(calls) == 4
+    v, f, rm = make_watertight(*M.torus(0.6, 0.25, 48, 24), RepairConfig(resolution=RES, max_error=ERR,
                                                                          quality_metrics=False))
     assert not rm["budget_budgeted"] and rm["budget_fallback"] == "topology" and len(f) == len(ff)
     assert mesh_stats(v, f)["is_watertight"]
 
 
-def test_a_refused_collapse_is_tried_again_at_the_next_aggression(torus_pair, monkeypatch):
-    import fast_simplification
-
+def test_a_refused_bounded_collapse_is_tried_again_at_half_the_error(torus_pair, monkeypatch):
     (fv, ff, _), _ = torus_pair
-    real, calls = fast_simplification.simplify, []
+    calls = _patched(monkeypatch, lambda i, p, t: (p, t[1:]) if i == 0 else (p, t))
+    ov, of, m = budget_faces(fv, ff, 0, ERR, BOUND)
+    assert m["budgeted"] and m["error_bounded"] and m["attempts"] == 2
+    assert calls[1][1] == pytest.approx(calls[0][1] / 4)              # alpha = error ** 2
+    assert mesh_stats(ov, of)["is_manifold"] and _unsigned_distance(fv, ov, of).max() <= ERR / 2
 
-    def first_broken(*a, **k):
-        calls.append(k["agg"])
-        p, t = real(*a, **k)
-        return (p, t[1:]) if len(calls) == 1 else (p, t)
-    monkeypatch.setattr(fast_simplification, "simplify", first_broken)
-    ov, of, m = budget_faces(fv, ff, 5000, BOUND)
-    assert m["budgeted"] and m["attempts"] == 2 and calls[0] > calls[1] and len(of) <= 5000
-    assert mesh_stats(ov, of)["is_manifold"]
+
+def test_a_refused_cap_keeps_the_bounded_mesh(torus_pair, monkeypatch):
+    (fv, ff, _), (bv, bf, _) = torus_pair
+    cap = len(bf) // 4
+    _patched(monkeypatch, lambda i, p, t: (p, t) if i == 0 else (p, t[1:]))   # every cap collapse broken
+    ov, of, m = budget_faces(fv, ff, cap, ERR, BOUND)
+    assert m["budgeted"] and m["error_bounded"] and m["fallback"] == "cap_topology" and m["attempts"] == 3
+    assert len(of) == m["faces_bounded"] > cap and mesh_stats(ov, of)["is_manifold"]
 
 
 def test_remove_fins_drops_opposite_pairs_only():
@@ -114,22 +148,21 @@ def test_remove_fins_drops_opposite_pairs_only():
 
 
 def test_sdf_of_budgeted_mesh_matches_the_unbudgeted_repair(torus_pair):
-    """Sampled from the budgeted mesh, the SDF is exact for it (the contract), within the deviation bound of the
-    full repair's, and of the same sign wherever the point is farther from the surface than the two surfaces are apart."""
+    """Sampled from the budgeted mesh, the SDF is exact for it (the contract), within the bound of the full
+    repair's, and of the same sign wherever the point is farther from the full repair than the bound."""
     (fv, ff, _), (bv, bf, bm) = torus_pair
     cfg = SampleConfig(n_surface_uniform=2000, n_surface_curvature=2000, n_near_uniform=6000,
                        n_near_curvature=6000, n_space=4000, sdf_grid_resolution=64)
     s, _ = sample_object(bv, bf, cfg, seed=3)
-    bound = BOUND
     for name in SDF_SETS:
         p, val = sdf_columns(name)
         own = signed_distance_naive(bv, bf, s[p])
         full = signed_distance_naive(fv, ff, s[p])
         assert np.abs(s[val] - own)[np.abs(own) <= 0.05].max() <= 1e-4  # the contract, for the stored mesh
         near = (np.abs(full) <= 0.05) & (np.abs(own) <= 0.05)
-        assert np.abs(s[val][near] - full[near]).max() <= bound          # and within the bound of the full repair
-        clear = np.abs(full) > 1.25 * bm["budget_deviation_max"]         # farther than the surfaces are apart
-        assert np.mean(np.sign(s[val][clear]) == np.sign(full[clear])) >= 0.999
+        assert np.abs(s[val][near] - full[near]).max() <= ERR           # and within the bound of the full repair's
+        clear = np.abs(full) > ERR                                      # farther than the surfaces can be apart
+        assert np.array_equal(np.sign(s[val][clear]), np.sign(full[clear]))
 
 
 def _merged(*meshes):
@@ -176,14 +209,9 @@ def test_keep_largest_parts_drops_only_a_negligible_piece():
 def test_a_pinch_left_by_the_collapse_is_cut_off_in_the_same_attempt(torus_pair, monkeypatch):
     """The simplifier's result gets a tiny tetrahedron glued on along one of its edges (an edge with four faces,
     as collapse leaves when it presses a thin part flat): it is cut off and the budget holds at the first try."""
-    import fast_simplification
-
     (fv, ff, _), _ = torus_pair
-    real = fast_simplification.simplify
 
-    def pinched(*a, **k):
-        p, t = real(*a, **k)
-        p, t = np.asarray(p, np.float64), np.asarray(t, np.int64)
+    def pinched(call, p, t):
         i, j = t[0, 0], t[0, 1]
         e = p[j] - p[i]
         n = np.cross(p[t[0, 1]] - p[t[0, 0]], p[t[0, 2]] - p[t[0, 0]])
@@ -198,8 +226,8 @@ def test_a_pinch_left_by_the_collapse_is_cut_off_in_the_same_attempt(torus_pair,
             if np.dot(np.cross(p[r[1]] - p[r[0]], p[r[2]] - p[r[0]]), p[r].mean(0) - centre) < 0:
                 r[[1, 2]] = r[[2, 1]]
         return p, np.concatenate([t, tet])
-    monkeypatch.setattr(fast_simplification, "simplify", pinched)
-    ov, of, m = budget_faces(fv, ff, 5000, BOUND)
-    assert m["budgeted"] and m["attempts"] == 1 and m["pinches_cut"] >= 1
+    _patched(monkeypatch, pinched)
+    ov, of, m = budget_faces(fv, ff, 0, ERR, BOUND)
+    assert m["budgeted"] and m["error_bounded"] and m["attempts"] == 1 and m["pinches_cut"] >= 1
     st = mesh_stats(ov, of)
-    assert st["is_manifold"] and st["n_components"] == 1 and len(of) <= 5000
+    assert st["is_manifold"] and st["n_components"] == 1
