@@ -73,8 +73,9 @@ def worker(path: str, variant: str, keep: str) -> dict:
            "error_bounded": m.get("repair.budget_error_bounded"), "faces_bounded": m.get("repair.budget_faces_bounded"),
            "deviation_max": m.get("repair.budget_deviation_max"), "resolution": m.get("repair.resolution")}
     if keep and rec.is_pending:
-        import trimesh                                    # the sink's encoding (curation.engine.sink.write_mesh)
-        out["mesh_bytes"] = len(trimesh.Trimesh(rec.vertices, rec.faces, process=False).export(file_type="ply"))
+        from curation.io.meshfile import encode_glb, ply_bytes    # the sink's encoding, and binary PLY beside it
+        out["mesh_bytes"] = len(encode_glb(rec.vertices, rec.faces))
+        out["mesh_bytes_ply"] = len(ply_bytes(rec.vertices, rec.faces))
         near = np.concatenate([rec.out["sdf_near_uniform_points"], rec.out["sdf_near_curvature_points"]])
         vals = np.concatenate([rec.out["sdf_near_uniform_values"], rec.out["sdf_near_curvature_values"]])
         pick = np.random.default_rng(0).choice(len(near), min(20000, len(near)), replace=False)
@@ -141,10 +142,11 @@ def table(rows: list[dict]) -> None:
             print(f"  {'object':12s} {_q(tot, 0.5):11.2f} {_q(tot, 0.9):11.2f}   peak RSS MB median {_q(rss, 0.5):.0f}"
                   f" max {max([x for x in rss if x] or [0]):.0f}")
             faces = [r.get("faces") for r in ok]
-            mb = [r.get("mesh_bytes", 0) / 1e6 for r in ok if r.get("mesh_bytes")]
+            mb = [r.get("mesh_bytes", 0) / 1e6 for r in ok if r.get("mesh_bytes_ply")]
+            mb_ply = [r.get("mesh_bytes_ply", 0) / 1e6 for r in ok if r.get("mesh_bytes_ply")]
             repaired = [r for r in rs if r.get("faces_before")]          # every object the repair reached
-            print(f"  faces median {_q(faces, 0.5):.0f} (accepted); stored mesh MB median {_q(mb, 0.5):.2f} max "
-                  f"{max(mb or [0]):.2f}; budget fallbacks {sum(bool(r.get('fallback')) for r in repaired)} of "
+            print(f"  faces median {_q(faces, 0.5):.0f} (accepted); stored mesh (Draco GLB) MB median {_q(mb, 0.5):.2f} "
+                  f"max {max(mb or [0]):.2f}, as binary PLY median {_q(mb_ply, 0.5):.2f}; budget fallbacks {sum(bool(r.get('fallback')) for r in repaired)} of "
                   f"{len(repaired)} repaired; error-bounded {sum(bool(r.get('error_bounded')) for r in repaired)}")
         both = {}
         for r in rows:

@@ -22,7 +22,7 @@ A run's output folder holds:
 | `samples/part-*.parquet` | the **samples** table: one row per accepted object (the training data) |
 | `ledger/part-*.parquet`, `ledger/compact-*.parquet` | the **ledger**: exactly one current row per input object, whatever happened. The sink writes one part per block (its commit point); compaction merges small files into `compact-*` files (up to 20,000 rows each, during a run once 32 have piled up, and when it ends). A compacted file's metadata key `replaces` lists the files it was made from: readers skip those until they are deleted, so a compaction cut short at any moment counts every row exactly once |
 | `history/` | superseded ledger rows (earlier attempts of retried objects) and orphaned shards |
-| `meshes/<name>.ply` | the watertight mesh that was sampled, normalized frame (when `engine.keep_meshes`); `<name>` is the uid when it is a plain name (`[A-Za-z0-9][A-Za-z0-9._-]{0,127}`), else `id-` + the first 32 hex digits of the uid's sha256 (`curation.io.ids.file_stem`); the samples row's `mesh_path` names it |
+| `meshes/<name>.glb` | the watertight mesh that was sampled, normalized frame (when `engine.keep_meshes`): glTF 2.0 binary with Draco-compressed geometry, positions quantized to 2^-19 (every vertex within 1.7e-6 of the sampled one; `curation.io.meshfile`; `curate export` writes it as PLY); `<name>` is the uid when it is a plain name (`[A-Za-z0-9][A-Za-z0-9._-]{0,127}`), else `id-` + the first 32 hex digits of the uid's sha256 (`curation.io.ids.file_stem`); the samples row's `mesh_path` names it |
 | `config.yaml`, `fingerprint.txt` | the resolved run config and its fingerprint |
 | `commands.log` | every `curate run` command line that wrote to the folder, one per line after its UTC time and a tab |
 

@@ -32,6 +32,7 @@ from schemas.samples import SCHEMA as SAMPLES_SCHEMA
 from curation.engine.ledger import COMPACT_PREFIX, HISTORY, LEDGER, current_rows, ledger_files, read_ledger  # noqa: F401
 
 SAMPLES, MESHES = "samples", "meshes"
+MESH_FILE_EXTENSIONS = (".glb", ".ply")     # what write_mesh writes, and the binary PLY earlier runs wrote
 KEY_COLUMNS = ["source_uri", "finished_at", "status", "sha256", "shard", "uid", "attempts"]  # what resume needs
 COMPACT_SMALL_ROWS = 20_000     # ledger files with fewer rows are merged by compaction; larger ones are kept
 COMPACT_EVERY_FILES = 32        # during a run, compact once this many small ledger files have piled up
@@ -134,12 +135,13 @@ def write_block(records: list[Record], out_dir: "str | Path | Folder", fingerpri
 
 
 def write_mesh(out: "Path | Folder", uid: str, vertices: np.ndarray, faces: np.ndarray) -> str:
-    """Binary PLY of the watertight mesh (normalized frame); returns its path relative to ``out``."""
-    import trimesh
+    """The watertight mesh (normalized frame) as a Draco-compressed GLB (``curation.io.meshfile``); returns its
+    path relative to ``out``."""
+    from curation.io.meshfile import encode_glb
 
     out = folder(out)
-    rel = f"{MESHES}/{file_stem(uid)}.ply"
-    out.write_atomic(out / rel, trimesh.Trimesh(vertices, faces, process=False).export(file_type="ply"))
+    rel = f"{MESHES}/{file_stem(uid)}.glb"
+    out.write_atomic(out / rel, encode_glb(vertices, faces))
     return rel
 
 
@@ -270,7 +272,8 @@ def _drop_duplicate_meshes(out: Folder, cur: pa.Table, superseded: pa.Table) -> 
     kept = set(cur.filter(pc.equal(cur.column("status"), "accepted")).column("uid").to_pylist())
     for uid in set(superseded.column("uid").to_pylist()) - kept:
         if uid:
-            out.unlink(out / MESHES / f"{file_stem(uid)}.ply")
+            for ext in MESH_FILE_EXTENSIONS:
+                out.unlink(out / MESHES / f"{file_stem(uid)}{ext}")
 
 
 def _concat(a, b):

@@ -39,7 +39,6 @@ object is listed in ``export.json`` under ``resampled``.
 import hashlib
 import json
 import os
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -233,16 +232,21 @@ def export_hunyuan21(run_dir: str, to: str, clip: float = 0.0, val_fraction: flo
         d = out / stem
         _hunyuan_object(row, d, clip)
         mesh = row.get("mesh_path")
-        if mesh and run.local and _inside(run.root, run / mesh) and (run / mesh).is_file():
-            shutil.copyfile(run / mesh, d / "watertight_mesh.ply")
-        elif mesh and not run.local and _inside_posix(mesh) and run.is_file(run / mesh):
-            (d / "watertight_mesh.ply").write_bytes(run.read_bytes(run / mesh))
+        if mesh and (_inside(run.root, run / mesh) if run.local else _inside_posix(mesh)) and run.is_file(run / mesh):
+            _write_ply(run.read_bytes(run / mesh), mesh, d / "watertight_mesh.ply")
         uid_of[stem] = row["uid"]
     train, val = _split(list(uid_of), val_fraction)
     (out / "train.json").write_text(json.dumps(train))
     (out / "val.json").write_text(json.dumps(val))
     _write_manifest(out, run, "hunyuan21", uid_of, {}, command, {"clip": clip})
     return len(uid_of)
+
+
+def _write_ply(data: bytes, name: str, to: Path) -> None:
+    """The stored mesh as binary PLY: a GLB (``curation.io.meshfile``) decoded, a PLY of an earlier run copied."""
+    from curation.io.meshfile import decode_glb, ply_bytes
+
+    to.write_bytes(ply_bytes(*decode_glb(data)) if name.endswith(".glb") else data)
 
 
 def _inside(root: Path, path: Path) -> bool:

@@ -52,7 +52,7 @@ def test_run_from_a_manifest_keeps_uid_and_license(run_dir, capsys):
     assert rows["sphere.obj"]["uid"] == "sphere-1" and rows["sphere.obj"]["license"] == "CC0-1.0"
     assert rows["box.stl"]["uid"] == rows["box.stl"]["sha256"]  # no manifest uid: the content hash
     assert rows["junk.off"]["status"] == "rejected" and rows["junk.off"]["uid"] == "junk-1"
-    assert (run_dir / "config.yaml").is_file() and (run_dir / "meshes" / "sphere-1.ply").is_file()
+    assert (run_dir / "config.yaml").is_file() and (run_dir / "meshes" / "sphere-1.glb").is_file()
 
 
 def test_inspect_describes_the_folder_and_draws_one_object(run_dir, tmp_path, capsys):

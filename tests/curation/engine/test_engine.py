@@ -231,7 +231,7 @@ def test_identical_files_keep_one_accepted_row_and_reject_the_copies(tmp_path):
     engine.run(cfg, str(src), str(tmp_path / "out"), log=lambda *_: None)
     assert {k: (v["status"], v["reason"]) for k, v in _ledger(tmp_path / "out").items()} == \
         {k: (v["status"], v["reason"]) for k, v in led.items()}
-    assert len(list((tmp_path / "out" / "meshes").glob("*.ply"))) == 2  # same bytes, same uid: one file, kept
+    assert len(list((tmp_path / "out" / "meshes").glob("*.glb"))) == 2  # same bytes, same uid: one file, kept
 
 
 def test_reconcile_with_dedup_and_superseded_rows_but_no_duplicates(tmp_path):

@@ -216,13 +216,13 @@ def test_hostile_uids_never_name_a_path_and_nothing_leaves_out(manifest_run):
     meshes_dir = out / "meshes"
     files = sorted(p.name for p in meshes_dir.iterdir())
     for uid in ("../../evil", "/tmp/evil_abs", "sub/dir\\name", "x" * 5000, ".."):
-        assert f"{ids.file_stem(uid)}.ply" in files
+        assert f"{ids.file_stem(uid)}.glb" in files
     assert all(p.resolve().parent == meshes_dir.resolve() for p in meshes_dir.iterdir())
-    assert not (base.parent / "evil.ply").exists() and not Path("/tmp/evil_abs.ply").exists()
+    assert not (base.parent / "evil.glb").exists() and not Path("/tmp/evil_abs.glb").exists()
     for shard in (out / "samples").glob("*.parquet"):   # the stored uid is the manifest's, unchanged
         tbl = pq.read_table(shard, columns=["uid", "mesh_path"]).to_pylist()
         for r in tbl:
-            assert r["mesh_path"] == f"meshes/{ids.file_stem(r['uid'])}.ply"
+            assert r["mesh_path"] == f"meshes/{ids.file_stem(r['uid'])}.glb"
 
 
 def test_a_repeated_uri_keeps_its_first_line_and_is_reported(manifest_run):
