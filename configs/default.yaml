@@ -13,6 +13,7 @@ repair:
   max_hole_voxels: 6
   thicken_voxels: 1.0
   max_crossings: 10000000
+  max_surface_faces: 6000000
   flat_tolerance_voxels: 0.025
   max_error: 0.0001
   max_faces: 2000000

@@ -41,6 +41,9 @@ class RepairConfig:
     thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
     max_crossings: int = 10_000_000   # memory bound: with more lattice-edge crossings than this at `resolution`
                                       # (they grow as R^2) the resolution is lowered to fit (metrics: resolution); 0 = off
+    max_surface_faces: int = 6_000_000  # memory bound of the face budget (its collapse holds ~420 B per face: 6.5 GB
+                                      # at 14 M): a surface (after the flat boxes) with more faces is made again at a
+                                      # resolution lowered to fit (metrics: resolution, surface_retry); 0 = off
     flat_tolerance_voxels: float = 0.025  # flat boxes of the surface are retriangulated from their borders when
                                       # every vertex is within this of one plane (moves the surface <= 2x this;
                                       # curation.repair.planar); 0 = keep every marching-cubes triangle
@@ -75,6 +78,13 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
     if np.abs(vertices).max() > 1.0 + 1e-6:
         raise ValueError("make_watertight expects the normalized frame: vertices must fit in [-1, 1]^3")
     out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, 0.0)
+    metrics["surface_retry"] = False
+    if 0 < cfg.max_surface_faces < len(out_f) and metrics["resolution"] > 64:   # faces grow as R^2
+        metrics["surface_retry"], metrics["faces_first_surface"] = True, int(len(out_f))
+        metrics["resolution"] = max(64, int(metrics["resolution"] * np.sqrt(cfg.max_surface_faces / len(out_f)) * 0.98)
+                                    // 16 * 16)
+        del out_v, out_f
+        out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, 0.0)
     metrics["lattice_retry"] = False
     if not (topo["is_watertight"] and topo["is_manifold"]):   # a rare marching-cubes defect: shift the lattice
         metrics["lattice_retry"] = True

@@ -165,3 +165,16 @@ def test_crossing_budget_lowers_the_resolution():
     assert m["resolution_requested"] == 256 and m["resolution"] < 256 * 0.6
     assert m["n_crossings"] <= full["n_crossings"] // 3
     assert st["volume"] == pytest.approx(M.signed_volume(v, f), rel=0.03)
+
+
+def test_a_surface_over_its_face_bound_is_made_again_at_a_lower_resolution():
+    v, f = M.torus(0.6, 0.25, 48, 24)
+    _, _, full, _ = _repair(v, f, res=256, max_faces=0, max_error=0.0)
+    limit = full["faces_marching_cubes"] // 3
+    ov, of, m, st = _repair(v, f, res=256, max_surface_faces=limit, max_faces=0, max_error=0.0)
+    assert m["surface_retry"] and m["faces_first_surface"] > limit and m["resolution"] < 256 * 0.6
+    assert m["faces_marching_cubes"] <= limit and len(of) <= limit
+    assert st["is_watertight"] and st["is_manifold"] and st["n_vertices"] - st["n_faces"] // 2 == 0   # genus 1
+    assert st["volume"] == pytest.approx(M.signed_volume(v, f), rel=0.03)
+    _, _, m0, _ = _repair(v, f, res=256, max_surface_faces=0, max_faces=0, max_error=0.0)
+    assert not m0["surface_retry"] and m0["resolution"] == 256
