@@ -37,16 +37,23 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 DEFAULT_CORPUS = REPO.parent / "shared" / "corpus"
-# on: the default; prev: the previous default (a 400 K cap, no error bound); noflat: no flat-box pass;
+# on: the default; prev: the previous default (a 400 K cap, no error bound, no surface bound); noflat: no flat boxes;
 # nobudget: the un-budgeted repair (flat boxes on); off: neither, the raw marching-cubes repair
-VARIANTS = {"on": [], "prev": ["repair.max_error=0", "repair.max_faces=400000"],
-            "noflat": ["repair.flat_tolerance_voxels=0"], "nobudget": ["repair.max_faces=0", "repair.max_error=0"],
-            "off": ["repair.max_faces=0", "repair.max_error=0", "repair.flat_tolerance_voxels=0"]}
+_NOBUDGET = ["repair.max_faces=0", "repair.max_error=0", "repair.max_surface_faces=0"]
+VARIANTS = {"on": [], "prev": ["repair.max_error=0", "repair.max_faces=400000", "repair.max_surface_faces=0"],
+            "noflat": ["repair.flat_tolerance_voxels=0"], "nobudget": _NOBUDGET,
+            "off": _NOBUDGET + ["repair.flat_tolerance_voxels=0"]}
 REFERENCES = ("nobudget", "off")
 
 
 def _rss_mb() -> float:
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    """This process's peak RSS (VmHWM). Not ru_maxrss: Linux carries that over exec from the forked copy of the
+    parent, so a worker would report at least the parent's RSS at the fork."""
+    try:
+        with open("/proc/self/status") as fh:
+            return next(int(ln.split()[1]) for ln in fh if ln.startswith("VmHWM:")) / 1024.0
+    except (OSError, StopIteration):
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
 def worker(path: str, variant: str, keep: str) -> dict:
