@@ -1,9 +1,10 @@
 """The stored watertight mesh (``meshes/<name>.glb``): glTF 2.0 binary, geometry Draco-compressed.
 
 One triangle primitive whose POSITION and indices live in a ``KHR_draco_mesh_compression`` buffer
-(DracoPy: positions quantized to ``DRACO_BITS`` bits over the normalized frame's cube [-1, 1]^3, so
-every vertex moves by at most sqrt(3) * 2 / 2^(bits+1) = 1.7e-6 at 20 bits, 1/60 of the samples' 1e-4
-SDF bound; connectivity lossless). Any glTF viewer with Draco (Blender, three.js, the project's own
+(DracoPy: positions quantized to ``DRACO_BITS`` bits over the mesh's bounding cube of side L, so every
+vertex moves by at most sqrt(3) * L / 2^(bits+1): 1.7e-6 at 20 bits for the normalized frame's L <= 2
+(2.9e-6 for a canonicalized mesh, L <= 2 sqrt(3)), a 60th of the samples' 1e-4 SDF bound; connectivity
+lossless). Any glTF viewer with Draco (Blender, three.js, the project's own
 loader) opens it. Vertex and face order are Draco's, not the input's: the surface is the same.
 
 Size, resolution-1024 repairs after the face budget (fox.glb, 192 K faces): 0.50 MB against 3.65 MB as
@@ -16,21 +17,20 @@ import struct
 
 import numpy as np
 
-DRACO_BITS = 20          # position quantization over [-1, 1]^3: step 2 / 2^20 = 1.9e-6
+DRACO_BITS = 20          # position quantization over the bounding cube: step L / 2^20 (1.9e-6 for L = 2)
 DRACO_LEVEL = 7          # Draco's compression level (0-10; 7: 0.08 CPU-s on 192 K faces)
 _EXT = "KHR_draco_mesh_compression"
 
 
 def encode_glb(vertices: np.ndarray, faces: np.ndarray) -> bytes:
-    """GLB bytes of a triangle mesh in the normalized frame (vertices (n, 3) within [-1, 1]^3, faces (m, 3))."""
+    """GLB bytes of a triangle mesh (vertices (n, 3) float, faces (m, 3) int)."""
     import DracoPy
 
     v = np.asarray(vertices, np.float64).reshape(-1, 3)
     f = np.asarray(faces, np.int64).reshape(-1, 3)
-    if len(v) and np.abs(v).max() > 1.0 + 1e-6:
-        raise ValueError("encode_glb expects the normalized frame: vertices must fit in [-1, 1]^3")
-    blob = DracoPy.encode(v, f.astype(np.uint32), quantization_bits=DRACO_BITS, compression_level=DRACO_LEVEL,
-                          quantization_range=2.0, quantization_origin=[-1.0, -1.0, -1.0])
+    if not np.all(np.isfinite(v)):
+        raise ValueError("encode_glb: vertices must be finite")
+    blob = DracoPy.encode(v, f.astype(np.uint32), quantization_bits=DRACO_BITS, compression_level=DRACO_LEVEL)
     dec = DracoPy.decode(blob)                                   # the counts the accessors must state
     pts = np.asarray(dec.points, np.float64).reshape(-1, 3)
     n_idx = int(np.asarray(dec.faces).size)

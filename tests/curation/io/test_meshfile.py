@@ -4,7 +4,8 @@ Properties: a round trip keeps the surface within the quantization bound (exact 
 distances both ways, Open3D) and the topology (closed, manifold, same genus and volume, by the reference
 ``mesh_stats``); the project's own loader reads the file back as the same surface (an independent
 decoder path: trimesh's glTF reader with DracoPy); the file is several times smaller than binary PLY;
-a mesh outside the normalized frame is refused.
+a mesh past the normalized frame (a canonicalized one turns its corners out of it) keeps the bound relative
+to its size.
 """
 
 import numpy as np
@@ -15,7 +16,7 @@ from curation.geometry.metrics import mesh_stats
 from curation.io.meshfile import DRACO_BITS, decode_glb, encode_glb, ply_bytes
 from tests import meshes as M
 
-BOUND = np.sqrt(3) * 2.0 / 2 ** (DRACO_BITS + 1) + 1e-7     # half a quantization step per axis (+ float32)
+BOUND = np.sqrt(3) * 2.0 / 2 ** (DRACO_BITS + 1) + 1e-7     # half a step per axis over a cube of side 2 (+ float32)
 
 
 @pytest.fixture(scope="module")
@@ -53,7 +54,11 @@ def test_smaller_than_binary_ply(torus):
     assert len(encode_glb(v, f)) * 4 < len(ply_bytes(v, f))
 
 
-def test_outside_the_normalized_frame_is_refused(torus):
+def test_a_mesh_past_the_normalized_frame_keeps_the_bound_relative_to_its_size(torus):
     v, f = torus
+    big = v * 1.7 + 0.4                                 # side 2.89: past [-1, 1]
+    side = float((big.max(0) - big.min(0)).max())
+    v2, f2 = decode_glb(encode_glb(big, f))
+    assert surface_distance(v2, big, f, n_threads=0).max() <= BOUND * side / 2.0 + 1e-7
     with pytest.raises(ValueError):
-        encode_glb(v * 2.0, f)
+        encode_glb(np.where(np.arange(len(v))[:, None] == 0, np.nan, v), f)
