@@ -51,7 +51,7 @@ class RepairConfig:
                                       # stays within this of its vertex (normalized units; curation.repair.simplify), kept
                                       # only if still closed, 2-manifold, with the same parts and genus
     max_faces: int = 2_000_000        # cap (0 = none): a bounded mesh with more faces is collapsed on past the bound
-    max_deviation_voxels: float = 4.0  # largest distance of un-budgeted surface samples to a capped mesh, voxels
+    max_deviation_voxels: float = 4.0  # largest distance of un-budgeted surface samples to the kept mesh, voxels
     require_watertight: bool = True   # raise Reject("repair.not_watertight") if the output fails the check
     quality_metrics: bool = True      # Chamfer / F-score / normal consistency against the input (costs time)
     metric_points: int = 30000        # surface samples per mesh for the quality metrics
