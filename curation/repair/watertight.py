@@ -81,8 +81,7 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
     metrics["surface_retry"] = False
     if 0 < cfg.max_surface_faces < len(out_f) and metrics["resolution"] > 64:   # faces grow as R^2
         metrics["surface_retry"], metrics["faces_first_surface"] = True, int(len(out_f))
-        metrics["resolution"] = max(64, int(metrics["resolution"] * np.sqrt(cfg.max_surface_faces / len(out_f)) * 0.98)
-                                    // 16 * 16)
+        metrics["resolution"] = _fitted_resolution(metrics["resolution"], cfg.max_surface_faces, len(out_f))
         del out_v, out_f
         out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, 0.0)
     metrics["lattice_retry"] = False
@@ -112,6 +111,12 @@ def _check_config(cfg: RepairConfig) -> None:
         raise ValueError("repair.thicken_voxels must be in (0, 2]")
 
 
+def _fitted_resolution(res: int, limit: int, count: int) -> int:
+    """A lower resolution (a multiple of 16, at least 64) at which a count that grows as R^2 (lattice crossings,
+    surface faces) falls under ``limit``, with 2% to spare."""
+    return max(64, int(res * np.sqrt(limit / count) * 0.98) // 16 * 16)
+
+
 def _crossings(vertices, faces, cfg, metrics, shift: float):
     """Lattice-edge crossings at metrics['resolution'], lowered first (and recorded) when over cfg.max_crossings."""
     res, pad = metrics["resolution"], REPAIR_PAD_BRICKS * REPAIR_BRICK
@@ -119,7 +124,7 @@ def _crossings(vertices, faces, cfg, metrics, shift: float):
         k = count_crossings(lattice_coords(vertices, res, pad) + shift, faces)
         if k <= cfg.max_crossings:
             break
-        res = max(64, int(res * np.sqrt(cfg.max_crossings / k) * 0.98) // 16 * 16)
+        res = _fitted_resolution(res, cfg.max_crossings, k)
     crossings = find_crossings(lattice_coords(vertices, res, pad) + shift, faces)
     metrics["resolution"], metrics["n_crossings"] = res, int(sum(len(c.t) for c in crossings))
     return res, crossings
