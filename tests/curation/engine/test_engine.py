@@ -340,3 +340,29 @@ def test_the_ray_address_a_run_connects_to(monkeypatch, env, key, want):
     engine._init_ray(load_config(None, [f"engine.ray_address={key}"] if key else []))
     assert len(calls) == 1 and calls[0]["address"] == want
     assert calls[0].get("include_dashboard", True) is (want != "local")
+
+
+def test_the_face_budget_and_the_surface_bound_through_curate_run(tmp_path):
+    """Through the run: the default budget keeps the mesh within its error bound and says so in the ledger, and a
+    surface over repair.max_surface_faces is made again at a lower resolution, recorded in the same row."""
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "ring.obj", meshes.torus())
+    led = {}
+
+    def run(name, *extra):
+        engine.run(_cfg("engine.in_process=true", *extra, stages="load,normalize,repair,sample"), str(src),
+                   str(tmp_path / name), log=lambda *_: None)
+        row = read_ledger(tmp_path / name).to_pylist()[0]
+        assert row["status"] == "accepted", (row["reason"], row["message"])
+        led[name] = dict(row["metrics"])
+    run("default")
+    d = led["default"]
+    assert d["repair.budget_budgeted"] == 1.0 and d["repair.budget_error_bounded"] == 1.0
+    assert d["repair.faces_out"] < d["repair.budget_faces_before"]
+    assert d["repair.surface_retry"] == 0.0 and d["repair.resolution"] == 128
+    limit = int(d["repair.budget_faces_before"]) // 2                  # half the surface the budget got
+    run("bounded", f"repair.max_surface_faces={limit}")
+    b = led["bounded"]
+    assert b["repair.surface_retry"] == 1.0 and b["repair.faces_first_surface"] == d["repair.budget_faces_before"]
+    assert b["repair.resolution"] < 128 and b["repair.budget_faces_before"] <= limit
