@@ -408,13 +408,19 @@ class SampleStage(Stage):
 
     def run(self, record):
         from curation.geometry.metrics import mesh_stats
+        from curation.repair.check import check_topology
         from curation.sampling.sample import sample_object
 
         seed = object_seed(record.uid, "", self.name)
         arrays, metrics = sample_object(record.vertices, record.faces, self.cfg.sample, seed)
         record.add_metrics(self.name, metrics)
         record.out.update(arrays)
-        stats = mesh_stats(record.vertices, record.faces)
+        # the compiled check (0.14 s on 614 K faces against mesh_stats' 1.6 s); its parts need a closed,
+        # consistently wound mesh (n_components -1 otherwise: then mesh_stats, which counts any mesh's parts)
+        stats = check_topology(record.vertices, record.faces)
+        stats.update(n_vertices=len(record.vertices), n_faces=len(record.faces))
+        if stats["n_components"] < 0:
+            stats = mesh_stats(record.vertices, record.faces)
         record.out.update(n_vertices=int(stats["n_vertices"]), n_faces=int(stats["n_faces"]),
                           n_components=int(stats["n_components"]), area=float(stats["area"]),
                           volume=float(stats["volume"]))

@@ -6,6 +6,7 @@ The VAE gate runs the fixture ONNX pairs (tests/curation/filters/onnx_fixtures.p
 import dataclasses
 
 import numpy as np
+import pytest
 
 from curation.config import RunConfig
 from curation.filters.vae import VaeFilterConfig
@@ -58,3 +59,31 @@ def test_render_seed_changes_the_cameras_and_is_deterministic():
         assert rec.is_pending, rec.message
         cams.setdefault(seed, []).append(np.asarray(rec.out["render_cam2world"]))
     assert np.array_equal(*cams[0]) and not np.allclose(cams[3][0], cams[0][0])
+
+
+def test_the_sample_stage_records_the_meshs_parts_area_and_volume_as_trimesh_measures_them():
+    import trimesh
+
+    from curation.engine.stages import SampleStage
+    from curation.sampling.sample import SampleConfig
+
+    small = SampleConfig(n_surface_uniform=500, n_surface_curvature=500, n_near_uniform=500, n_near_curvature=500,
+                         n_space=500)
+    a, fa = M.icosphere(3, radius=0.4)
+    b, fb = M.icosphere(2, radius=0.3)
+    parts = (np.concatenate([a - [0.45, 0, 0], b + [0.5, 0, 0]]), np.concatenate([fa, fb + len(a)]))
+    for v, f in (parts, (a, fa)):
+        rec = SampleStage(RunConfig(sample=small))(Record(source_uri="x.ply", uid="x", vertices=v, faces=f))
+        ref = trimesh.Trimesh(v, f, process=False)
+        assert rec.is_pending, rec.message
+        assert rec.out["n_components"] == len(ref.split(only_watertight=False))
+        assert rec.out["n_vertices"] == len(v) and rec.out["n_faces"] == len(f)
+        assert rec.out["area"] == pytest.approx(ref.area) and rec.out["volume"] == pytest.approx(ref.volume)
+    # an open mesh (a hemisphere: the compiled check counts no parts of it) still gets its figures
+    keep = a[:, 2] > 0
+    open_f = fa[keep[fa].all(axis=1)]
+    rec = SampleStage(RunConfig(sample=dataclasses.replace(small, check_sign=False)))(
+        Record(source_uri="y.ply", uid="y", vertices=a, faces=open_f))
+    assert rec.is_pending, rec.message
+    assert rec.out["n_components"] == 1 and rec.out["n_vertices"] == len(a)
+    assert rec.out["area"] == pytest.approx(trimesh.Trimesh(a, open_f, process=False).area)
