@@ -7,8 +7,11 @@ gate) plus the variant's overrides: ``on`` is the default (the flat-box pass, ``
 ``prev`` the previous default (no bound, a 400 K cap, for the ratio in the same run), ``noflat`` the default
 without the flat-box pass, ``nobudget`` the repair with the flat-box pass and no budget (the un-budgeted
 repair), ``off`` neither step (the raw marching-cubes repair). The worker times each stage with
-``time.process_time`` and reads its peak RSS after each stage; the figures include the process's imports and
-numba loads (cached).
+``time.process_time`` and reads its peak RSS after each stage. By default the worker first runs one small object
+(a capsule at resolution 256) through the same stages, so the figures are a worker's steady state, as in the
+funnel's actor pool, where one process curates thousands of objects: without it (``--cold``) every object also
+pays the process's imports and compiled-kernel loads (Open3D's import alone is ~2 CPU-s, the numba caches ~3).
+The peak RSS includes the warm-up's.
 
 For objects run both ways, the ``on`` run's budgeted mesh and SDF samples are compared with the ``nobudget``
 and ``off`` runs' meshes: F-score@0.005 and Chamfer-L1 between the surfaces (exact point-to-triangle
@@ -44,6 +47,7 @@ VARIANTS = {"on": [], "prev": ["repair.max_error=0", "repair.max_faces=400000", 
             "noflat": ["repair.flat_tolerance_voxels=0"], "nobudget": _NOBUDGET,
             "off": _NOBUDGET + ["repair.flat_tolerance_voxels=0"]}
 REFERENCES = ("nobudget", "off")
+WARM_UP = ["repair.resolution=256"]
 
 
 def _rss_mb() -> float:
@@ -56,11 +60,32 @@ def _rss_mb() -> float:
         return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
 
 
-def worker(path: str, variant: str, keep: str) -> dict:
-    """Run one object through the funnel in this process; the per-stage CPU seconds and peak RSS."""
+def _warm_up(variant: str) -> dict:
+    """One small object (a capsule, resolution 256) through every stage of this variant, so that the measured
+    object pays no import or compiled-kernel load: what a worker in the funnel's actor pool pays once, not per object."""
+    import trimesh
+
+    from curation.config import load_config
+    from curation.engine.stages import Record, build_stages
+
+    t = time.process_time()
+    path = Path(tempfile.mkdtemp(prefix="bench_funnel_warm_")) / "capsule.obj"
+    trimesh.creation.capsule(height=0.6, radius=0.2, count=[24, 24]).export(path)
+    stages, _ = build_stages(load_config(REPO / "configs" / "default.yaml", VARIANTS[variant] + WARM_UP))
+    rec = Record(source_uri=str(path))
+    for s in stages:
+        s.setup()
+        rec = s(rec)
+    return {"warm_up_status": "accepted" if rec.is_pending else rec.status, "cpu_warm_up": time.process_time() - t}
+
+
+def worker(path: str, variant: str, keep: str, warm: str = "1") -> dict:
+    """Run one object through the funnel in this process; the per-stage CPU seconds and peak RSS. warm "1": after
+    :func:`_warm_up` (the steady state of a worker), "0": cold (the figures include imports and kernel loads)."""
     from curation.config import load_config
     from curation.engine.stages import Record, build_stages, run_chain  # noqa: F401 - run_chain: the same order
 
+    warm_up = _warm_up(variant) if warm == "1" else {}
     cfg = load_config(REPO / "configs" / "default.yaml", VARIANTS[variant])
     stages, _ = build_stages(cfg)
     for s in stages:
@@ -78,7 +103,8 @@ def worker(path: str, variant: str, keep: str) -> dict:
            "faces": m.get("repair.faces_out"), "faces_before": m.get("repair.budget_faces_before"),
            "budgeted": m.get("repair.budget_budgeted"), "fallback": rec.info.get("repair.budget_fallback", ""),
            "error_bounded": m.get("repair.budget_error_bounded"), "faces_bounded": m.get("repair.budget_faces_bounded"),
-           "deviation_max": m.get("repair.budget_deviation_max"), "resolution": m.get("repair.resolution")}
+           "deviation_max": m.get("repair.budget_deviation_max"), "resolution": m.get("repair.resolution"),
+           "warm": warm == "1", **warm_up}
     if keep and rec.is_pending:
         from curation.io.meshfile import encode_glb, ply_bytes    # the sink's encoding, and binary PLY beside it
         out["mesh_bytes"] = len(encode_glb(rec.vertices, rec.faces))
@@ -110,8 +136,8 @@ def compare(on_npz: str, full_npz: str) -> dict:
             "sdf_sign_agree": float((np.sign(d_on) == np.sign(d_full)).mean()), "sdf_points": int(band.sum())}
 
 
-def run_one(path: str, variant: str, keep: str, limit: float) -> dict:
-    cmd = [sys.executable, __file__, "--worker", path, variant, keep]
+def run_one(path: str, variant: str, keep: str, limit: float, warm: bool = True) -> dict:
+    cmd = [sys.executable, __file__, "--worker", path, variant, keep, "1" if warm else "0"]
     t0 = time.perf_counter()
     try:
         res = subprocess.run(cmd, capture_output=True, text=True, timeout=limit)
@@ -196,7 +222,9 @@ def candidates(paths: list[str]) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--worker", nargs=3, help=argparse.SUPPRESS)
+    ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
+    ap.add_argument("--cold", action="store_true", help="no warm-up object first: the figures include the process's "
+                    "imports and compiled-kernel loads (~5 CPU-s)")
     ap.add_argument("--corpus", default=str(DEFAULT_CORPUS))
     ap.add_argument("--corpus-subset", default="", help="comma-separated corpus files ('all' for the manifest)")
     ap.add_argument("--synth", action="store_true", help="also the `curate synth` sample corpus")
@@ -233,7 +261,7 @@ def main(argv=None) -> int:
         for variant in a.variants.split(","):
             if variant in REFERENCES and off_only and name not in off_only:
                 continue
-            row = {"set": set_name, **run_one(path, variant, keep[variant], a.time_limit)}
+            row = {"set": set_name, **run_one(path, variant, keep[variant], a.time_limit, not a.cold)}
             got[variant] = row
         for ref in REFERENCES:
             if "on" in got and ref in got and got["on"]["status"] == got[ref]["status"] == "accepted":
