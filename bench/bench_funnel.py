@@ -16,8 +16,10 @@ The peak RSS includes the warm-up's.
 For objects run both ways, the ``on`` run's budgeted mesh and SDF samples are compared with the ``nobudget``
 and ``off`` runs' meshes: F-score@0.005 and Chamfer-L1 between the surfaces (exact point-to-triangle
 distances, 30 K samples a side) and, on 20 K near-surface SDF samples (both near sets) with |d| <= 0.05,
-the largest and 99th-percentile |d_on - d_full|, the fraction within 1e-4, and the sign agreement.
-``d_full``: unsigned exact distance to the reference mesh, with the sign of Open3D's inside test.
+the largest and 99th-percentile |d_on - d_full|, the fraction within 1e-4, the same for the magnitudes
+(``sdf_abs_*``: | |d_on| - |d_full| |, which the two surfaces' distance bounds whatever the sign test says), and the
+sign agreement. ``d_full``: unsigned exact distance to the reference mesh, with the sign of Open3D's inside test
+(ray parity, 9 rays, majority).
 ``--files`` adds any other files (a held-out set: ``--files-n`` of them drawn with ``--files-seed``).
 
   nice python bench/bench_funnel.py --synth --corpus-subset duck.glb,spot.obj --variants on,prev,nobudget
@@ -128,11 +130,14 @@ def compare(on_npz: str, full_npz: str) -> dict:
     pb = sample_surface(b["v"], b["f"], 30000, rng)[0]
     out = surface_chamfer(pa, pb, (a["v"], a["f"]), (b["v"], b["f"]), (0.005,))
     p, d_on = a["p"].astype(np.float64), a["d"].astype(np.float64)
-    d_full = surface_distance(p, b["v"], b["f"]) * np.where(inside(p, b["v"], b["f"], n_rays=3, n_threads=0), -1.0, 1.0)
+    unsigned = surface_distance(p, b["v"], b["f"])
+    d_full = unsigned * np.where(inside(p, b["v"], b["f"], n_rays=9, n_threads=0), -1.0, 1.0)
     band = (np.abs(d_full) <= 0.05) & (np.abs(d_on) <= 0.05)
     err = np.abs(d_on - d_full)[band]
+    err_u = np.abs(np.abs(d_on) - unsigned)[band]      # the magnitude, apart from the reference's ray-parity sign
     return {"fscore@0.005": out["fscore@0.005"], "chamfer_l1": out["chamfer_l1"], "sdf_err_max": float(err.max()),
             "sdf_err_p99": float(np.quantile(err, 0.99)), "sdf_within_1e-4": float((err <= 1e-4).mean()),
+            "sdf_abs_err_max": float(err_u.max()), "sdf_abs_within_1e-4": float((err_u <= 1e-4).mean()),
             "sdf_sign_agree": float((np.sign(d_on) == np.sign(d_full)).mean()), "sdf_points": int(band.sum())}
 
 
@@ -195,8 +200,9 @@ def table(rows: list[dict]) -> None:
             cmp_ = [v["on"][f"compare_{ref}"] for v in both.values() if "on" in v and v["on"].get(f"compare_{ref}")]
             if cmp_:
                 print(f"  on vs {ref}, {len(cmp_)} objects:")
-            for k in ("fscore@0.005", "chamfer_l1", "sdf_err_max", "sdf_err_p99", "sdf_within_1e-4", "sdf_sign_agree"):
-                vals = [c[k] for c in cmp_]
+            for k in ("fscore@0.005", "chamfer_l1", "sdf_err_max", "sdf_err_p99", "sdf_within_1e-4", "sdf_abs_err_max",
+                      "sdf_abs_within_1e-4", "sdf_sign_agree"):
+                vals = [c[k] for c in cmp_ if k in c]
                 if vals:
                     print(f"    {k:16s} median {_q(vals, 0.5):.4g}  min {min(vals):.4g}  max {max(vals):.4g}")
 

@@ -340,12 +340,41 @@ def _leaf_lists(node, nodei, tri_box, reach):
     return ptr, faces[:n_items].copy()
 
 
-def _outward_f32(box: np.ndarray) -> np.ndarray:
-    """(n, 6) float32 boxes (lo xyz, hi xyz) containing the float64 ones."""
-    out = box.astype(np.float32)
-    lo, hi = out[:, :3], out[:, 3:]
-    lo[:] = np.where(lo > box[:, :3], np.nextafter(lo, np.float32(-np.inf)), lo)
-    hi[:] = np.where(hi < box[:, 3:], np.nextafter(hi, np.float32(np.inf)), hi)
+@njit(cache=True, error_model="numpy")
+def _outward_f32(box):
+    """(n, 6) float32 boxes (lo xyz, hi xyz) containing the float64 ones (each side rounded outward)."""
+    out = np.empty(box.shape, np.float32)
+    for i in range(box.shape[0]):
+        for a in range(3):
+            lo, hi = np.float32(box[i, a]), np.float32(box[i, 3 + a])
+            out[i, a] = np.nextafter(lo, np.float32(-np.inf)) if lo > box[i, a] else lo
+            out[i, 3 + a] = np.nextafter(hi, np.float32(np.inf)) if hi < box[i, 3 + a] else hi
+    return out
+
+
+@njit(cache=True, error_model="numpy")
+def _face_boxes(v, f):
+    """Per face: its box (m, 6) float64 (lo xyz, hi xyz) and its corners' mean (m, 3)."""
+    m = f.shape[0]
+    box = np.empty((m, 6))
+    centre = np.empty((m, 3))
+    for i in range(m):
+        a, b, c = f[i, 0], f[i, 1], f[i, 2]
+        for k in range(3):
+            x, y, z = v[a, k], v[b, k], v[c, k]
+            box[i, k] = min(x, min(y, z))
+            box[i, 3 + k] = max(x, max(y, z))
+            centre[i, k] = (x + y + z) / 3.0
+    return box, centre
+
+
+@njit(cache=True, error_model="numpy")
+def _gather_t(box, idx):
+    """box[idx].T as a C-contiguous (6, k) array, without the (k, 6) copy."""
+    out = np.empty((box.shape[1], idx.shape[0]), box.dtype)
+    for j in range(idx.shape[0]):
+        for a in range(box.shape[1]):
+            out[a, j] = box[idx[j], a]
     return out
 
 
@@ -454,13 +483,11 @@ class TriangleBVH:
                  list_reach: float = BVH_LIST_REACH):
         vertices = np.asarray(vertices, np.float64)
         faces = np.asarray(faces, np.int64)
-        corners = vertices[faces]                                            # (m, 3, 3)
-        tri_box = np.concatenate([corners.min(axis=1), corners.max(axis=1)], axis=1)
-        self.order, box, child, first, count = _build(np.ascontiguousarray(corners.mean(axis=1)), tri_box,
-                                                      int(leaf_size))        # tree order -> original
+        tri_box, centre = _face_boxes(vertices, faces)
+        self.order, box, child, first, count = _build(centre, tri_box, int(leaf_size))   # tree order -> original
         self.rank = np.empty(len(faces), np.int64)
         self.rank[self.order] = np.arange(len(faces))                        # original -> tree order
-        self.tri = np.ascontiguousarray(corners[self.order].reshape(-1, 9), dtype=np.float64)
+        self.tri = np.ascontiguousarray(vertices[faces[self.order]].reshape(-1, 9), dtype=np.float64)
         self.tri_box = _outward_f32(tri_box[self.order])
         # one 32-byte record per node (box, child or -1 - face count, first face); siblings share a line
         self.node = aligned_f32(len(box), 8)
@@ -476,7 +503,7 @@ class TriangleBVH:
         self.leaf_of = np.empty(len(faces), np.int64)                       # tree-order face -> its leaf
         self.leaf_of[np.repeat(first[leaf], count[leaf]) + _ramps(count[leaf])] = np.repeat(leaf, count[leaf])
         self.list_ptr, listed = _leaf_lists(self.node, nodei, self.tri_box, self.reach)
-        self.items = np.ascontiguousarray(self.tri_box[listed].T)            # (6, n) face boxes, per list
+        self.items = _gather_t(self.tri_box, listed)                        # (6, n) face boxes, per list
         self.list_face = listed.astype(np.int64)
         self.signed = pseudo is not None and pseudo.ok
         if self.signed:
