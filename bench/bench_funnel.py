@@ -40,7 +40,8 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+CODE = Path(os.environ.get("BENCH_FUNNEL_TREE") or REPO)   # the checkout whose curation package a worker measures
+sys.path.insert(0, str(CODE))
 DEFAULT_CORPUS = REPO.parent / "shared" / "corpus"
 # on: the default; prev: the previous default (a 400 K cap, no error bound, no surface bound); noflat: no flat boxes;
 # nobudget: the un-budgeted repair (flat boxes on); off: neither, the raw marching-cubes repair
@@ -73,7 +74,7 @@ def _warm_up(variant: str) -> dict:
     t = time.process_time()
     path = Path(tempfile.mkdtemp(prefix="bench_funnel_warm_")) / "capsule.obj"
     trimesh.creation.capsule(height=0.6, radius=0.2, count=[24, 24]).export(path)
-    stages, _ = build_stages(load_config(REPO / "configs" / "default.yaml", VARIANTS[variant] + WARM_UP))
+    stages, _ = build_stages(load_config(CODE / "configs" / "default.yaml", VARIANTS[variant] + WARM_UP))
     rec = Record(source_uri=str(path))
     for s in stages:
         s.setup()
@@ -88,7 +89,7 @@ def worker(path: str, variant: str, keep: str, warm: str = "1") -> dict:
     from curation.engine.stages import Record, build_stages, run_chain  # noqa: F401 - run_chain: the same order
 
     warm_up = _warm_up(variant) if warm == "1" else {}
-    cfg = load_config(REPO / "configs" / "default.yaml", VARIANTS[variant])
+    cfg = load_config(CODE / "configs" / "default.yaml", VARIANTS[variant])
     stages, _ = build_stages(cfg)
     for s in stages:
         s.setup()
@@ -141,16 +142,19 @@ def compare(on_npz: str, full_npz: str) -> dict:
             "sdf_sign_agree": float((np.sign(d_on) == np.sign(d_full)).mean()), "sdf_points": int(band.sum())}
 
 
-def run_one(path: str, variant: str, keep: str, limit: float, warm: bool = True) -> dict:
+def run_one(path: str, variant: str, keep: str, limit: float, warm: bool = True, tree: str = "") -> dict:
+    """One worker process; tree: another checkout whose curation package it measures ("" = this one)."""
     cmd = [sys.executable, __file__, "--worker", path, variant, keep, "1" if warm else "0"]
+    env = {**os.environ, "BENCH_FUNNEL_TREE": tree} if tree else None
     t0 = time.perf_counter()
     try:
-        res = subprocess.run(cmd, capture_output=True, text=True, timeout=limit)
+        res = subprocess.run(cmd, capture_output=True, text=True, timeout=limit, env=env)
         lines = [ln for ln in res.stdout.splitlines() if ln.startswith("{")]
         row = json.loads(lines[-1]) if lines else {"status": "crashed", "message": res.stderr[-300:]}
     except subprocess.TimeoutExpired:
         row = {"status": "timeout"}
-    return {"file": path, "variant": variant, "wall_s": time.perf_counter() - t0, **row}
+    return {"file": path, "variant": variant, "code": "other" if tree else "this", "wall_s": time.perf_counter() - t0,
+            **row}
 
 
 def _q(xs, q):
@@ -161,10 +165,16 @@ def _q(xs, q):
 def table(rows: list[dict]) -> None:
     """Medians and p90s per variant and set; the on/off ratio over objects run both ways."""
     sets = sorted({r.get("set", "") for r in rows})
+    sets += ["all"] if len(sets) > 1 else []
     stages = ["load", "normalize", "repair", "geometry", "vae", "render", "sample"]
+
+    def label(r):
+        return r["variant"] + ("@other" if r.get("code") == "other" else "")
+
+    labels = [v + c for v in VARIANTS for c in ("", "@other")]
     for s in sets:
-        for variant in VARIANTS:
-            rs = [r for r in rows if r.get("set", "") == s and r["variant"] == variant]
+        for variant in labels:
+            rs = [r for r in rows if s in ("all", r.get("set", "")) and label(r) == variant]
             if not rs:
                 continue
             ok = [r for r in rs if r["status"] == "accepted"]
@@ -188,9 +198,9 @@ def table(rows: list[dict]) -> None:
                   f"{len(repaired)} repaired; error-bounded {sum(bool(r.get('error_bounded')) for r in repaired)}")
         both = {}
         for r in rows:
-            if r.get("set", "") == s and "cpu_total" in r:
-                both.setdefault(r["file"], {})[r["variant"]] = r
-        for other in ("prev", "noflat", "nobudget", "off"):
+            if s in ("all", r.get("set", "")) and "cpu_total" in r:
+                both.setdefault(r["file"], {})[label(r)] = r
+        for other in ("on@other", "prev", "noflat", "nobudget", "off"):
             twin = [v for v in both.values() if "on" in v and other in v]
             if twin:
                 ratio = [p[other]["cpu_total"] / p["on"]["cpu_total"] for p in twin]
@@ -242,6 +252,8 @@ def main(argv=None) -> int:
     ap.add_argument("--files-seed", type=int, default=0)
     ap.add_argument("--time-limit", type=float, default=900.0)
     ap.add_argument("--out", default=str(REPO / "runs" / "bench_funnel.jsonl"))
+    ap.add_argument("--other-tree", default="", help="also run every object and variant on another checkout (e.g. a "
+                    "git worktree of the previous commit), in the same run: rows with code 'other'")
     ap.add_argument("--table", nargs="*")
     ap.add_argument("--candidates", nargs="*")
     a = ap.parse_args(argv)
@@ -267,6 +279,9 @@ def main(argv=None) -> int:
         for variant in a.variants.split(","):
             if variant in REFERENCES and off_only and name not in off_only:
                 continue
+            if a.other_tree:                                 # the other checkout first, then this one
+                other = {"set": set_name, **run_one(path, variant, "", a.time_limit, not a.cold, a.other_tree)}
+                got[f"{variant}@other"] = other
             row = {"set": set_name, **run_one(path, variant, keep[variant], a.time_limit, not a.cold)}
             got[variant] = row
         for ref in REFERENCES:
