@@ -212,7 +212,7 @@ class RepairStage(Stage):
             return record
         from curation.repair.watertight import make_watertight
 
-        v, f, metrics = make_watertight(record.vertices, record.faces, self.cfg.repair)
+        v, f, metrics = make_watertight(record.vertices, record.faces, self.cfg.repair, self._gate_before_budget(record))
         if not metrics.get("budget_fallback"):          # info repair.budget_fallback only when the budget was refused
             metrics = {k: val for k, val in metrics.items() if k != "budget_fallback"}
         record.add_metrics(self.name, metrics)
@@ -220,6 +220,24 @@ class RepairStage(Stage):
             raise Reject("repair.not_watertight", "output is not closed and 2-manifold")   # mesh_stats, tested)
         record.vertices, record.faces = v, f
         return record
+
+
+    def _gate_before_budget(self, record):
+        """The geometry gate's ``thin_shell`` rule on the un-budgeted repair, when that gate runs later and may reject:
+        a sheet it rejects costs no face budget (moebius, face_scan, beetle: the budget was half their CPU-s). Its
+        scores go in as the gate's own (``geometry.*``), with ``geometry.before_budget`` 1."""
+        g = self.cfg.geometry
+        if not (g.enabled and not g.score_only and "geometry" in self.cfg.engine.stages):
+            return None
+
+        def gate(v, f, topo, metrics):
+            from curation.filters.geometry import thin_shell_early
+
+            verdict = thin_shell_early(v, topo["area"], topo["volume"], g)
+            if verdict is not None:
+                record.add_metrics("geometry", {**verdict.metrics, "before_budget": True})
+                raise Reject(verdict.code, verdict.detail, metrics=metrics)
+        return gate
 
 
 class CanonicalizeStage(Stage):

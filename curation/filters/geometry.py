@@ -246,6 +246,25 @@ def _rules(s: dict, cfg: GeometryFilterConfig):
            f"{s['n_parts']} significant parts > {cfg.max_parts}")
 
 
+def thin_shell_early(vertices: np.ndarray, area: float, volume: float,
+                     cfg: GeometryFilterConfig = GeometryFilterConfig()) -> Reject | None:
+    """The ``thin_shell`` rule on a closed mesh whose area and signed volume are known (the repair's check measures
+    them), before anything costlier is spent on it: the funnel asks this of the un-budgeted repair, so that a sheet
+    rejected here never pays for its face budget. ``Reject`` with the rule's code, detail and scores (area, volume,
+    thickness, extents); None when the mesh is not a thin shell, or is near enough to ``degenerate`` (area or
+    middle extent under twice its limits, which a later rotation could move) that the full rules must decide."""
+    ext = np.sort(np.asarray(vertices).max(0) - np.asarray(vertices).min(0))
+    area, volume = float(area), abs(float(volume))
+    if area < 2 * cfg.min_area or ext[1] < 2 * cfg.min_middle_extent:
+        return None
+    s = {"area": area, "volume": volume, "thickness": 2.0 * volume / area, "extent_min": float(ext[0]),
+         "extent_mid": float(ext[1]), "extent_max": float(ext[2])}
+    if s["thickness"] >= cfg.thin_max_thickness:
+        return None
+    return Reject("filter.geometry.thin_shell", f"mean thickness 2V/A {s['thickness']:.4g} < {cfg.thin_max_thickness}"
+                  " (the repair before its face budget)", metrics=s)
+
+
 def decide_geometry(scores: dict, cfg: GeometryFilterConfig = GeometryFilterConfig()) -> Reject | None:
     """The first failing rule as ``Reject(code, detail, metrics=scores)``; None when all pass (in score-only mode too:
     keeping the object and recording ``geometry.would_reject`` is the stage's business)."""

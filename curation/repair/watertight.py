@@ -58,7 +58,8 @@ class RepairConfig:
     seed: int = 0                     # for the metric sampling only
 
 
-def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) -> tuple[np.ndarray, np.ndarray, dict]:
+def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig,
+                    before_budget=None) -> tuple[np.ndarray, np.ndarray, dict]:
     """Repair a mesh into a watertight, 2-manifold, outward-oriented exterior surface.
 
     vertices: (n, 3) float64, normalized frame (fits in [-1, 1]^3); faces: (m, 3) int64.
@@ -67,6 +68,8 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
     fscore@0.01, normal_consistency, seconds_<step>, peak_rss_mb, band counts).
     Raises Reject("repair.failed") when no surface results, and Reject("repair.not_watertight") when
     cfg.require_watertight and the output fails the closed / 2-manifold / outward check.
+    before_budget: optional ``f(vertices, faces, topology, metrics)`` called with the repaired mesh before the face
+    budget (a cheap gate: it may raise ``Reject``, which then carries the repair's metrics so far).
     """
     _check_config(cfg)
     vertices = np.asarray(vertices, np.float64).reshape(-1, 3)
@@ -89,6 +92,8 @@ def make_watertight(vertices: np.ndarray, faces: np.ndarray, cfg: RepairConfig) 
         metrics["lattice_retry"] = True
         del out_v, out_f
         out_v, out_f, topo = _repair(vertices, faces, cfg, metrics, timer, REPAIR_RETRY_SHIFT)
+    if before_budget is not None and topo["is_watertight"] and topo["is_manifold"]:
+        before_budget(out_v, out_f, topo, metrics)
     out_v, out_f, topo = _budget(out_v, out_f, topo, cfg, metrics, timer)
     out_f = out_f.astype(np.int64)
     _add_metrics(vertices, faces, out_v, out_f, topo, cfg, metrics, timer)

@@ -87,3 +87,29 @@ def test_the_sample_stage_records_the_meshs_parts_area_and_volume_as_trimesh_mea
     assert rec.is_pending, rec.message
     assert rec.out["n_components"] == 1 and rec.out["n_vertices"] == len(a)
     assert rec.out["area"] == pytest.approx(trimesh.Trimesh(a, open_f, process=False).area)
+
+
+def test_a_thin_shell_is_rejected_before_the_face_budget_with_the_verdict_the_gate_gives_after_it():
+    """An open sheet repairs into a closed skin about a voxel thick: the geometry gate rejects it as thin_shell. With
+    the gate able to reject, the repair stage asks that rule of the un-budgeted repair, so the budget never runs; with
+    the gate in score-only mode, the budget runs and the gate, after it, would give the same verdict on about the
+    same thickness. A solid passes the early rule and is budgeted."""
+    from curation.engine.stages import GeometryFilterStage, RepairStage
+    from curation.filters.geometry import GeometryFilterConfig
+    from curation.repair.watertight import RepairConfig
+
+    repair = RepairConfig(resolution=256, quality_metrics=False)       # the rule holds from 256 (a voxel 0.008)
+    v, f = M.open_plane(24, size=1.6)
+    early = RepairStage(RunConfig(repair=repair))(Record(source_uri="s.ply", uid="s", vertices=v, faces=f))
+    assert early.status == "rejected" and early.reason == "filter.geometry.thin_shell"
+    assert early.metrics["geometry.before_budget"] == 1.0 and "repair.budget_faces_before" not in early.metrics
+    assert early.metrics["repair.faces_marching_cubes"] > 0
+    late_cfg = RunConfig(repair=repair, geometry=dataclasses.replace(GeometryFilterConfig(), score_only=True))
+    late = RepairStage(late_cfg)(Record(source_uri="s.ply", uid="s", vertices=v, faces=f))
+    assert late.is_pending and "repair.budget_faces_before" in late.metrics
+    late = GeometryFilterStage(late_cfg)(late)
+    assert late.info["geometry.would_reject"] == "filter.geometry.thin_shell"
+    assert late.metrics["geometry.thickness"] == pytest.approx(early.metrics["geometry.thickness"], rel=0.02)
+    solid = RepairStage(RunConfig(repair=repair))(Record(source_uri="b.ply", uid="b", vertices=M.icosphere(3, 0.8)[0],
+                                                         faces=M.icosphere(3, 0.8)[1]))
+    assert solid.is_pending and "geometry.before_budget" not in solid.metrics

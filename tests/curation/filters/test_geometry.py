@@ -115,3 +115,25 @@ def test_corpus_decisions(corpus_dir, name, expected):
     from curation.io.load import LoadConfig, load_mesh
     asset, _ = load_mesh(str(corpus_dir / name), LoadConfig())
     assert _code(asset.vertices, asset.faces) == expected
+
+
+def test_the_early_thin_shell_rule_agrees_with_the_full_rules_on_closed_meshes():
+    """``thin_shell_early`` (area and volume known) gives thin_shell exactly where the full rules' first failing
+    rule is thin_shell, and nothing where they give degenerate or pass."""
+    from curation.filters.geometry import thin_shell_early
+    from curation.repair.check import check_topology
+
+    cases = {"plate": M.thin_plate(0.01, 1.8), "slab": M.thin_plate(0.2, 1.8), "sphere": M.icosphere(3, 0.9),
+             "torus": M.torus(0.6, 0.05, 48, 12), "needle": M.box((1.8, 0.005, 0.005))}
+    seen = set()
+    for name, (v, f) in cases.items():
+        v, f = _normalized(v, f)
+        full = decide_geometry(score_geometry(v, f, CFG), CFG)
+        st = check_topology(v, f)
+        early = thin_shell_early(v, st["area"], st["volume"], CFG)
+        full_code = full.code if full is not None else None
+        assert (early is not None) == (full_code == "filter.geometry.thin_shell"), name
+        if early is not None:
+            assert early.code == full_code and early.metrics["thickness"] < CFG.thin_max_thickness
+        seen.add(full_code)
+    assert {"filter.geometry.thin_shell", "filter.geometry.degenerate"} <= seen
