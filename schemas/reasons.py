@@ -53,7 +53,8 @@ REASONS: dict[str, str] = {
     "filter.geometry.scene_like": "many well-separated objects: a scene, not an object",
     "filter.geometry.ground_plane": "a large flat slab under the object (a ground plane)",
     "filter.geometry.primitive": "few vertices and mostly axis-aligned faces: a primitive",
-    "filter.geometry.thin_shell": "the shape is only a thin shell (no real volume)",
+    "filter.geometry.thin_shell": "the shape is only a thin shell (no real volume); when the geometry gate may reject, measured on "
+                                  "the repair before its face budget (metric geometry.before_budget = 1)",
     "filter.geometry.degenerate": "tiny or degenerate: too little area or volume",
     "filter.geometry.too_few_voxels": "fewer occupied 128^3 voxels than the generator's token count",
     "filter.vae.fragmented": "the VAE reconstruction falls apart into fragments",
