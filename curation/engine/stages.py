@@ -221,7 +221,6 @@ class RepairStage(Stage):
         record.vertices, record.faces = v, f
         return record
 
-
     def _gate_before_budget(self, record):
         """The geometry gate's ``thin_shell`` rule on the un-budgeted repair, when that gate runs later and may reject:
         a sheet it rejects costs no face budget (moebius, face_scan, beetle: the budget was half their CPU-s). Its

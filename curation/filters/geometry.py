@@ -259,10 +259,11 @@ def thin_shell_early(vertices: np.ndarray, area: float, volume: float,
         return None
     s = {"area": area, "volume": volume, "thickness": 2.0 * volume / area, "extent_min": float(ext[0]),
          "extent_mid": float(ext[1]), "extent_max": float(ext[2])}
-    if s["thickness"] >= cfg.thin_max_thickness:
-        return None
-    return Reject("filter.geometry.thin_shell", f"mean thickness 2V/A {s['thickness']:.4g} < {cfg.thin_max_thickness}"
-                  " (the repair before its face budget)", metrics=s)
+    rules = _rules(s, cfg)                       # the rule as decide_geometry applies it (lazy: only the first two)
+    next(rules)                                  # degenerate: ruled out above, with the margin
+    code, failed, detail = next(rules)
+    assert code == "filter.geometry.thin_shell"
+    return Reject(code, f"{detail} (the repair before its face budget)", metrics=s) if failed else None
 
 
 def decide_geometry(scores: dict, cfg: GeometryFilterConfig = GeometryFilterConfig()) -> Reject | None:
