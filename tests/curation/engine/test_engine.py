@@ -366,3 +366,23 @@ def test_the_face_budget_and_the_surface_bound_through_curate_run(tmp_path):
     b = led["bounded"]
     assert b["repair.surface_retry"] == 1.0 and b["repair.faces_first_surface"] == d["repair.budget_faces_before"]
     assert b["repair.resolution"] < 128 and b["repair.budget_faces_before"] <= limit
+
+
+def test_a_thin_shell_is_rejected_before_the_face_budget_through_curate_run(tmp_path):
+    """Through the run: a sheet is rejected as thin_shell with the gate's scores and no budget metrics; with the gate
+    in score-only mode the same sheet is budgeted and the gate records the same verdict as would_reject."""
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "sheet.obj", meshes.open_plane(24, size=1.6))
+    rows = {}
+    for name, extra in (("gate", []), ("score_only", ["geometry.score_only=true"])):
+        engine.run(_cfg("engine.in_process=true", "repair.resolution=256", *extra,
+                        stages="load,normalize,repair,geometry,sample"), str(src), str(tmp_path / name),
+                   log=lambda *_: None)
+        rows[name] = read_ledger(tmp_path / name).to_pylist()[0]
+    gate, late = rows["gate"], rows["score_only"]
+    assert gate["status"] == "rejected" and gate["reason"] == "filter.geometry.thin_shell"
+    m = dict(gate["metrics"])
+    assert m["geometry.before_budget"] == 1.0 and "repair.budget_faces_before" not in m
+    assert late["status"] == "accepted" and "repair.budget_faces_before" in dict(late["metrics"])
+    assert '"geometry.would_reject": "filter.geometry.thin_shell"' in late["info"]
