@@ -18,7 +18,8 @@ and ``off`` runs' meshes: F-score@0.005 and Chamfer-L1 between the surfaces (exa
 distances, 30 K samples a side) and, on 20 K near-surface SDF samples (both near sets) with |d| <= 0.05,
 the largest and 99th-percentile |d_on - d_full|, the fraction within 1e-4, the same for the magnitudes
 (``sdf_abs_*``: | |d_on| - |d_full| |, which the two surfaces' distance bounds whatever the sign test says), and the
-sign agreement. ``d_full``: unsigned exact distance to the reference mesh, with the sign of Open3D's inside test
+sign agreement; and from every vertex of the reference mesh to the budgeted surface, the largest distance
+(``vertex_dev_max``) and how many are over 1e-4. ``d_full``: unsigned exact distance to the reference mesh, with the sign of Open3D's inside test
 (ray parity, 9 rays, majority).
 ``--files`` adds any other files (a held-out set: ``--files-n`` of them drawn with ``--files-seed``).
 
@@ -107,6 +108,7 @@ def worker(path: str, variant: str, keep: str, warm: str = "1") -> dict:
            "budgeted": m.get("repair.budget_budgeted"), "fallback": rec.info.get("repair.budget_fallback", ""),
            "error_bounded": m.get("repair.budget_error_bounded"), "faces_bounded": m.get("repair.budget_faces_bounded"),
            "deviation_max": m.get("repair.budget_deviation_max"), "resolution": m.get("repair.resolution"),
+           "feature_deviation_max": m.get("repair.budget_feature_deviation_max"),
            "warm": warm == "1", **warm_up}
     if keep and rec.is_pending:
         from curation.io.meshfile import encode_glb, ply_bytes    # the sink's encoding, and binary PLY beside it
@@ -136,7 +138,9 @@ def compare(on_npz: str, full_npz: str) -> dict:
     band = (np.abs(d_full) <= 0.05) & (np.abs(d_on) <= 0.05)
     err = np.abs(d_on - d_full)[band]
     err_u = np.abs(np.abs(d_on) - unsigned)[band]      # the magnitude, apart from the reference's ray-parity sign
-    return {"fscore@0.005": out["fscore@0.005"], "chamfer_l1": out["chamfer_l1"], "sdf_err_max": float(err.max()),
+    dv = surface_distance(b["v"], a["v"], a["f"])     # every vertex of the reference to the budgeted surface
+    return {"vertex_dev_max": float(dv.max()), "vertices_over_1e-4": int((dv > 1e-4).sum()),
+            "fscore@0.005": out["fscore@0.005"], "chamfer_l1": out["chamfer_l1"], "sdf_err_max": float(err.max()),
             "sdf_err_p99": float(np.quantile(err, 0.99)), "sdf_within_1e-4": float((err <= 1e-4).mean()),
             "sdf_abs_err_max": float(err_u.max()), "sdf_abs_within_1e-4": float((err_u <= 1e-4).mean()),
             "sdf_sign_agree": float((np.sign(d_on) == np.sign(d_full)).mean()), "sdf_points": int(band.sum())}
@@ -210,8 +214,8 @@ def table(rows: list[dict]) -> None:
             cmp_ = [v["on"][f"compare_{ref}"] for v in both.values() if "on" in v and v["on"].get(f"compare_{ref}")]
             if cmp_:
                 print(f"  on vs {ref}, {len(cmp_)} objects:")
-            for k in ("fscore@0.005", "chamfer_l1", "sdf_err_max", "sdf_err_p99", "sdf_within_1e-4", "sdf_abs_err_max",
-                      "sdf_abs_within_1e-4", "sdf_sign_agree"):
+            for k in ("vertex_dev_max", "vertices_over_1e-4", "fscore@0.005", "chamfer_l1", "sdf_err_max",
+                      "sdf_err_p99", "sdf_within_1e-4", "sdf_abs_err_max", "sdf_abs_within_1e-4", "sdf_sign_agree"):
                 vals = [c[k] for c in cmp_ if k in c]
                 if vals:
                     print(f"    {k:16s} median {_q(vals, 0.5):.4g}  min {min(vals):.4g}  max {max(vals):.4g}")

@@ -29,7 +29,14 @@ c. the project's own topology check (closed, consistently wound, vertex-manifold
 
 Last, ``n_check`` samples of the input surface are measured to the kept mesh (exact point-to-triangle
 distances); over ``max_deviation`` (a guard against a cap collapse that cut off a feature) the cap's mesh is
-given up for the bounded one. What is kept comes back with the reason it is not the aim (``fallback``):
+given up for the bounded one. The kept mesh's own worst case is then measured where samples miss it: the
+quadric bounds the distance to the merged faces' planes, not to their triangles, and along a sub-voxel fin
+(two nearly parallel sides a few 1e-5 apart) the planes barely constrain a collapse, which can shave the fin's
+tip by up to half a voxel over a few 1e-6 of area, too small for surface samples to hit. Every input vertex
+whose faces bend away from its normal (:func:`feature_vertices`, 0.5-6 % of a repair's vertices) is measured
+to the kept mesh (``feature_deviation_max``). Measured on 18 resolution-1024 repairs (11 of the shared corpus,
+7 SH3D), against all input vertices: the feature vertices held every vertex over 1e-4 (2-37 per object, on 8
+of the 18, up to 9.6e-4), and no other vertex was over 6.9e-5. What is kept comes back with the reason it is not the aim (``fallback``):
 "" (bounded, or capped as asked), ``cap_<why>`` (the bounded mesh, over the cap), or ``<why>`` (nothing
 could be used: the input unchanged); why is topology, parts, genus or deviation.
 
@@ -46,14 +53,17 @@ Frame: the normalized frame in and out; vertices (n, 3) float64, faces (m, 3) in
 
 import time
 
+import numba
 import numpy as np
 
+from curation.geometry.distance import mesh_scene, surface_distance
 from curation.repair.check import check_topology
 
 BOUNDED_PASSES = 20          # pyfqmr passes at the constant threshold (spot: 559 K faces after 20, 554 K after 100)
 BOUND_RETRY = (1.0, 0.5)     # fractions of max_error tried in turn while the bounded result is refused
 CAP_GROWTH = (3.0, 2.0)      # the cap's threshold max_error^2 (pass + 1)^g, slower in turn while refused
 CAP_FLOOR = 1e-5             # the cap's starting error when max_error is 0 (no bounded phase)
+FEATURE_COS = 0.8            # a vertex is a feature vertex when one of its faces' normals is over 37 deg off its own
 
 
 def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes: int):
@@ -111,7 +121,8 @@ def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_er
     Returns (vertices (k, 3) float64, faces (l, 3) int64, metrics): budgeted (bool: fewer faces kept),
     error_bounded (bool: the kept mesh is the bounded phase's), faces_before, faces_bounded, faces_after,
     fins_removed, pinches_cut, attempts (collapses run), deviation_max / deviation_p99 (of the input's
-    samples to the kept mesh), seconds_simplify, seconds_check (CPU), fallback ("", cap_<why> or <why>, see
+    samples to the kept mesh), feature_vertices / feature_deviation_max (how many input vertices
+    :func:`feature_vertices` picked, their largest distance to the kept mesh), seconds_simplify, seconds_check (CPU), fallback ("", cap_<why> or <why>, see
     the module docstring), topology (of the kept mesh).
     """
     faces = np.asarray(faces, np.int64)
@@ -147,17 +158,22 @@ def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_er
     for cand, label in ((capped, "cap"), (bounded, "bound")):
         if cand is None:
             continue
-        dev = surface_deviation(vertices, faces, cand[0], cand[1], n_check, seed)
+        scene = mesh_scene(cand[0], cand[1])
+        dev = surface_deviation(vertices, faces, cand[0], cand[1], n_check, seed, scene)
         metrics.update(deviation_max=float(dev.max()), deviation_p99=float(np.quantile(dev, 0.99)))
         if dev.max() <= max_deviation:
-            kept = (cand, label)
+            kept = (cand, label, scene)
             break
         why = why or "deviation"
+    if kept is not None:
+        feat = feature_vertices(vertices, faces)
+        fdev = surface_distance(vertices[feat], scene=kept[2]).astype(np.float64) if len(feat) else np.zeros(0)
+        metrics.update(feature_vertices=int(len(feat)), feature_deviation_max=float(fdev.max()) if len(fdev) else 0.0)
     metrics["seconds_check"] += time.process_time() - t1
     if kept is None:
         metrics["fallback"] = why or "topology"
         return vertices, faces, metrics
-    (bv, bf, topo), label = kept
+    (bv, bf, topo), label, _ = kept
     over_cap = max_faces > 0 and len(bf) > max_faces
     metrics.update(budgeted=True, error_bounded=label == "bound", faces_after=int(len(bf)), topology=topo,
                    fallback=f"cap_{why or 'topology'}" if over_cap else "")
@@ -302,14 +318,52 @@ def drop_unused(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np
 
 
 def surface_deviation(va: np.ndarray, fa: np.ndarray, vb: np.ndarray, fb: np.ndarray, n: int,
-                      seed: int = 0) -> np.ndarray:
+                      seed: int = 0, scene=None) -> np.ndarray:
     """(n,) float64 exact distances of n area-uniform samples of mesh a (the fine one) to mesh b's triangles.
 
     One-sided on purpose: b is small (an Open3D BVH over it costs little), while a search over a's
     millions of triangles would cost as much as the budget itself.
     """
-    from curation.geometry.distance import surface_distance
     from curation.sampling.sample import sample_surface
 
     pa, _, _ = sample_surface(va, fa, n, np.random.default_rng(seed))
-    return surface_distance(pa, vb, fb).astype(np.float64)
+    return surface_distance(pa, vb, fb, scene=scene).astype(np.float64)
+
+
+def feature_vertices(vertices: np.ndarray, faces: np.ndarray, cos_max: float = FEATURE_COS) -> np.ndarray:
+    """(k,) int64 indices of the vertices where a face's unit normal is more than acos(cos_max) off the vertex's
+    normal (the normalized sum of its faces' unit normals): creases, corners, tips, fins; flat and gently curved
+    surface is left out (a voxel-sized ring on a radius-r sphere bends by about 2e-3 / r rad)."""
+    return np.flatnonzero(_min_normal_cos(np.asarray(vertices, np.float64), np.asarray(faces, np.int64)) < cos_max)
+
+
+@numba.njit(cache=True, nogil=True)
+def _min_normal_cos(v, f):      # numba: 0.17-0.22 s on 2.0 M faces; numpy's np.add.at normal sums alone take 1.3 s
+    n, m = v.shape[0], f.shape[0]
+    fn = np.zeros((m, 3))
+    vn = np.zeros((n, 3))
+    for t in range(m):
+        a, b, c = f[t, 0], f[t, 1], f[t, 2]
+        ux, uy, uz = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+        wx, wy, wz = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+        nx, ny, nz = uy * wz - uz * wy, uz * wx - ux * wz, ux * wy - uy * wx
+        ln = np.sqrt(nx * nx + ny * ny + nz * nz)
+        if ln > 0.0:
+            fn[t, 0], fn[t, 1], fn[t, 2] = nx / ln, ny / ln, nz / ln
+        for k in range(3):
+            vn[f[t, k], 0] += fn[t, 0]
+            vn[f[t, k], 1] += fn[t, 1]
+            vn[f[t, k], 2] += fn[t, 2]
+    for i in range(n):
+        ln = np.sqrt(vn[i, 0] ** 2 + vn[i, 1] ** 2 + vn[i, 2] ** 2)
+        if ln > 0.0:
+            vn[i, 0], vn[i, 1], vn[i, 2] = vn[i, 0] / ln, vn[i, 1] / ln, vn[i, 2] / ln
+    out = np.ones(n)
+    for t in range(m):
+        for k in range(3):
+            i = f[t, k]
+            d = fn[t, 0] * vn[i, 0] + fn[t, 1] * vn[i, 1] + fn[t, 2] * vn[i, 2]
+            if d < out[i]:
+                out[i] = d
+    return out
+

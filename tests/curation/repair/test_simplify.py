@@ -15,10 +15,13 @@ from curation.geometry.metrics import mesh_stats
 from curation.sampling.sample import SampleConfig, sample_object
 from curation.geometry.distance import surface_distance
 from curation.sampling.sdf import signed_distance_naive
-from curation.repair.simplify import budget_faces, cut_pinches, keep_largest_parts, remove_fins
+from curation.repair.check import check_topology
+from curation.repair.simplify import budget_faces, cut_pinches, feature_vertices, keep_largest_parts, remove_fins
 from curation.repair.watertight import RepairConfig, make_watertight
 from schemas.samples import SDF_SETS, sdf_columns
 from tests import meshes as M
+
+from scipy.spatial import Delaunay
 
 RES = 192
 BOUND = RepairConfig().max_deviation_voxels * 2.0 / RES     # the default deviation guard at RES
@@ -231,3 +234,48 @@ def test_a_pinch_left_by_the_collapse_is_cut_off_in_the_same_attempt(torus_pair,
     assert m["budgeted"] and m["error_bounded"] and m["attempts"] == 1 and m["pinches_cut"] >= 1
     st = mesh_stats(ov, of)
     assert st["is_manifold"] and st["n_components"] == 1
+
+
+def _fin_slab(w: float, height: float = 2e-3, length: float = 4e-3, h: float = 0.01, half: float = 0.3):
+    """A closed slab (top at z=0, bottom at z=-0.2) whose top carries one fin: a tip ``height`` over a thin diamond
+    2w wide and 2 length long. Returns (vertices, faces, index of the tip)."""
+    g = np.arange(-half, half + 1e-9, h)
+    pts = np.stack(np.meshgrid(g, g), -1).reshape(-1, 2)
+    pts = np.r_[pts[np.max(np.abs(pts), 1) > 1.5 * h], [[0, 0], [0, w], [0, -w], [length, 0], [-length, 0]]]
+    tri = Delaunay(pts).simplices
+    n, tip = len(pts), len(pts) - 5
+    top = np.c_[pts, np.zeros(n)]
+    top[tip, 2] = height
+    a, b, c = top[tri[:, 0]], top[tri[:, 1]], top[tri[:, 2]]
+    down = np.cross(b - a, c - a)[:, 2] < 0
+    tri[down] = tri[down][:, [0, 2, 1]]
+    rim = np.flatnonzero(np.isclose(np.max(np.abs(pts), 1), half))
+    rim = rim[np.argsort(np.arctan2(pts[rim, 1], pts[rim, 0]))]
+    nxt = np.roll(rim, -1)
+    side = np.r_[np.c_[rim, rim + n, nxt], np.c_[nxt, rim + n, nxt + n]]
+    v = np.r_[top, np.c_[pts, np.full(n, -0.2)]]
+    return v, np.r_[tri, tri[:, [0, 2, 1]] + n, side].astype(np.int64), tip
+
+
+def test_feature_vertices_are_a_boxs_edges_and_corners_and_no_point_of_a_sphere():
+    v, f = M.subdivide(*M.subdivide(*M.box((1.0, 0.6, 0.4))))
+    on_edge = (np.isclose(np.abs(v), np.array([0.5, 0.3, 0.2])).sum(1) >= 2)     # the oracle: the box's coordinates
+    got = np.zeros(len(v), bool)
+    got[feature_vertices(v, f)] = True
+    assert on_edge.any() and (~on_edge).any() and np.array_equal(got, on_edge)
+    assert len(feature_vertices(*M.icosphere(5, radius=0.8))) == 0
+
+
+def test_a_fin_shaved_by_the_collapse_is_measured_at_its_tip():
+    """Quadrics bound the distance to the merged faces' planes; a fin 8e-5 thick has two nearly parallel sides,
+    so a collapse can remove it whole. Measured from every input vertex (Open3D): the vertices left out of the
+    check stay within the bound, and a shaved tip is the recorded worst case; a fin 25x thicker is kept."""
+    for w, shaved in ((4e-5, True), (1e-3, False)):
+        v, f, tip = _fin_slab(w)
+        assert check_topology(v, f)["is_watertight"]
+        bv, bf, m = budget_faces(v, f, 0, 1e-4, 1.0)
+        d = _unsigned_distance(v, bv, bf)
+        feat = feature_vertices(v, f)
+        assert tip in feat and np.delete(d, feat).max() <= 1e-4
+        assert m["feature_deviation_max"] == pytest.approx(float(d[feat].max()), abs=1e-6)
+        assert (d[tip] > 1e-3) == shaved and (m["feature_deviation_max"] > 1e-4) == shaved
