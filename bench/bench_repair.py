@@ -275,7 +275,8 @@ def table(records: list[dict]) -> str:
         rs = [r for r in records if r["method"] == m]
         ok = [r for r in rs if r["status"] == "ok"]
         wt = sum(bool(r.get("is_watertight") and r.get("is_manifold")) for r in ok)
-        q = lambda k, p=50: np.percentile([r[k] for r in ok if k in r], p) if any(k in r for r in ok) else float("nan")
+        def q(k, p=50, ok=ok):
+            return np.percentile([r[k] for r in ok if k in r], p) if any(k in r for r in ok) else float("nan")
         rows.append(f"| {m} | {len(rs)} | {len(ok)} | {wt}/{len(rs)} | {q('chamfer_l1'):.5f} | {q('chamfer_l1', 90):.5f} "
                     f"| {q('fscore@0.005'):.3f} | {_strict_f(rs):.3f} | {q('fscore@0.01'):.3f} "
                     f"| {sum(r.get('parts_lost', 0) for r in ok)}/{sum(r.get('exterior_parts', 0) for r in ok)} "

@@ -110,10 +110,10 @@ def cabinet(rng):
 
 
 def bed(rng):
-    w, l, h = rng.uniform(0.9, 1.8), rng.uniform(1.8, 2.2), rng.uniform(0.3, 0.5)
-    parts = [_box((w, h * 0.6, l), (0, h * 0.5, 0)), _box((w, h * 2.2, 0.08), (0, h * 1.1, -l / 2))]
-    parts.append(_box((w * 0.8, 0.1, 0.35), (0, h * 0.85, -l / 2 + 0.3)))               # pillow at the head
-    parts += _legs(rng, w, l, 0.2, 0.06)
+    w, ln, h = rng.uniform(0.9, 1.8), rng.uniform(1.8, 2.2), rng.uniform(0.3, 0.5)
+    parts = [_box((w, h * 0.6, ln), (0, h * 0.5, 0)), _box((w, h * 2.2, 0.08), (0, h * 1.1, -ln / 2))]
+    parts.append(_box((w * 0.8, 0.1, 0.35), (0, h * 0.85, -ln / 2 + 0.3)))               # pillow at the head
+    parts += _legs(rng, w, ln, 0.2, 0.06)
     return parts
 
 
@@ -140,44 +140,44 @@ def mug(rng):
 
 
 def car(rng, truck=False):
-    l, w = rng.uniform(1.6, 2.4), rng.uniform(0.7, 1.0)
+    ln, w = rng.uniform(1.6, 2.4), rng.uniform(0.7, 1.0)
     bh, wr = rng.uniform(0.3, 0.5), rng.uniform(0.12, 0.2)
-    parts = [_box((w, bh, l), (0, wr + bh / 2, 0))]
+    parts = [_box((w, bh, ln), (0, wr + bh / 2, 0))]
     if truck:   # cargo box at the back, taller than the cab at the front
-        cl = l * rng.uniform(0.55, 0.7)
-        parts.append(_box((w, bh * rng.uniform(1.5, 2.5), cl), (0, wr + bh * 1.5, -l / 2 + cl / 2)))
-        parts.append(_box((w * 0.95, bh * 0.9, l * 0.2), (0, wr + bh * 1.4, l / 2 - l * 0.3)))
+        cl = ln * rng.uniform(0.55, 0.7)
+        parts.append(_box((w, bh * rng.uniform(1.5, 2.5), cl), (0, wr + bh * 1.5, -ln / 2 + cl / 2)))
+        parts.append(_box((w * 0.95, bh * 0.9, ln * 0.2), (0, wr + bh * 1.4, ln / 2 - ln * 0.3)))
     else:       # cabin set back from the hood: the hood (front) is long, the trunk short
-        cl = l * rng.uniform(0.4, 0.55)
-        parts.append(_box((w * 0.9, bh * 0.8, cl), (0, wr + bh * 1.4, -l * rng.uniform(0.02, 0.15))))
+        cl = ln * rng.uniform(0.4, 0.55)
+        parts.append(_box((w * 0.9, bh * 0.8, cl), (0, wr + bh * 1.4, -ln * rng.uniform(0.02, 0.15))))
     for sx in (-1, 1):
         for sz in (-1, 1):
-            parts.append(_cyl(wr, 0.1, (sx * w / 2, wr, sz * l * 0.32), axis="x"))
+            parts.append(_cyl(wr, 0.1, (sx * w / 2, wr, sz * ln * 0.32), axis="x"))
     return parts
 
 
 def airplane(rng):
-    l, r, span = rng.uniform(1.5, 2.5), rng.uniform(0.1, 0.2), rng.uniform(1.2, 2.5)
-    parts = [_ell((r, r, l / 2), (0, 0, 0)), _box((span, 0.04, l * 0.2), (0, 0, l * 0.05))]
-    parts.append(_box((span * 0.35, 0.03, l * 0.1), (0, 0, -l * 0.42)))
-    parts.append(_box((0.03, l * 0.18, l * 0.12), (0, l * 0.09, -l * 0.42)))          # tail fin up at the back
-    parts += [_cyl(0.02, r * 1.5, (sx * 0.3, -r * 1.2, l * 0.1)) for sx in (-1, 1)]     # landing gear
+    ln, r, span = rng.uniform(1.5, 2.5), rng.uniform(0.1, 0.2), rng.uniform(1.2, 2.5)
+    parts = [_ell((r, r, ln / 2), (0, 0, 0)), _box((span, 0.04, ln * 0.2), (0, 0, ln * 0.05))]
+    parts.append(_box((span * 0.35, 0.03, ln * 0.1), (0, 0, -ln * 0.42)))
+    parts.append(_box((0.03, ln * 0.18, ln * 0.12), (0, ln * 0.09, -ln * 0.42)))          # tail fin up at the back
+    parts += [_cyl(0.02, r * 1.5, (sx * 0.3, -r * 1.2, ln * 0.1)) for sx in (-1, 1)]     # landing gear
     return parts
 
 
 def quadruped(rng):
-    l, w, bh = rng.uniform(0.8, 1.6), rng.uniform(0.3, 0.5), rng.uniform(0.3, 0.5)
+    ln, w, bh = rng.uniform(0.8, 1.6), rng.uniform(0.3, 0.5), rng.uniform(0.3, 0.5)
     lh, hr = rng.uniform(0.3, 0.8), rng.uniform(0.12, 0.22)
     y = lh + bh / 2
-    parts = [_ell((w / 2, bh / 2, l / 2), (0, y, 0))]
+    parts = [_ell((w / 2, bh / 2, ln / 2), (0, y, 0))]
     for sx in (-1, 1):
         for sz in (-1, 1):
-            parts.append(_cyl(0.05, lh + 0.05, (sx * w * 0.3, (lh + 0.05) / 2, sz * l * 0.35)))
-    hy, hz = y + bh * rng.uniform(0.4, 1.0), l / 2 + hr * 0.6
+            parts.append(_cyl(0.05, lh + 0.05, (sx * w * 0.3, (lh + 0.05) / 2, sz * ln * 0.35)))
+    hy, hz = y + bh * rng.uniform(0.4, 1.0), ln / 2 + hr * 0.6
     parts.append(_ell((hr * 0.8, hr, hr * 1.3), (0, hy, hz)))                           # head at the front
     parts.append(_ell((hr * 0.4, hr * 0.4, hr * 0.6), (0, hy - hr * 0.2, hz + hr * 1.2)))  # snout
     parts += [_ell((0.03, hr * 0.4, 0.05), (sx * hr * 0.5, hy + hr, hz - hr * 0.3)) for sx in (-1, 1)]  # ears
-    parts.append(_ell((0.06, 0.06, l * rng.uniform(0.2, 0.4)), (0, y + bh * 0.2, -l * 0.6)))  # tail
+    parts.append(_ell((0.06, 0.06, ln * rng.uniform(0.2, 0.4)), (0, y + bh * 0.2, -ln * 0.6)))  # tail
     return parts
 
 
