@@ -26,6 +26,8 @@ sign agreement; and from every vertex of the reference mesh to the budgeted surf
   nice python bench/bench_funnel.py --synth --corpus-subset duck.glb,spot.obj --variants on,prev,nobudget
   python bench/bench_funnel.py --table runs/bench_funnel.jsonl       # the table of earlier runs
   python bench/bench_funnel.py --candidates mesh.npz ...             # the budget's phases (npz: v, f)
+  python bench/bench_funnel.py --save-repairs runs/rep a.glb b.obj    # un-budgeted repairs as npz
+  python bench/bench_funnel.py --vertex-check runs/rep/*.npz          # the budget with / without feature protection
 """
 
 import argparse
@@ -240,6 +242,61 @@ def candidates(paths: list[str]) -> None:
                   f"p99 {max(np.quantile(d_ub, 0.99), np.quantile(d_bu, 0.99)):.1e}", flush=True)
 
 
+def save_repairs(out: str, files: list[str]) -> None:
+    """The un-budgeted repairs (default config, no face budget, no gate) of files, as out/<stem>.npz (v, f)."""
+    from curation.config import load_config
+    from curation.engine.stages import Record, build_stages
+
+    stages, _ = build_stages(load_config(CODE / "configs" / "default.yaml", _NOBUDGET + ["geometry.enabled=false"]))
+    stages = [s for s in stages if s.name in ("load", "normalize", "repair")]
+    for s in stages:
+        s.setup()
+    Path(out).mkdir(parents=True, exist_ok=True)
+    for path in files:
+        rec = Record(source_uri=path)
+        for s in stages:
+            rec = s(rec)
+        if rec.is_pending:
+            np.savez(Path(out) / f"{Path(path).stem}.npz", v=rec.vertices, f=rec.faces)
+        print(f"{Path(path).name}: {rec.status if not rec.is_pending else len(rec.faces)} {rec.reason or ''}", flush=True)
+
+
+def vertex_check(paths: list[str]) -> None:
+    """The default budget with its feature protection and without (``PROTECT_COS`` -2), on saved un-budgeted repairs
+    (npz: v, f), in alternating order: faces, CPU-s, and every input vertex's distance to the kept mesh (Open3D)."""
+    from curation.geometry.distance import surface_distance
+    from curation.repair import simplify
+    from curation.repair.watertight import RepairConfig
+
+    cfg, rows = RepairConfig(), []
+    for k, p in enumerate(paths):
+        d = np.load(p)
+        v, f = d["v"], d["f"].astype(np.int64)
+        row = {}
+        for name in (("protect", "plain") if k % 2 == 0 else ("plain", "protect")):
+            simplify.PROTECT_COS = 0.5 if name == "protect" else -2.0      # -2: below every cosine, nothing cut out
+            t = time.process_time()
+            bv, bf, m = simplify.budget_faces(v, f, cfg.max_faces, cfg.max_error,
+                                              cfg.max_deviation_voxels * 2.0 / cfg.resolution)
+            sec = time.process_time() - t
+            dv = surface_distance(v, bv, bf)
+            row[name] = {"faces": len(bf), "cpu": sec, "bounded": bool(m["error_bounded"]), "over": int((dv > 1e-4).sum()),
+                         "max": float(dv.max()), "feature_max": m.get("feature_deviation_max", 0.0)}
+        simplify.PROTECT_COS = 0.5
+        rows.append(row)
+        a, b = row["protect"], row["plain"]
+        print(f"{Path(p).stem[:32]:32s} {len(f):8d} faces | protect {a['faces']:8d} {a['cpu']:5.1f} s over 1e-4 "
+              f"{a['over']:3d} max {a['max']:.1e} | plain {b['faces']:8d} {b['cpu']:5.1f} s over 1e-4 {b['over']:3d} "
+              f"max {b['max']:.1e}{'' if a['bounded'] and b['bounded'] else '  (capped: past the bound)'}", flush=True)
+    ok = [r for r in rows if r["protect"]["bounded"] and r["plain"]["bounded"]]
+    if ok:
+        fr = [r["protect"]["faces"] / r["plain"]["faces"] for r in ok]
+        cr = [r["protect"]["cpu"] / r["plain"]["cpu"] for r in ok]
+        print(f"bounded both ways: {len(ok)}; any vertex over 1e-4: protect {sum(r['protect']['over'] > 0 for r in ok)}, "
+              f"plain {sum(r['plain']['over'] > 0 for r in ok)}; faces protect/plain median {_q(fr, 0.5):.3f} "
+              f"({min(fr):.2f}-{max(fr):.2f}); CPU protect/plain median {_q(cr, 0.5):.2f} ({min(cr):.2f}-{max(cr):.2f})")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
@@ -260,7 +317,17 @@ def main(argv=None) -> int:
                     "git worktree of the previous commit), in the same run: rows with code 'other'")
     ap.add_argument("--table", nargs="*")
     ap.add_argument("--candidates", nargs="*")
+    ap.add_argument("--save-repairs", nargs="+", metavar=("OUT", "FILE"), help="un-budgeted repairs of FILEs as "
+                    "OUT/<stem>.npz (for --vertex-check and --candidates)")
+    ap.add_argument("--vertex-check", nargs="*", metavar="NPZ", help="the budget with and without its feature "
+                    "protection on saved repairs: every input vertex's distance to the kept mesh")
     a = ap.parse_args(argv)
+    if a.save_repairs:
+        save_repairs(a.save_repairs[0], a.save_repairs[1:])
+        return 0
+    if a.vertex_check:
+        vertex_check(a.vertex_check)
+        return 0
     if a.worker:
         print(json.dumps(worker(*a.worker)))
         return 0

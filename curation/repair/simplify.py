@@ -27,16 +27,26 @@ c. the project's own topology check (closed, consistently wound, vertex-manifold
    collapse refused here is tried again at half the error (office_chair at 1024: pinched at 1e-4, clean at
    5e-5), a cap collapse at a slower threshold growth.
 
+**Protected features.** The quadric bounds the distance to the merged faces' planes, not to their triangles.
+Along a sub-voxel fin (a tip over two nearly parallel sides a few 1e-5 apart, which marching cubes makes where
+the field barely crosses the level) the planes hardly constrain a collapse, and it shaves the tip by up to half
+a voxel over a few 1e-6 of area: too small for surface samples to find. So the bounded collapse leaves the faces
+of every vertex with a face normal over 60 deg off its own (``PROTECT_COS``; 0.01-1.6 % of a repair's vertices:
+tips, fins, sharp corners) alone: :func:`_collapse` cuts them out, runs pyfqmr on the rest with the cut's rim
+held, and puts them back. If the attempts with the cut are refused, a last one runs without it.
+Measured from every input vertex to the kept mesh (Open3D; ``bench/bench_funnel.py --vertex-check``) on 27
+resolution-1024 repairs bounded both ways (the set the rule was chosen on: 11 of the shared corpus and 6 SH3D
+files; then 10 held-out SH3D files): without protection 10 of the 27 had vertices over 1e-4 (7 of 17, then 3 of
+10; 2-37 vertices each, up to 9.6e-4); with it 1 (held out: the dressing table, 4 vertices of a flat face, up to
+4.3e-4, what a collapse along a crease can do), for 1.02x the faces (median; 0.87-1.10x, under 1 where the
+protected collapse spared a refused attempt).
+
 Last, ``n_check`` samples of the input surface are measured to the kept mesh (exact point-to-triangle
 distances); over ``max_deviation`` (a guard against a cap collapse that cut off a feature) the cap's mesh is
-given up for the bounded one. The kept mesh's own worst case is then measured where samples miss it: the
-quadric bounds the distance to the merged faces' planes, not to their triangles, and along a sub-voxel fin
-(two nearly parallel sides a few 1e-5 apart) the planes barely constrain a collapse, which can shave the fin's
-tip by up to half a voxel over a few 1e-6 of area, too small for surface samples to hit. Every input vertex
-whose faces bend away from its normal (:func:`feature_vertices`, 0.5-6 % of a repair's vertices) is measured
-to the kept mesh (``feature_deviation_max``). Measured on 18 resolution-1024 repairs (11 of the shared corpus,
-7 SH3D), against all input vertices: the feature vertices held every vertex over 1e-4 (2-37 per object, on 8
-of the 18, up to 9.6e-4), and no other vertex was over 6.9e-5. What is kept comes back with the reason it is not the aim (``fallback``):
+given up for the bounded one. Then every input vertex whose faces bend away from its normal
+(:func:`feature_vertices`, cosine under ``FEATURE_COS``: 0.5-6 % of the vertices) is measured to the kept mesh
+(``feature_deviation_max``): it finds what protection left (a shaved tip), not a dent in a flat face.
+What is kept comes back with the reason it is not the aim (``fallback``):
 "" (bounded, or capped as asked), ``cap_<why>`` (the bounded mesh, over the cap), or ``<why>`` (nothing
 could be used: the input unchanged); why is topology, parts, genus or deviation.
 
@@ -64,26 +74,72 @@ BOUND_RETRY = (1.0, 0.5)     # fractions of max_error tried in turn while the bo
 CAP_GROWTH = (3.0, 2.0)      # the cap's threshold max_error^2 (pass + 1)^g, slower in turn while refused
 CAP_FLOOR = 1e-5             # the cap's starting error when max_error is 0 (no bounded phase)
 FEATURE_COS = 0.8            # a vertex is a feature vertex when one of its faces' normals is over 37 deg off its own
+PROTECT_COS = 0.5            # the bounded collapse leaves the faces of vertices with a face over 60 deg off alone
 
 
-def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes: int):
+def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes: int, protect=None):
     """pyfqmr: collapse while the quadric error is under alpha (pass + 1) ** growth, to ``target`` faces at most
-    (0: as far as the threshold allows). Returns (vertices (n, 3) float64, faces (m, 3) int)."""
+    (0: as far as the threshold allows). protect: (k,) vertex indices whose faces come back unchanged: they are
+    cut out, pyfqmr runs on the rest with its border held (``preserve_border``: no edge with a border vertex
+    collapses, so the cut's rim keeps its vertices where they were) and the cut-out faces go back in on the same
+    rim vertices. Returns (vertices (n, 3) float64, faces (m, 3) int)."""
     import pyfqmr
 
+    faces = np.asarray(faces)
+    ring = np.zeros(len(faces), bool)
+    if protect is not None and len(protect):
+        marked = np.zeros(len(vertices), bool)
+        marked[protect] = True
+        ring = marked[faces].any(axis=1)
     s = pyfqmr.Simplify()
-    s.setMesh(np.asarray(vertices, np.float64), np.asarray(faces, np.int32))
+    s.setMesh(np.asarray(vertices, np.float64), np.asarray(faces[~ring], np.int32))
     s.simplify_mesh(target_count=int(target), aggressiveness=float(growth), alpha=float(alpha), K=1,
-                    max_iterations=int(passes), preserve_border=False, verbose=False)
+                    max_iterations=int(passes), preserve_border=bool(ring.any()), verbose=False)
     v, f, _ = s.getMesh()
-    return np.asarray(v, np.float64), np.asarray(f)
+    v, f = np.asarray(v, np.float64), np.asarray(f, np.int64)
+    if not ring.any():
+        return v, f
+    rim = np.zeros(len(vertices), bool)
+    rim[faces[~ring].reshape(-1)] = True
+    return _put_back(vertices, faces[ring], v, f, rim)
 
 
-def _attempt(vertices, faces, target, alpha, growth, passes, ref, metrics):
+def _put_back(vertices, cut, v, f, rim):
+    """The cut-out faces (indices into vertices) back into the collapsed mesh (v, f). rim: (n,) bool, the vertices
+    that the collapsed part also used: never moved (preserve_border), each is found in v by its exact coordinates;
+    where coordinates repeat (the repair's pinch cuts duplicate vertices), by pyfqmr's order (its output keeps the
+    surviving vertices in input order). The other vertices of the cut are added. A rim vertex left unresolved is
+    added too, which leaves the cut open: the topology check then refuses the attempt."""
+    used = np.unique(cut)
+    on_rim = rim[used]
+    key = np.dtype((np.void, 24))
+    kv = np.ascontiguousarray(v).view(key).ravel()
+    ku = np.ascontiguousarray(np.asarray(vertices, np.float64)[used]).view(key).ravel()
+    order = np.argsort(kv, kind="stable")
+    sk = kv[order]
+    lo, hi = np.searchsorted(sk, ku, "left"), np.searchsorted(sk, ku, "right")
+    at = np.full(len(used), -1, np.int64)
+    single = on_rim & (hi - lo == 1)
+    at[single] = order[lo[single]]
+    for k in np.flatnonzero(on_rim & (hi - lo > 1)):           # repeated coordinates: the order decides
+        before = at[:k][at[:k] >= 0]
+        after = at[k + 1:][at[k + 1:] >= 0]
+        low, high = (before.max() if len(before) else -1), (after.min() if len(after) else len(v))
+        cand = [c for c in order[lo[k]:hi[k]] if low < c < high]
+        if len(cand) == 1:
+            at[k] = cand[0]
+    new = at < 0
+    at[new] = len(v) + np.arange(int(new.sum()))
+    remap = np.full(len(vertices), -1, np.int64)
+    remap[used] = at
+    return np.concatenate([v, np.asarray(vertices, np.float64)[used[new]]]), np.concatenate([f, remap[cut]])
+
+
+def _attempt(vertices, faces, target, alpha, growth, passes, ref, metrics, protect=None):
     """One collapse, its fins and pinches, its topology check against ``ref`` = (topology, n_vertices, n_faces) of
     the input. Returns (vertices, faces, topology, why): why "" when the result stands in for the input."""
     t0 = time.process_time()
-    bv, bf = _collapse(vertices, faces, target, alpha, growth, passes)
+    bv, bf = _collapse(vertices, faces, target, alpha, growth, passes, protect)
     bf, fins = remove_fins(bf.astype(np.int64))
     bv, bf = drop_unused(bv, bf)
     t1 = time.process_time()
@@ -136,12 +192,19 @@ def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_er
     metrics.update(seconds_simplify=0.0, seconds_check=0.0, fins_removed=0, pinches_cut=0, attempts=0)
     bounded = None                                            # (vertices, faces, topology) of the bounded phase
     why = ""
+    t1 = time.process_time()
+    normal_cos = _min_normal_cos(np.asarray(vertices, np.float64), faces)
+    protect = np.flatnonzero(normal_cos < PROTECT_COS)
+    metrics["protected_vertices"] = int(len(protect))
+    metrics["seconds_check"] += time.process_time() - t1
     if max_error > 0:
-        for frac in BOUND_RETRY:
+        tries = [(frac, protect) for frac in BOUND_RETRY] + ([(BOUND_RETRY[-1], None)] if len(protect) else [])
+        for frac, keep in tries:                              # last, if the protected cut was refused: without it
             bv, bf, topo, why = _attempt(vertices, faces, 0, (frac * max_error) ** 2, 0.0,
-                                         BOUNDED_PASSES, ref, metrics)
+                                         BOUNDED_PASSES, ref, metrics, keep)
             if not why:
                 bounded = (bv, bf, topo)
+                metrics["protected"] = keep is not None and len(keep) > 0
                 break
     base = bounded if bounded is not None else (vertices, faces, topo_in)
     metrics["faces_bounded"] = int(len(base[1]))
@@ -166,7 +229,7 @@ def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_er
             break
         why = why or "deviation"
     if kept is not None:
-        feat = feature_vertices(vertices, faces)
+        feat = np.flatnonzero(normal_cos < FEATURE_COS)
         fdev = surface_distance(vertices[feat], scene=kept[2]).astype(np.float64) if len(feat) else np.zeros(0)
         metrics.update(feature_vertices=int(len(feat)), feature_deviation_max=float(fdev.max()) if len(fdev) else 0.0)
     metrics["seconds_check"] += time.process_time() - t1

@@ -100,9 +100,9 @@ def _patched(monkeypatch, change):
 
     real, calls = simplify._collapse, []
 
-    def collapse(v, f, target, alpha, growth, passes):
+    def collapse(v, f, target, alpha, growth, passes, protect=None):
         calls.append((target, alpha, growth))
-        p, t = real(v, f, target, alpha, growth, passes)
+        p, t = real(v, f, target, alpha, growth, passes, protect)
         return change(len(calls) - 1, np.asarray(p, np.float64), np.asarray(t, np.int64))
     monkeypatch.setattr(simplify, "_collapse", collapse)
     return calls
@@ -113,7 +113,8 @@ def test_broken_simplification_falls_back(torus_pair, monkeypatch):
     (fv, ff, _), _ = torus_pair
     calls = _patched(monkeypatch, lambda i, p, t: (p, t[1:]))
     ov, of, m = budget_faces(fv, ff, 5000, ERR, BOUND)
-    assert ov is fv and np.array_equal(of, ff) and m["fallback"] == "topology" and m["attempts"] == len(calls) == 4
+    assert ov is fv and np.array_equal(of, ff) and m["fallback"] == "topology"
+    assert m["protected_vertices"] > 0 and m["attempts"] == len(calls) == 3 + 2   # bounded: 2 cut, 1 whole; 2 capped
     v, f, rm = make_watertight(*M.torus(0.6, 0.25, 48, 24), RepairConfig(resolution=RES, max_error=ERR,
                                                                          quality_metrics=False))
     assert not rm["budget_budgeted"] and rm["budget_fallback"] == "topology" and len(f) == len(ff)
@@ -266,16 +267,24 @@ def test_feature_vertices_are_a_boxs_edges_and_corners_and_no_point_of_a_sphere(
     assert len(feature_vertices(*M.icosphere(5, radius=0.8))) == 0
 
 
-def test_a_fin_shaved_by_the_collapse_is_measured_at_its_tip():
+def test_a_thin_fin_keeps_its_tip_and_without_protection_its_shaved_tip_is_measured(monkeypatch):
     """Quadrics bound the distance to the merged faces' planes; a fin 8e-5 thick has two nearly parallel sides,
-    so a collapse can remove it whole. Measured from every input vertex (Open3D): the vertices left out of the
-    check stay within the bound, and a shaved tip is the recorded worst case; a fin 25x thicker is kept."""
-    for w, shaved in ((4e-5, True), (1e-3, False)):
-        v, f, tip = _fin_slab(w)
-        assert check_topology(v, f)["is_watertight"]
+    so a collapse can remove it whole. Its tip's faces are cut out of the collapse and put back: measured from
+    every input vertex (Open3D) the kept mesh is within the bound. Without that (PROTECT_COS below any cosine)
+    the tip is shaved, and it is the recorded worst case; the vertices left out of that check stay within the bound."""
+    from curation.repair import simplify
+
+    v, f, tip = _fin_slab(4e-5)
+    assert check_topology(v, f)["is_watertight"]
+    feat = feature_vertices(v, f)
+    for protect, shaved in ((True, False), (False, True)):
+        if not protect:
+            monkeypatch.setattr(simplify, "PROTECT_COS", -2.0)
         bv, bf, m = budget_faces(v, f, 0, 1e-4, 1.0)
         d = _unsigned_distance(v, bv, bf)
-        feat = feature_vertices(v, f)
+        st = mesh_stats(bv, bf)
+        assert st["is_watertight"] and st["is_manifold"] and st["is_winding_consistent"]
+        assert m["error_bounded"] and m["protected"] == protect and len(bf) < len(f) / 10
         assert tip in feat and np.delete(d, feat).max() <= 1e-4
         assert m["feature_deviation_max"] == pytest.approx(float(d[feat].max()), abs=1e-6)
-        assert (d[tip] > 1e-3) == shaved and (m["feature_deviation_max"] > 1e-4) == shaved
+        assert (d[tip] > 1e-3) == shaved and (d.max() > 1e-4) == shaved
