@@ -30,10 +30,10 @@ c. the project's own topology check (closed, consistently wound, vertex-manifold
 **Protected features.** The quadric bounds the distance to the merged faces' planes, not to their triangles.
 Along a sub-voxel fin (a tip over two nearly parallel sides a few 1e-5 apart, which marching cubes makes where
 the field barely crosses the level) the planes hardly constrain a collapse, and it shaves the tip by up to half
-a voxel over a few 1e-6 of area: too small for surface samples to find. So the bounded collapse leaves the faces
-of every vertex with a face normal over 60 deg off its own (``PROTECT_COS``; 0.01-1.6 % of a repair's vertices:
-tips, fins, sharp corners) alone: :func:`_collapse` cuts them out, runs pyfqmr on the rest with the cut's rim
-held, and puts them back. If the attempts with the cut are refused, a last one runs without it.
+a voxel over a few 1e-6 of area: too small for surface samples to find. So the bounded collapse does not move
+a vertex with a face normal over 60 deg off its own (``PROTECT_COS``; 0.01-1.6 % of a repair's vertices: tips,
+fins, sharp corners): :func:`_collapse` cuts one face of each out, runs pyfqmr on the rest with the cut's
+border held, and puts the faces back. If the attempts with the cut are refused, a last one runs without it.
 Measured from every input vertex to the kept mesh (Open3D; ``bench/bench_funnel.py --vertex-check``) on 27
 resolution-1024 repairs bounded both ways (the set the rule was chosen on: 11 of the shared corpus and 6 SH3D
 files; then 10 held-out SH3D files): without protection 10 of the 27 had vertices over 1e-4 (7 of 17, then 3 of
@@ -79,10 +79,11 @@ PROTECT_COS = 0.5            # the bounded collapse leaves the faces of vertices
 
 def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes: int, protect=None):
     """pyfqmr: collapse while the quadric error is under alpha (pass + 1) ** growth, to ``target`` faces at most
-    (0: as far as the threshold allows). protect: (k,) vertex indices whose faces come back unchanged: they are
-    cut out, pyfqmr runs on the rest with its border held (``preserve_border``: no edge with a border vertex
-    collapses, so the cut's rim keeps its vertices where they were) and the cut-out faces go back in on the same
-    rim vertices. Returns (vertices (n, 3) float64, faces (m, 3) int)."""
+    (0: as far as the threshold allows). protect: (k,) vertex indices that must not move: one face of each is cut
+    out, pyfqmr runs on the rest with its border held (``preserve_border``: no edge with a border vertex collapses,
+    so the cut's vertices stay where they are) and the cut-out faces go back in on the same vertices. (Cutting a
+    protected vertex's whole fan holds its neighbours too: FlightHelmet's 20 K protected vertices then cost 23 %
+    more faces, against 1.5 % with one face each.) Returns (vertices (n, 3) float64, faces (m, 3) int)."""
     import pyfqmr
 
     faces = np.asarray(faces)
@@ -90,7 +91,9 @@ def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes:
     if protect is not None and len(protect):
         marked = np.zeros(len(vertices), bool)
         marked[protect] = True
-        ring = marked[faces].any(axis=1)
+        at = np.flatnonzero(marked[faces.reshape(-1)])            # corners on protected vertices
+        _, first = np.unique(faces.reshape(-1)[at], return_index=True)
+        ring[at[first] // 3] = True                               # each protected vertex's first face
     s = pyfqmr.Simplify()
     s.setMesh(np.asarray(vertices, np.float64), np.asarray(faces[~ring], np.int32))
     s.simplify_mesh(target_count=int(target), aggressiveness=float(growth), alpha=float(alpha), K=1,

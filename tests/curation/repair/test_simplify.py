@@ -269,8 +269,8 @@ def test_feature_vertices_are_a_boxs_edges_and_corners_and_no_point_of_a_sphere(
 
 def test_a_thin_fin_keeps_its_tip_and_without_protection_its_shaved_tip_is_measured(monkeypatch):
     """Quadrics bound the distance to the merged faces' planes; a fin 8e-5 thick has two nearly parallel sides,
-    so a collapse can remove it whole. Its tip's faces are cut out of the collapse and put back: measured from
-    every input vertex (Open3D) the kept mesh is within the bound. Without that (PROTECT_COS below any cosine)
+    so a collapse can remove it whole. The tip is held (one face of it cut out of the collapse and put back):
+    measured from every input vertex (Open3D) the kept mesh is within the bound. Without that (PROTECT_COS below any cosine)
     the tip is shaved, and it is the recorded worst case; the vertices left out of that check stay within the bound."""
     from curation.repair import simplify
 
