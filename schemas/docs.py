@@ -42,6 +42,13 @@ Every Parquet file carries key-value metadata `schema_version`, `config_fingerpr
 - **Arrays.** Point arrays are stored flattened row-major: `surface_points` holds `N * 3` float32.
   `schemas.io.row_arrays` reshapes them. Coordinates are float32 (float16's step near 1.0 is ~5e-4, half the
   narrowest sigma); normals and SDF values are float16 (relative error < 1e-3; SDF error < 3e-5 for |d| < 0.06).
+- **SDF accuracy.** Before the float16 rounding, a value is the exact signed distance to the stored mesh where
+  |d| <= 0.05 (`curation.constants.SDF_BAND`); beyond it, it overestimates |d| by at most the ledger's
+  `sample.sdf_far_bound_max` for that object (a certified bound, typically 0.055-0.061).
+  The stored mesh is the face-budgeted repair. When `repair.budget_error_bounded` is 1 its quadric error is within
+  `repair.max_error` (1e-4) of the un-budgeted repair; `repair.budget_deviation_max` (surface samples) and
+  `repair.budget_feature_deviation_max` (every crease, corner and tip vertex) are its measured distances from it
+  (every vertex, measured on 30 repairs: within 1e-4 on 29, one vertex at 1.2e-4 on the other).
 - **Ordering.** `surface_points[:n_surface_uniform]` are area-uniform, the rest curvature-weighted, as
   UltraShape's trainer expects. `sdf_near_uniform_*`: the first half uses sigma 0.005, the second 0.05;
   `sdf_near_curvature_*`: six equal consecutive groups with sigma 0.001, 0.003, 0.006, 0.01, 0.02, 0.04.

@@ -34,12 +34,11 @@ a voxel over a few 1e-6 of area: too small for surface samples to find. So the b
 a vertex with a face normal over 60 deg off its own (``PROTECT_COS``; 0.01-1.6 % of a repair's vertices: tips,
 fins, sharp corners): :func:`_collapse` cuts one face of each out, runs pyfqmr on the rest with the cut's
 border held, and puts the faces back. If the attempts with the cut are refused, a last one runs without it.
-Measured from every input vertex to the kept mesh (Open3D; ``bench/bench_funnel.py --vertex-check``) on 27
-resolution-1024 repairs bounded both ways (the set the rule was chosen on: 11 of the shared corpus and 6 SH3D
-files; then 10 held-out SH3D files): without protection 10 of the 27 had vertices over 1e-4 (7 of 17, then 3 of
-10; 2-37 vertices each, up to 9.6e-4); with it 1 (held out: the dressing table, 4 vertices of a flat face, up to
-4.3e-4, what a collapse along a crease can do), for 1.02x the faces (median; 0.87-1.10x, under 1 where the
-protected collapse spared a refused attempt).
+Measured from every input vertex to the kept mesh (Open3D; ``bench/bench_funnel.py --vertex-check``) on 30
+resolution-1024 repairs: the 20 the rule and its threshold were chosen on (13 of the shared corpus, 7 SH3D
+files) and 10 held-out SH3D files. Without protection 13 of the 30 had vertices over 1e-4 (10 of 20, 3 of 10;
+2-37 vertices each, up to 9.6e-4); with it 1 (held out: one vertex at 1.2e-4), for 1.008x the faces (median;
+0.86-1.07x, under 1 where the protected collapse spared a refused attempt) and 1.03x the CPU (median, noisy).
 
 Last, ``n_check`` samples of the input surface are measured to the kept mesh (exact point-to-triangle
 distances); over ``max_deviation`` (a guard against a cap collapse that cut off a feature) the cap's mesh is
