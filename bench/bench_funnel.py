@@ -262,7 +262,7 @@ def save_repairs(out: str, files: list[str]) -> None:
 
 
 def vertex_check(paths: list[str]) -> None:
-    """The default budget with its feature protection and without (``PROTECT_COS`` -2), on saved un-budgeted repairs
+    """The default budget with its feature protection and without (``protect_cos`` -2), on saved un-budgeted repairs
     (npz: v, f), in alternating order: faces, CPU-s, and every input vertex's distance to the kept mesh (Open3D)."""
     from curation.geometry.distance import surface_distance
     from curation.repair import simplify
@@ -274,15 +274,14 @@ def vertex_check(paths: list[str]) -> None:
         v, f = d["v"], d["f"].astype(np.int64)
         row = {}
         for name in (("protect", "plain") if k % 2 == 0 else ("plain", "protect")):
-            simplify.PROTECT_COS = 0.5 if name == "protect" else -2.0      # -2: below every cosine, nothing cut out
+            cos = simplify.PROTECT_COS if name == "protect" else -2.0        # -2: below every cosine, nothing held
             t = time.process_time()
             bv, bf, m = simplify.budget_faces(v, f, cfg.max_faces, cfg.max_error,
-                                              cfg.max_deviation_voxels * 2.0 / cfg.resolution)
+                                              cfg.max_deviation_voxels * 2.0 / cfg.resolution, protect_cos=cos)
             sec = time.process_time() - t
             dv = surface_distance(v, bv, bf)
             row[name] = {"faces": len(bf), "cpu": sec, "bounded": bool(m["error_bounded"]), "over": int((dv > 1e-4).sum()),
                          "max": float(dv.max()), "feature_max": m.get("feature_deviation_max", 0.0)}
-        simplify.PROTECT_COS = 0.5
         rows.append(row)
         a, b = row["protect"], row["plain"]
         print(f"{Path(p).stem[:32]:32s} {len(f):8d} faces | protect {a['faces']:8d} {a['cpu']:5.1f} s over 1e-4 "

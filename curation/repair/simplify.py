@@ -168,14 +168,16 @@ def _attempt(vertices, faces, target, alpha, growth, passes, ref, metrics, prote
 
 
 def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_error: float, max_deviation: float,
-                 n_check: int = 30000, seed: int = 0, topology: dict | None = None) -> tuple[np.ndarray, np.ndarray, dict]:
+                 n_check: int = 30000, seed: int = 0, topology: dict | None = None,
+                 protect_cos: float = PROTECT_COS) -> tuple[np.ndarray, np.ndarray, dict]:
     """Fewer faces within ``max_error`` of the input, at most about ``max_faces`` (past the bound if need be),
     closed and 2-manifold with the input's parts and genus.
 
     vertices: (n, 3) float64, normalized frame; faces: (m, 3) int, a closed, 2-manifold, outward mesh.
     max_faces: the cap (0 = none); max_error: the bounded phase's error (normalized units; 0 = no bounded
     phase); max_deviation: largest allowed distance (normalized units) from ``n_check`` samples of the input
-    surface to the kept mesh. topology: ``check_topology`` of the input when the caller has it.
+    surface to the kept mesh. topology: ``check_topology`` of the input when the caller has it. protect_cos: the
+    bounded collapse holds every vertex with a face normal whose cosine to its own is under this (-2: none).
     Returns (vertices (k, 3) float64, faces (l, 3) int64, metrics): budgeted (bool: fewer faces kept),
     error_bounded (bool: the kept mesh is the bounded phase's), faces_before, faces_bounded, faces_after,
     fins_removed, pinches_cut, attempts (collapses run), deviation_max / deviation_p99 (of the input's
@@ -196,7 +198,7 @@ def budget_faces(vertices: np.ndarray, faces: np.ndarray, max_faces: int, max_er
     why = ""
     t1 = time.process_time()
     normal_cos = _min_normal_cos(np.asarray(vertices, np.float64), faces)
-    protect = np.flatnonzero(normal_cos < PROTECT_COS)
+    protect = np.flatnonzero(normal_cos < protect_cos)
     metrics["protected_vertices"] = int(len(protect))
     metrics["seconds_check"] += time.process_time() - t1
     if max_error > 0:

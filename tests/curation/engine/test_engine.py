@@ -360,6 +360,7 @@ def test_the_face_budget_and_the_surface_bound_through_curate_run(tmp_path):
     d = led["default"]
     assert d["repair.budget_budgeted"] == 1.0 and d["repair.budget_error_bounded"] == 1.0
     assert d["repair.faces_out"] < d["repair.budget_faces_before"]
+    assert d["repair.budget_feature_vertices"] > 0 and d["repair.budget_feature_deviation_max"] <= 1e-4
     assert d["repair.surface_retry"] == 0.0 and d["repair.resolution"] == 128
     limit = int(d["repair.budget_faces_before"]) // 2                  # half the surface the budget got
     run("bounded", f"repair.max_surface_faces={limit}")

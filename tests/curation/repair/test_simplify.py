@@ -267,20 +267,17 @@ def test_feature_vertices_are_a_boxs_edges_and_corners_and_no_point_of_a_sphere(
     assert len(feature_vertices(*M.icosphere(5, radius=0.8))) == 0
 
 
-def test_a_thin_fin_keeps_its_tip_and_without_protection_its_shaved_tip_is_measured(monkeypatch):
+def test_a_thin_fin_keeps_its_tip_and_without_protection_its_shaved_tip_is_measured():
     """Quadrics bound the distance to the merged faces' planes; a fin 8e-5 thick has two nearly parallel sides,
     so a collapse can remove it whole. The tip is held (one face of it cut out of the collapse and put back):
-    measured from every input vertex (Open3D) the kept mesh is within the bound. Without that (PROTECT_COS below any cosine)
-    the tip is shaved, and it is the recorded worst case; the vertices left out of that check stay within the bound."""
-    from curation.repair import simplify
-
+    measured from every input vertex (Open3D) the kept mesh is within the bound. Without that (protect_cos below
+    any cosine) the tip is shaved, and it is the recorded worst case; the vertices left out of that check stay within
+    the bound."""
     v, f, tip = _fin_slab(4e-5)
     assert check_topology(v, f)["is_watertight"]
     feat = feature_vertices(v, f)
     for protect, shaved in ((True, False), (False, True)):
-        if not protect:
-            monkeypatch.setattr(simplify, "PROTECT_COS", -2.0)
-        bv, bf, m = budget_faces(v, f, 0, 1e-4, 1.0)
+        bv, bf, m = budget_faces(v, f, 0, 1e-4, 1.0, protect_cos=0.5 if protect else -2.0)
         d = _unsigned_distance(v, bv, bf)
         st = mesh_stats(bv, bf)
         assert st["is_watertight"] and st["is_manifold"] and st["is_winding_consistent"]
