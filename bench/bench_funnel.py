@@ -28,6 +28,7 @@ sign agreement; and from every vertex of the reference mesh to the budgeted surf
   python bench/bench_funnel.py --candidates mesh.npz ...             # the budget's phases (npz: v, f)
   python bench/bench_funnel.py --save-repairs runs/rep a.glb b.obj    # un-budgeted repairs as npz
   python bench/bench_funnel.py --vertex-check runs/rep/*.npz          # the budget with / without feature protection
+  python bench/bench_funnel.py --fqms runs/rep/*.npz                  # the compiled FQMS port against pyfqmr
 """
 
 import argparse
@@ -296,6 +297,42 @@ def vertex_check(paths: list[str]) -> None:
               f"({min(fr):.2f}-{max(fr):.2f}); CPU protect/plain median {_q(cr, 0.5):.2f} ({min(cr):.2f}-{max(cr):.2f})")
 
 
+def fqms_check(paths: list[str], reps: int = 1) -> None:
+    """The face budget's collapses (the bounded phase with its protected cut and without it, and a cap collapse to a
+    tenth of the faces) through the compiled FQMS port (``curation.repair.fqms``) and through pyfqmr, on saved
+    un-budgeted repairs (npz: v, f), alternating which runs first: whether the meshes are identical, CPU-s of each."""
+    from curation.repair import fqms, simplify
+    from curation.repair.watertight import RepairConfig
+
+    cfg, ratios, same = RepairConfig(), [], []
+    fqms.simplify(np.eye(3), np.array([[0, 1, 2]]))                       # the numba cache, before any timing
+    for k, p in enumerate(paths):
+        d = np.load(p)
+        v, f = d["v"], d["f"].astype(np.int64)
+        protect = np.flatnonzero(simplify._min_normal_cos(np.asarray(v, np.float64), f) < simplify.PROTECT_COS)
+        calls = {"bound+protect": (0, cfg.max_error ** 2, 0.0, simplify.BOUNDED_PASSES, protect),
+                 "bound": (0, cfg.max_error ** 2, 0.0, simplify.BOUNDED_PASSES, None),
+                 "cap": (len(f) // 10, cfg.max_error ** 2, simplify.CAP_GROWTH[0], 100, None)}
+        line = []
+        for name, args in calls.items():
+            cpu, out = {"port": [], "pyfqmr": []}, {}
+            for r in range(reps):
+                for eng in (("port", "pyfqmr") if (k + r) % 2 == 0 else ("pyfqmr", "port")):
+                    fn = fqms.simplify if eng == "port" else fqms.pyfqmr_simplify
+                    t = time.process_time()
+                    out[eng] = simplify._collapse(v, f, *args, simplify=fn)
+                    cpu[eng].append(time.process_time() - t)
+            ident = all(np.array_equal(a, b) for a, b in zip(out["port"], out["pyfqmr"]))
+            ratio = _q(cpu["port"], 0.5) / _q(cpu["pyfqmr"], 0.5)
+            same.append(ident)
+            ratios.append(ratio)
+            line.append(f"{name} {len(out['port'][1]):8d} faces {'identical' if ident else 'DIFFERENT'} "
+                        f"port {_q(cpu['port'], 0.5):5.2f} s pyfqmr {_q(cpu['pyfqmr'], 0.5):5.2f} s ({ratio:.2f})")
+        print(f"{Path(p).stem[:28]:28s} {len(f):8d} | " + " | ".join(line), flush=True)
+    print(f"{len(paths)} repairs, {len(same)} collapses: identical {sum(same)}; CPU port / pyfqmr median "
+          f"{_q(ratios, 0.5):.2f} ({min(ratios):.2f}-{max(ratios):.2f}), medians of {reps} runs each")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--worker", nargs="+", help=argparse.SUPPRESS)
@@ -320,7 +357,12 @@ def main(argv=None) -> int:
                     "OUT/<stem>.npz (for --vertex-check and --candidates)")
     ap.add_argument("--vertex-check", nargs="*", metavar="NPZ", help="the budget with and without its feature "
                     "protection on saved repairs: every input vertex's distance to the kept mesh")
+    ap.add_argument("--fqms", nargs="*", metavar="NPZ", help="the compiled FQMS port against pyfqmr on saved "
+                    "repairs: identical meshes, CPU of each")
     a = ap.parse_args(argv)
+    if a.fqms:
+        fqms_check(a.fqms)
+        return 0
     if a.save_repairs:
         save_repairs(a.save_repairs[0], a.save_repairs[1:])
         return 0

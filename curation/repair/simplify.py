@@ -66,6 +66,7 @@ import numba
 import numpy as np
 
 from curation.geometry.distance import mesh_scene, surface_distance
+from curation.repair import fqms
 from curation.repair.check import check_topology
 
 BOUNDED_PASSES = 20          # pyfqmr passes at the constant threshold (spot: 559 K faces after 20, 554 K after 100)
@@ -76,15 +77,14 @@ FEATURE_COS = 0.8            # a vertex is a feature vertex when one of its face
 PROTECT_COS = 0.5            # the bounded collapse leaves the faces of vertices with a face over 60 deg off alone
 
 
-def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes: int, protect=None):
+def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes: int, protect=None,
+              simplify=fqms.simplify):
     """pyfqmr: collapse while the quadric error is under alpha (pass + 1) ** growth, to ``target`` faces at most
     (0: as far as the threshold allows). protect: (k,) vertex indices that must not move: one face of each is cut
     out, pyfqmr runs on the rest with its border held (``preserve_border``: no edge with a border vertex collapses,
     so the cut's vertices stay where they are) and the cut-out faces go back in on the same vertices. (Cutting a
     protected vertex's whole fan holds its neighbours too: FlightHelmet's 20 K protected vertices then cost 23 %
     more faces, against 1.5 % with one face each.) Returns (vertices (n, 3) float64, faces (m, 3) int)."""
-    import pyfqmr
-
     faces = np.asarray(faces)
     ring = np.zeros(len(faces), bool)
     if protect is not None and len(protect):
@@ -93,12 +93,8 @@ def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes:
         at = np.flatnonzero(marked[faces.reshape(-1)])            # corners on protected vertices
         _, first = np.unique(faces.reshape(-1)[at], return_index=True)
         ring[at[first] // 3] = True                               # each protected vertex's first face
-    s = pyfqmr.Simplify()
-    s.setMesh(np.asarray(vertices, np.float64), np.asarray(faces[~ring], np.int32))
-    s.simplify_mesh(target_count=int(target), aggressiveness=float(growth), alpha=float(alpha), K=1,
-                    max_iterations=int(passes), preserve_border=bool(ring.any()), verbose=False)
-    v, f, _ = s.getMesh()
-    v, f = np.asarray(v, np.float64), np.asarray(f, np.int64)
+    v, f = simplify(vertices, faces[~ring], target_count=int(target), aggressiveness=float(growth), alpha=float(alpha),
+                    K=1, max_iterations=int(passes), preserve_border=bool(ring.any()))
     if not ring.any():
         return v, f
     rim = np.zeros(len(vertices), bool)
