@@ -2,7 +2,8 @@
 
 The repair's marching-cubes surface has edges of about one voxel (2e-3 at resolution 1024) and
 millions of nearly coplanar triangles; every later stage (sampling, the gates, storage) pays per
-face. :func:`budget_faces` collapses edges with Fast-Quadric-Mesh-Simplification (``pyfqmr``) in two phases:
+face. :func:`budget_faces` collapses edges with Fast-Quadric-Mesh-Simplification (:mod:`curation.repair.fqms`,
+a numba port that gives pyfqmr's meshes bit for bit at 0.7-0.8x its CPU and under half its memory) in two phases:
 
 1. **Bounded** (``max_error``): an edge is collapsed only while its quadric error, the sum of squared
    distances of the new vertex to the planes of every input face merged into it, is under
@@ -32,7 +33,7 @@ Along a sub-voxel fin (a tip over two nearly parallel sides a few 1e-5 apart, wh
 the field barely crosses the level) the planes hardly constrain a collapse, and it shaves the tip by up to half
 a voxel over a few 1e-6 of area: too small for surface samples to find. So the bounded collapse does not move
 a vertex with a face normal over 60 deg off its own (``PROTECT_COS``; 0.01-1.6 % of a repair's vertices: tips,
-fins, sharp corners): :func:`_collapse` cuts one face of each out, runs pyfqmr on the rest with the cut's
+fins, sharp corners): :func:`_collapse` cuts one face of each out, runs the collapse on the rest with the cut's
 border held, and puts the faces back. If the attempts with the cut are refused, a last one runs without it.
 Measured from every input vertex to the kept mesh (Open3D; ``bench/bench_funnel.py --vertex-check``) on 30
 resolution-1024 repairs: the 20 the rule and its threshold were chosen on (13 of the shared corpus, 7 SH3D
@@ -50,7 +51,7 @@ What is kept comes back with the reason it is not the aim (``fallback``):
 could be used: the input unchanged); why is topology, parts, genus or deviation.
 
 Choice, measured on the resolution-1024 repairs (CPU-s on the shared 2-core machine; noisy, 10-40%):
-pyfqmr's constant threshold (20 passes) against fast-simplification, whose threshold schedule can only be
+FQMS (pyfqmr) at a constant threshold (20 passes) against fast-simplification, whose threshold schedule can only be
 held under the bound for all of its 100 passes: the same faces within 1-3% for 1.3-1.7x less CPU (spot
 10.6 / 13.7 s, duck 12.2 / 19.0 s, cow 4.4 / 7.4 s). meshoptimizer 0.2.30a0 at an absolute error of 1e-4:
 15-23 s for 2.5x fewer faces and 36-38 non-manifold edges; VTK's vtkDecimatePro (topology preserved,
@@ -69,7 +70,7 @@ from curation.geometry.distance import mesh_scene, surface_distance
 from curation.repair import fqms
 from curation.repair.check import check_topology
 
-BOUNDED_PASSES = 20          # pyfqmr passes at the constant threshold (spot: 559 K faces after 20, 554 K after 100)
+BOUNDED_PASSES = 20          # FQMS passes at the constant threshold (spot: 559 K faces after 20, 554 K after 100)
 BOUND_RETRY = (1.0, 0.5)     # fractions of max_error tried in turn while the bounded result is refused
 CAP_GROWTH = (3.0, 2.0)      # the cap's threshold max_error^2 (pass + 1)^g, slower in turn while refused
 CAP_FLOOR = 1e-5             # the cap's starting error when max_error is 0 (no bounded phase)
@@ -79,9 +80,10 @@ PROTECT_COS = 0.5            # the bounded collapse leaves the faces of vertices
 
 def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes: int, protect=None,
               simplify=fqms.simplify):
-    """pyfqmr: collapse while the quadric error is under alpha (pass + 1) ** growth, to ``target`` faces at most
-    (0: as far as the threshold allows). protect: (k,) vertex indices that must not move: one face of each is cut
-    out, pyfqmr runs on the rest with its border held (``preserve_border``: no edge with a border vertex collapses,
+    """FQMS (``simplify``: :func:`curation.repair.fqms.simplify`, or its pyfqmr reference): collapse while the quadric
+    error is under alpha (pass + 1) ** growth, to ``target`` faces at most (0: as far as the threshold allows).
+    protect: (k,) vertex indices that must not move: one face of each is cut out, FQMS runs on the rest with its
+    border held (``preserve_border``: no edge with a border vertex collapses,
     so the cut's vertices stay where they are) and the cut-out faces go back in on the same vertices. (Cutting a
     protected vertex's whole fan holds its neighbours too: FlightHelmet's 20 K protected vertices then cost 23 %
     more faces, against 1.5 % with one face each.) Returns (vertices (n, 3) float64, faces (m, 3) int)."""
@@ -105,7 +107,7 @@ def _collapse(vertices, faces, target: int, alpha: float, growth: float, passes:
 def _put_back(vertices, cut, v, f, rim):
     """The cut-out faces (indices into vertices) back into the collapsed mesh (v, f). rim: (n,) bool, the vertices
     that the collapsed part also used: never moved (preserve_border), each is found in v by its exact coordinates;
-    where coordinates repeat (the repair's pinch cuts duplicate vertices), by pyfqmr's order (its output keeps the
+    where coordinates repeat (the repair's pinch cuts duplicate vertices), by FQMS's order (its output keeps the
     surviving vertices in input order). The other vertices of the cut are added. A rim vertex left unresolved is
     added too, which leaves the cut open: the topology check then refuses the attempt."""
     used = np.unique(cut)

@@ -41,8 +41,8 @@ class RepairConfig:
     thicken_voxels: float = 1.0       # open sheets / sub-voxel plates become solids about this thick (0.1-2)
     max_crossings: int = 10_000_000   # memory bound: with more lattice-edge crossings than this at `resolution`
                                       # (they grow as R^2) the resolution is lowered to fit (metrics: resolution); 0 = off
-    max_surface_faces: int = 6_000_000  # memory bound of the face budget (its collapse holds ~420 B per face: 6.5 GB
-                                      # at 14 M): a surface (after the flat boxes) with more faces is made again at a
+    max_surface_faces: int = 6_000_000  # memory bound of the face budget (it holds ~180 B per face over the
+                                      # mesh it is given; 450 B through pyfqmr): a surface (after the flat boxes) with more faces is made again at a
                                       # resolution lowered to fit (metrics: resolution, surface_retry); 0 = off
     flat_tolerance_voxels: float = 0.025  # flat boxes of the surface are retriangulated from their borders when
                                       # every vertex is within this of one plane (moves the surface <= 2x this;
