@@ -309,7 +309,7 @@ def fqms_check(paths: list[str], reps: int = 1) -> None:
     for k, p in enumerate(paths):
         d = np.load(p)
         v, f = d["v"], d["f"].astype(np.int64)
-        protect = np.flatnonzero(simplify._min_normal_cos(np.asarray(v, np.float64), f) < simplify.PROTECT_COS)
+        protect = simplify.feature_vertices(v, f, simplify.PROTECT_COS)       # what budget_faces holds
         calls = {"bound+protect": (0, cfg.max_error ** 2, 0.0, simplify.BOUNDED_PASSES, protect),
                  "bound": (0, cfg.max_error ** 2, 0.0, simplify.BOUNDED_PASSES, None),
                  "cap": (len(f) // 10, cfg.max_error ** 2, simplify.CAP_GROWTH[0], 100, None)}

@@ -16,7 +16,8 @@ from curation.sampling.sample import SampleConfig, sample_object
 from curation.geometry.distance import surface_distance
 from curation.sampling.sdf import signed_distance_naive
 from curation.repair.check import check_topology
-from curation.repair.simplify import budget_faces, cut_pinches, feature_vertices, keep_largest_parts, remove_fins
+from curation.repair.simplify import (PROTECT_COS, budget_faces, cut_pinches, feature_vertices, keep_largest_parts,
+                                     remove_fins)
 from curation.repair.watertight import RepairConfig, make_watertight
 from schemas.samples import SDF_SETS, sdf_columns
 from tests import meshes as M
@@ -277,7 +278,7 @@ def test_a_thin_fin_keeps_its_tip_and_without_protection_its_shaved_tip_is_measu
     assert check_topology(v, f)["is_watertight"]
     feat = feature_vertices(v, f)
     for protect, shaved in ((True, False), (False, True)):
-        bv, bf, m = budget_faces(v, f, 0, 1e-4, 1.0, protect_cos=0.5 if protect else -2.0)
+        bv, bf, m = budget_faces(v, f, 0, 1e-4, 1.0, protect_cos=PROTECT_COS if protect else -2.0)
         d = _unsigned_distance(v, bv, bf)
         st = mesh_stats(bv, bf)
         assert st["is_watertight"] and st["is_manifold"] and st["is_winding_consistent"]
