@@ -117,6 +117,7 @@ GEOM_VOXEL_SAMPLES_PER_VOXEL = 6.0  # surface samples per voxel face area for th
 GEOM_MAX_VOXEL_SAMPLES = 2_000_000  # cap on those samples
 GEOM_MAX_CLUSTER_PARTS = 2000       # scene clustering looks at this many largest parts
 GEOM_MAX_HULL_POINTS = 50_000       # convex hull of at most this many vertices (seeded subsample)
+GEOM_SCREEN_FACES = 200_000         # faces sampled by the screen before the face budget (filters.geometry)
 # vae test (curation/filters/vae.py)
 VAE_GRID_BOUND = 1.0                # the decoded SDF grid spans [-VAE_GRID_BOUND, VAE_GRID_BOUND]^3
 # vlm judge (curation/filters/vlm.py)

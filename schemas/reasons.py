@@ -49,10 +49,15 @@ REASONS: dict[str, str] = {
     "canonicalize.low_confidence": "pose confidence below canonicalize.min_confidence (reject mode)",
     "canonicalize.model_missing": "the configured canonicalizer model (an ONNX file or a model-set member) is missing",
     # --- filters ------------------------------------------------------------
-    "filter.geometry.too_many_parts": "more disconnected parts than filter.geometry.max_parts",
+    "filter.geometry.too_many_parts": "more disconnected parts than filter.geometry.max_parts; counted on the loaded file, "
+                                      "and asked before the repair when the geometry gate may reject (metric "
+                                      "geometry.before_repair = 1)",
     "filter.geometry.scene_like": "many well-separated objects: a scene, not an object",
-    "filter.geometry.ground_plane": "a large flat slab under the object (a ground plane)",
-    "filter.geometry.primitive": "few vertices and mostly axis-aligned faces: a primitive",
+    "filter.geometry.ground_plane": "a large flat slab under the object (a ground plane); may be decided on the repair "
+                                    "before its face budget (metric geometry.before_budget = 1)",
+    "filter.geometry.primitive": "a primitive: few vertices and mostly axis-aligned faces, a convex polyhedron with few "
+                                 "face directions, or a sphere; may be decided on the repair before its face budget "
+                                 "(metric geometry.before_budget = 1)",
     "filter.geometry.thin_shell": "the shape is only a thin shell (no real volume); when the geometry gate may reject, measured on "
                                   "the repair before its face budget (metric geometry.before_budget = 1)",
     "filter.geometry.degenerate": "tiny or degenerate: too little area or volume",

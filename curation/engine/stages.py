@@ -212,6 +212,7 @@ class RepairStage(Stage):
             return record
         from curation.repair.watertight import make_watertight
 
+        self._gate_before_repair(record)
         v, f, metrics = make_watertight(record.vertices, record.faces, self.cfg.repair, self._gate_before_budget(record))
         if not metrics.get("budget_fallback"):          # info repair.budget_fallback only when the budget was refused
             metrics = {k: val for k, val in metrics.items() if k != "budget_fallback"}
@@ -221,18 +222,42 @@ class RepairStage(Stage):
         record.vertices, record.faces = v, f
         return record
 
-    def _gate_before_budget(self, record):
-        """The geometry gate's ``thin_shell`` rule on the un-budgeted repair, when that gate runs later and may reject:
-        a sheet it rejects costs no face budget (moebius, face_scan, beetle: the budget was half their CPU-s). Its
-        scores go in as the gate's own (``geometry.*``), with ``geometry.before_budget`` 1."""
+    def _gate_can_reject(self) -> bool:
         g = self.cfg.geometry
-        if not (g.enabled and not g.score_only and "geometry" in self.cfg.engine.stages):
+        return g.enabled and not g.score_only and "geometry" in self.cfg.engine.stages
+
+    def _gate_before_repair(self, record) -> None:
+        """The geometry gate's ``too_many_parts`` rule on the loaded parts (where the gate counts them), when that gate
+        runs later and may reject: a soup of parts costs no repair (soup.stl: 83 CPU-s of repair and budget). Its
+        counts go in as the gate's own (``geometry.n_parts``), with ``geometry.before_repair`` 1."""
+        if not self._gate_can_reject():
+            return
+        from curation.filters.geometry import parts_before_repair
+
+        asset = record.asset
+        v, f = (asset.vertices, asset.faces) if asset is not None else (record.vertices, record.faces)
+        verdict = parts_before_repair(v, f, self.cfg.geometry)
+        if verdict is not None:
+            record.add_metrics("geometry", {**verdict.metrics, "before_repair": True})
+            raise Reject(verdict.code, verdict.detail)
+
+    def _gate_before_budget(self, record):
+        """The geometry gate's rules on the un-budgeted repair (``filters.geometry.rules_before_budget``), when that gate
+        runs later and may reject: what it rejects there pays no face budget (thin shells: moebius, face_scan, beetle;
+        primitives and ground planes: sphere, crate, unit_cube, house_scene). The shape rules are asked only when no
+        canonicalization runs in between (the ground plane and axis-aligned faces depend on the pose). The scores go
+        in as the gate's own (``geometry.*``), with ``geometry.before_budget`` 1."""
+        g, stages = self.cfg.geometry, self.cfg.engine.stages
+        if not self._gate_can_reject():
             return None
+        pose_final = not (self.cfg.canonicalize.enabled and "canonicalize" in stages)
+        asset = record.asset                     # the loaded parts, as the gate measures them
 
         def gate(v, f, topo, metrics):
-            from curation.filters.geometry import thin_shell_early
+            from curation.filters.geometry import rules_before_budget
 
-            verdict = thin_shell_early(v, topo["area"], topo["volume"], g)
+            parts = (asset.vertices, asset.faces) if asset is not None else None
+            verdict = rules_before_budget(v, f, topo["area"], topo["volume"], g, parts, pose_final)
             if verdict is not None:
                 record.add_metrics("geometry", {**verdict.metrics, "before_budget": True})
                 raise Reject(verdict.code, verdict.detail, metrics=metrics)

@@ -12,6 +12,8 @@ Rules, in the order ``decide_geometry`` checks them:
 
 - ``filter.geometry.degenerate``: surface area below ``min_area`` or the middle bounding-box
   extent below ``min_middle_extent`` (a needle or a point).
+- ``filter.geometry.too_many_parts``: more than ``max_parts`` significant connected parts (of the loaded file,
+  which the funnel asks before the repair: :func:`parts_before_repair`).
 - ``filter.geometry.thin_shell``: mean thickness ``2 V / A`` below ``thin_max_thickness``
   (a sheet repaired into a closed skin has almost no volume for its area).
 - ``filter.geometry.too_few_voxels``: fewer occupied 128^3 surface voxels than ``min_occupied_voxels``.
@@ -22,7 +24,6 @@ Rules, in the order ``decide_geometry`` checks them:
   underside and exposed top both cover most of the footprint (projected areas), with the
   object rising above it.
 - ``filter.geometry.scene_like``: more than ``max_scene_objects`` well-separated clusters of parts.
-- ``filter.geometry.too_many_parts``: more than ``max_parts`` significant connected parts.
 """
 
 import dataclasses
@@ -227,6 +228,8 @@ def _rules(s: dict, cfg: GeometryFilterConfig):
     yield ("filter.geometry.degenerate", s["area"] < cfg.min_area or s["extent_mid"] < cfg.min_middle_extent,
            f"area {s['area']:.4g} (min {cfg.min_area}), middle extent {s['extent_mid']:.4g} "
            f"(min {cfg.min_middle_extent})")
+    yield ("filter.geometry.too_many_parts", s["n_parts"] > cfg.max_parts,
+           f"{s['n_parts']} significant parts > {cfg.max_parts}")
     yield ("filter.geometry.thin_shell", s["thickness"] < cfg.thin_max_thickness,
            f"mean thickness 2V/A {s['thickness']:.4g} < {cfg.thin_max_thickness}")
     yield ("filter.geometry.too_few_voxels", s["occupied_voxels"] < cfg.min_occupied_voxels,
@@ -242,15 +245,14 @@ def _rules(s: dict, cfg: GeometryFilterConfig):
            f"slab top covers {s['ground_cover']:.2f} of the footprint (>= {cfg.ground_min_cover})")
     yield ("filter.geometry.scene_like", s["n_scene_objects"] > cfg.max_scene_objects,
            f"{s['n_scene_objects']} separated objects > {cfg.max_scene_objects}")
-    yield ("filter.geometry.too_many_parts", s["n_parts"] > cfg.max_parts,
-           f"{s['n_parts']} significant parts > {cfg.max_parts}")
 
 
 def thin_shell_early(vertices: np.ndarray, area: float, volume: float,
                      cfg: GeometryFilterConfig = GeometryFilterConfig()) -> Reject | None:
     """The ``thin_shell`` rule on a closed mesh whose area and signed volume are known (the repair's check measures
     them), before anything costlier is spent on it: the funnel asks this of the un-budgeted repair, so that a sheet
-    rejected here never pays for its face budget. ``Reject`` with the rule's code, detail and scores (area, volume,
+    rejected here never pays for its face budget. The one rule before it, ``too_many_parts``, is taken as passed
+    (the funnel asks it of the loaded file before the repair: :func:`parts_before_repair`). ``Reject`` with the rule's code, detail and scores (area, volume,
     thickness, extents); None when the mesh is not a thin shell, or is near enough to ``degenerate`` (area or
     middle extent under twice its limits, which a later rotation could move) that the full rules must decide."""
     ext = np.sort(np.asarray(vertices).max(0) - np.asarray(vertices).min(0))
@@ -259,11 +261,85 @@ def thin_shell_early(vertices: np.ndarray, area: float, volume: float,
         return None
     s = {"area": area, "volume": volume, "thickness": 2.0 * volume / area, "extent_min": float(ext[0]),
          "extent_mid": float(ext[1]), "extent_max": float(ext[2])}
-    rules = _rules(s, cfg)                       # the rule as decide_geometry applies it (lazy: only the first two)
+    rules = _rules({**s, "n_parts": 0}, cfg)     # the rule as decide_geometry applies it (lazy: only the first three)
     next(rules)                                  # degenerate: ruled out above, with the margin
+    next(rules)                                  # too_many_parts: the funnel asked it of the loaded file already
     code, failed, detail = next(rules)
     assert code == "filter.geometry.thin_shell"
     return Reject(code, f"{detail} (the repair before its face budget)", metrics=s) if failed else None
+
+
+def parts_before_repair(vertices: np.ndarray, faces: np.ndarray,
+                        cfg: GeometryFilterConfig = GeometryFilterConfig()) -> Reject | None:
+    """The ``too_many_parts`` rule on the loaded mesh (normalized frame, open or not), which is where the gate counts
+    parts (``score_geometry(parts_mesh=...)``): the funnel asks it before the repair, so that a soup of parts
+    costs no repair. ``Reject`` with the rule's code, detail and part counts (``n_parts``, ``n_parts_total``); None
+    when the mesh passes it, or is near enough to ``degenerate`` (area or middle extent under twice its limits) that
+    the full rules must decide."""
+    v = np.asarray(vertices, np.float64)
+    f = np.asarray(faces, np.int64).reshape(-1, 3)
+    if len(f) == 0:
+        return None
+    area = _face_geometry(v, f)[2]
+    used = v[np.unique(f)]
+    ext = np.sort(used.max(0) - used.min(0))
+    if area.sum() < 2 * cfg.min_area or ext[1] < 2 * cfg.min_middle_extent:
+        return None
+    n_total, n_parts, _ = _cluster_parts(v, f, area, cfg)
+    s = {"area": float(area.sum()), "extent_mid": float(ext[1]), "n_parts": n_parts, "n_parts_total": n_total}
+    rules = _rules(s, cfg)                       # as decide_geometry applies them (lazy: only the first two)
+    next(rules)                                  # degenerate: ruled out above, with the margin
+    code, failed, detail = next(rules)
+    assert code == "filter.geometry.too_many_parts"
+    return Reject(code, f"{detail} (the loaded file, before the repair)",
+                  metrics={"n_parts": n_parts, "n_parts_total": n_total}) if failed else None
+
+
+def _may_fail_shape_rules(vertices, faces, area: float, volume: float, cfg: GeometryFilterConfig) -> bool:
+    """Whether ``primitive`` (its rules 2 and 3) or ``ground_plane`` may fail on this closed mesh, measured for little:
+    the hull fill (on the seeded vertex subsample the full scores use), the sphere deviation of that subsample,
+    the face directions and the slab's cover from a seeded sample of ``GEOM_SCREEN_FACES`` faces (area-weighted
+    sums, scaled to the known area; the bottom and footprint from the vertex subsample), each with a margin. A miss costs time, never a verdict: the gate after the
+    face budget still applies every rule."""
+    if len(faces) > C.GEOM_SCREEN_FACES:
+        faces = faces[np.random.default_rng(0).integers(0, len(faces), C.GEOM_SCREEN_FACES)]
+    tri, normals, a = _face_geometry(vertices, faces)
+    if a.sum() <= 0.0:
+        return False
+    pts = vertices
+    if len(pts) > C.GEOM_MAX_HULL_POINTS:
+        pts = pts[np.random.default_rng(0).choice(len(pts), C.GEOM_MAX_HULL_POINTS, replace=False)]
+    d = pts - pts.mean(0)
+    r = np.sqrt(np.einsum("ij,ij->i", d, d))
+    if r.std() <= 2.0 * cfg.primitive_max_sphere_dev * max(r.mean(), 1e-12):
+        return True
+    p = _primitive_scores(pts, normals, a, volume)              # pts: at most the hull's points, as the full scores
+    if p["hull_fill"] >= cfg.primitive_min_hull_fill - 0.05 and p["n_face_directions"] <= 2 * cfg.primitive_max_directions:
+        return True
+    g = _ground_scores(pts, tri, normals, cfg.up_axis)          # bottom, height, footprint of the subsample
+    return g["height"] >= cfg.ground_min_height and \
+        _ground_cover(g, a * (area / a.sum()), cfg) >= 0.8 * cfg.ground_min_cover
+
+
+def rules_before_budget(vertices: np.ndarray, faces: np.ndarray, area: float, volume: float,
+                        cfg: GeometryFilterConfig = GeometryFilterConfig(), parts_mesh: tuple | None = None,
+                        pose_final: bool = True) -> Reject | None:
+    """The gate's verdict on the un-budgeted repair (closed; its area and signed volume known from the repair's check)
+    where it can be had for little, so that what the gate rejects pays no face budget. First ``thin_shell_early``;
+    then, when the pose is final (no canonicalization between here and the gate: ``ground_plane`` and the
+    axis-aligned share depend on it) and a cheap screen says ``primitive`` or ``ground_plane`` may fail, the full
+    rules (``score_geometry`` with ``parts_mesh``, ``decide_geometry``) on this mesh. ``Reject`` with the rule's code,
+    detail and scores; None when the gate after the budget must decide."""
+    verdict = thin_shell_early(vertices, area, volume, cfg)
+    if verdict is not None or not pose_final:
+        return verdict
+    v, f = np.asarray(vertices, np.float64), np.asarray(faces, np.int64).reshape(-1, 3)
+    if not _may_fail_shape_rules(v, f, float(area), abs(float(volume)), cfg):
+        return None
+    verdict = decide_geometry(score_geometry(v, f, cfg, parts_mesh=parts_mesh), cfg)
+    if verdict is None:
+        return None
+    return Reject(verdict.code, f"{verdict.detail} (the repair before its face budget)", metrics=verdict.metrics)
 
 
 def decide_geometry(scores: dict, cfg: GeometryFilterConfig = GeometryFilterConfig()) -> Reject | None:

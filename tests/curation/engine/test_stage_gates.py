@@ -4,6 +4,7 @@ The VAE gate runs the fixture ONNX pairs (tests/curation/filters/onnx_fixtures.p
 """
 
 import dataclasses
+import types
 
 import numpy as np
 import pytest
@@ -110,6 +111,73 @@ def test_a_thin_shell_is_rejected_before_the_face_budget_with_the_verdict_the_ga
     late = GeometryFilterStage(late_cfg)(late)
     assert late.info["geometry.would_reject"] == "filter.geometry.thin_shell"
     assert late.metrics["geometry.thickness"] == pytest.approx(early.metrics["geometry.thickness"], rel=0.02)
-    solid = RepairStage(RunConfig(repair=repair))(Record(source_uri="b.ply", uid="b", vertices=M.icosphere(3, 0.8)[0],
-                                                         faces=M.icosphere(3, 0.8)[1]))
+    tv, tf = M.torus(0.6, 0.25, 48, 24)
+    solid = RepairStage(RunConfig(repair=repair))(Record(source_uri="b.ply", uid="b", vertices=tv, faces=tf))
     assert solid.is_pending and "geometry.before_budget" not in solid.metrics
+
+
+def _slab_and_tower():
+    slab_v, slab_f = M.box((1.8, 0.06, 1.8), center=(0.0, -0.87, 0.0))
+    tower_v, tower_f = M.box((0.5, 1.2, 0.5), center=(0.0, -0.3, 0.0))
+    return np.concatenate([slab_v, tower_v]), np.concatenate([slab_f, tower_f + len(slab_v)])
+
+
+@pytest.mark.parametrize("shape, code", [("sphere", "filter.geometry.primitive"), ("box", "filter.geometry.primitive"),
+                                         ("ground", "filter.geometry.ground_plane")])
+def test_primitives_and_ground_planes_are_rejected_before_the_face_budget_as_the_gate_rejects_them_after_it(shape, code):
+    """A sphere, a box and an object standing on a slab: with the gate able to reject, the repair stage rejects each
+    before the face budget with the code the gate gives after the budget (score-only there) and the gate's own
+    scores. With canonicalization between repair and gate, the pose-dependent rules wait for the gate: the box is
+    budgeted."""
+    from curation.canon.canonicalize import CanonicalizeConfig
+    from curation.engine.stages import GeometryFilterStage, RepairStage
+    from curation.filters.geometry import GeometryFilterConfig
+    from curation.repair.watertight import RepairConfig
+
+    v, f = {"sphere": M.icosphere(3, 0.8), "box": M.box((1.6, 1.0, 1.2)), "ground": _slab_and_tower()}[shape]
+    repair = RepairConfig(resolution=256, quality_metrics=False)
+    early = RepairStage(RunConfig(repair=repair))(Record(source_uri="s.ply", uid="s", vertices=v, faces=f))
+    assert early.status == "rejected" and early.reason == code, early.message
+    assert early.metrics["geometry.before_budget"] == 1.0 and "repair.budget_faces_before" not in early.metrics
+    late_cfg = RunConfig(repair=repair, geometry=dataclasses.replace(GeometryFilterConfig(), score_only=True))
+    late = RepairStage(late_cfg)(Record(source_uri="s.ply", uid="s", vertices=v, faces=f))
+    assert late.is_pending and "repair.budget_faces_before" in late.metrics
+    assert late.metrics["repair.budget_faces_after"] < early.metrics["geometry.n_faces"]   # scored un-budgeted
+    assert GeometryFilterStage(late_cfg)(late).info["geometry.would_reject"] == code
+    if shape == "box":
+        posed = RunConfig(repair=repair, canonicalize=dataclasses.replace(CanonicalizeConfig(), enabled=True))
+        kept = RepairStage(posed)(Record(source_uri="s.ply", uid="s", vertices=v, faces=f))
+        assert kept.is_pending and "repair.budget_faces_before" in kept.metrics
+
+
+def test_a_soup_of_parts_is_rejected_before_the_repair_with_the_verdict_the_gate_gives_after_it():
+    """100 separate tori: with the gate able to reject, the repair stage rejects the loaded parts as too_many_parts
+    before any repair runs (no repair metrics), with the gate's part counts; in score-only mode the repair runs and
+    the gate, after it, would give the same verdict on the same counts. 30 tori pass the early rule and are repaired."""
+    from curation.engine.stages import GeometryFilterStage, RepairStage
+    from curation.filters.geometry import GeometryFilterConfig
+    from curation.repair.watertight import RepairConfig
+
+    def tori(k):
+        parts = [M.torus(0.03, 0.012, 12, 8) for _ in range(k)]
+        v = np.concatenate([pv + [0.18 * (i % 10) - 0.8, 0.18 * (i // 10) - 0.8, 0.0] for i, (pv, _) in enumerate(parts)])
+        f = np.concatenate([pf + i * len(parts[0][0]) for i, (_, pf) in enumerate(parts)])
+        return v, f
+
+    repair = RepairConfig(resolution=128, quality_metrics=False, max_error=0.0)
+    v, f = tori(100)
+    early = RepairStage(RunConfig(repair=repair))(Record(source_uri="s.ply", uid="s", vertices=v, faces=f))
+    assert early.status == "rejected" and early.reason == "filter.geometry.too_many_parts", early.message
+    assert early.metrics["geometry.before_repair"] == 1.0 and early.metrics["geometry.n_parts"] == 100
+    assert not any(k.startswith("repair.") and not k.startswith("repair.in_") for k in early.metrics)
+    late_cfg = RunConfig(repair=repair, geometry=dataclasses.replace(GeometryFilterConfig(), score_only=True))
+    loaded = types.SimpleNamespace(vertices=v, faces=f)        # the loaded parts, which the gate counts
+    late = RepairStage(late_cfg)(Record(source_uri="s.ply", uid="s", vertices=v, faces=f, asset=loaded))
+    assert late.is_pending and late.metrics["repair.faces_marching_cubes"] > 0
+    late = GeometryFilterStage(late_cfg)(late)
+    assert late.info["geometry.would_reject"] == "filter.geometry.too_many_parts"
+    assert late.metrics["geometry.n_parts"] == early.metrics["geometry.n_parts"]
+    v, f = tori(30)
+    kept = RepairStage(RunConfig(repair=repair))(Record(source_uri="k.ply", uid="k", vertices=v, faces=f))
+    assert kept.reason != "filter.geometry.too_many_parts" and "geometry.before_repair" not in kept.metrics
+    assert kept.metrics["repair.faces_marching_cubes"] > 0

@@ -137,3 +137,52 @@ def test_the_early_thin_shell_rule_agrees_with_the_full_rules_on_closed_meshes()
             assert early.code == full_code and early.metrics["thickness"] < CFG.thin_max_thickness
         seen.add(full_code)
     assert {"filter.geometry.thin_shell", "filter.geometry.degenerate"} <= seen
+
+
+def test_the_rules_before_the_budget_give_the_full_rules_verdict_or_leave_it_to_the_gate():
+    """``rules_before_budget`` on closed meshes: a verdict only where the full rules reject, and then theirs (code and
+    scores); the primitives and the slab are caught (a sphere dense enough that the screen samples its faces too), a
+    torus, a capsule-like blob and two spheres are left to the gate; with the pose not final only thin_shell is asked."""
+    from curation.filters.geometry import rules_before_budget
+    from curation.repair.check import check_topology
+
+    slab, tower = M.box((1.8, 0.06, 1.8), (0.0, -0.87, 0.0)), M.box((0.5, 1.2, 0.5), (0.0, -0.3, 0.0))
+    cases = {"sphere": M.icosphere(3, 0.9), "dense_sphere": M.icosphere(7, 0.9), "box": M.box((1.6, 1.0, 1.2)),
+             "ground": _merge(slab, tower), "plate": M.thin_plate(0.01, 1.8),
+             "torus": M.torus(0.6, 0.25, 48, 24), "blob": M.uv_sphere(24, 48, 0.9),
+             "two": M.two_spheres(2.5, 3)}
+    cases["blob"] = (cases["blob"][0] * [1.0, 1.8, 0.7] + np.sin(4 * cases["blob"][0]) * 0.1, cases["blob"][1])
+    caught = set()
+    for name, (v, f) in cases.items():
+        v, f = _normalized(v, f)
+        full = decide_geometry(score_geometry(v, f, CFG), CFG)
+        st = check_topology(v, f)
+        early = rules_before_budget(v, f, st["area"], st["volume"], CFG)
+        if early is not None:
+            assert full is not None and early.code == full.code, name
+            assert early.metrics == full.metrics or early.code == "filter.geometry.thin_shell"
+            caught.add(name)
+        posed = rules_before_budget(v, f, st["area"], st["volume"], CFG, pose_final=False)
+        assert (posed is not None) == (early is not None and early.code == "filter.geometry.thin_shell"), name
+    assert {"sphere", "dense_sphere", "box", "ground", "plate"} <= caught
+    assert not caught & {"torus", "blob", "two"}
+
+
+def test_the_parts_rule_before_the_repair_agrees_with_the_full_rules():
+    """``parts_before_repair`` rejects exactly where the full rules' verdict is too_many_parts: 100 tori (yes), 30
+    (no), one sphere with 100 specks each under the significant-area fraction (no: they are not counted)."""
+    from curation.filters.geometry import parts_before_repair
+
+    def tori(k):
+        return _merge(*[(v + [0.25 * (i % 10), 0.25 * (i // 10), 0], f)
+                        for i, (v, f) in enumerate(M.torus(0.1, 0.04, 12, 8) for _ in range(k))])
+    specks = [M.icosphere(1, 0.002, center=(0.02 * i - 1.0, 1.2, 0.0)) for i in range(100)]
+    cases = {"100": tori(100), "30": tori(30), "specks": _merge(M.icosphere(3, 1.0), *specks)}
+    got = {}
+    for name, (v, f) in cases.items():
+        v, f = _normalized(v, f)
+        full = decide_geometry(score_geometry(v, f, CFG), CFG)
+        early = parts_before_repair(v, f, CFG)
+        assert (early is not None) == (full is not None and full.code == "filter.geometry.too_many_parts"), name
+        got[name] = early
+    assert got["100"].metrics["n_parts"] == 100 and got["30"] is None and got["specks"] is None
