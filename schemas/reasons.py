@@ -55,9 +55,8 @@ REASONS: dict[str, str] = {
     "filter.geometry.scene_like": "many well-separated objects: a scene, not an object",
     "filter.geometry.ground_plane": "a large flat slab under the object (a ground plane); may be decided on the repair "
                                     "before its face budget (metric geometry.before_budget = 1)",
-    "filter.geometry.primitive": "a primitive: few vertices and mostly axis-aligned faces, a convex polyhedron with few "
-                                 "face directions, or a sphere; may be decided on the repair before its face budget "
-                                 "(metric geometry.before_budget = 1)",
+    "filter.geometry.primitive": "a primitive: few axis-aligned faces, a convex polyhedron with few face directions, "
+                                 "or a sphere; may be decided before the face budget (metric geometry.before_budget = 1)",
     "filter.geometry.thin_shell": "the shape is only a thin shell (no real volume); when the geometry gate may reject, measured on "
                                   "the repair before its face budget (metric geometry.before_budget = 1)",
     "filter.geometry.degenerate": "tiny or degenerate: too little area or volume",
