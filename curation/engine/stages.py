@@ -193,6 +193,13 @@ class NormalizeStage(Stage):
         return record
 
 
+def _loaded_parts(record: Record) -> tuple | None:
+    """(vertices, faces) of the loaded asset, where the geometry gate counts parts (repair fuses touching parts into
+    one surface); None without an asset."""
+    asset = record.asset
+    return (asset.vertices, asset.faces) if asset is not None else None
+
+
 class RepairStage(Stage):
     """Watertight sparse-voxel repair; with repair disabled, only already-closed meshes pass."""
 
@@ -234,8 +241,7 @@ class RepairStage(Stage):
             return
         from curation.filters.geometry import parts_before_repair
 
-        asset = record.asset
-        v, f = (asset.vertices, asset.faces) if asset is not None else (record.vertices, record.faces)
+        v, f = _loaded_parts(record) or (record.vertices, record.faces)   # before the repair, the same mesh
         verdict = parts_before_repair(v, f, self.cfg.geometry)
         if verdict is not None:
             record.add_metrics("geometry", {**verdict.metrics, "before_repair": True})
@@ -251,12 +257,11 @@ class RepairStage(Stage):
         if not self._gate_can_reject():
             return None
         pose_final = not (self.cfg.canonicalize.enabled and "canonicalize" in stages)
-        asset = record.asset                     # the loaded parts, as the gate measures them
+        parts = _loaded_parts(record)            # as the gate measures them
 
         def gate(v, f, topo, metrics):
             from curation.filters.geometry import rules_before_budget
 
-            parts = (asset.vertices, asset.faces) if asset is not None else None
             verdict = rules_before_budget(v, f, topo["area"], topo["volume"], g, parts, pose_final)
             if verdict is not None:
                 record.add_metrics("geometry", {**verdict.metrics, "before_budget": True})
@@ -346,9 +351,7 @@ class GeometryFilterStage(FilterStage):
     def score(self, record):
         from curation.filters.geometry import score_geometry
 
-        asset = record.asset  # the loaded parts: repair fuses touching parts into one surface
-        parts = (asset.vertices, asset.faces) if asset is not None else None
-        return score_geometry(record.vertices, record.faces, self.cfg.geometry, parts_mesh=parts)
+        return score_geometry(record.vertices, record.faces, self.cfg.geometry, parts_mesh=_loaded_parts(record))
 
     def decide(self, scores):
         from curation.filters.geometry import decide_geometry

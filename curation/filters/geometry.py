@@ -252,8 +252,8 @@ def thin_shell_early(vertices: np.ndarray, area: float, volume: float,
     """The ``thin_shell`` rule on a closed mesh whose area and signed volume are known (the repair's check measures
     them), before anything costlier is spent on it: the funnel asks this of the un-budgeted repair, so that a sheet
     rejected here never pays for its face budget. The one rule before it, ``too_many_parts``, is taken as passed
-    (the funnel asks it of the loaded file before the repair: :func:`parts_before_repair`). ``Reject`` with the rule's code, detail and scores (area, volume,
-    thickness, extents); None when the mesh is not a thin shell, or is near enough to ``degenerate`` (area or
+    (the funnel asks it of the loaded file before the repair: :func:`parts_before_repair`). ``Reject`` with the
+    rule's code, detail and scores (area, volume, thickness, extents); None when the mesh is not a thin shell, or is near enough to ``degenerate`` (area or
     middle extent under twice its limits, which a later rotation could move) that the full rules must decide."""
     ext = np.sort(np.asarray(vertices).max(0) - np.asarray(vertices).min(0))
     area, volume = float(area), abs(float(volume))
@@ -281,8 +281,9 @@ def parts_before_repair(vertices: np.ndarray, faces: np.ndarray,
     if len(f) == 0:
         return None
     area = _face_geometry(v, f)[2]
-    used = v[np.unique(f)]
-    ext = np.sort(used.max(0) - used.min(0))
+    used = np.zeros(len(v), bool)
+    used[f.ravel()] = True
+    ext = np.sort(v[used].max(0) - v[used].min(0))
     if area.sum() < 2 * cfg.min_area or ext[1] < 2 * cfg.min_middle_extent:
         return None
     n_total, n_parts, _ = _cluster_parts(v, f, area, cfg)
@@ -299,21 +300,19 @@ def _may_fail_shape_rules(vertices, faces, area: float, volume: float, cfg: Geom
     """Whether ``primitive`` (its rules 2 and 3) or ``ground_plane`` may fail on this closed mesh, measured for little:
     the hull fill (on the seeded vertex subsample the full scores use), the sphere deviation of that subsample,
     the face directions and the slab's cover from a seeded sample of ``GEOM_SCREEN_FACES`` faces (area-weighted
-    sums, scaled to the known area; the bottom and footprint from the vertex subsample), each with a margin. A miss costs time, never a verdict: the gate after the
-    face budget still applies every rule."""
+    sums, scaled to the known area; the bottom and footprint from the vertex subsample), each with a margin. A miss
+    costs time, never a verdict: the gate after the face budget still applies every rule."""
     if len(faces) > C.GEOM_SCREEN_FACES:
         faces = faces[np.random.default_rng(0).integers(0, len(faces), C.GEOM_SCREEN_FACES)]
     tri, normals, a = _face_geometry(vertices, faces)
     if a.sum() <= 0.0:
         return False
     pts = vertices
-    if len(pts) > C.GEOM_MAX_HULL_POINTS:
-        pts = pts[np.random.default_rng(0).choice(len(pts), C.GEOM_MAX_HULL_POINTS, replace=False)]
-    d = pts - pts.mean(0)
-    r = np.sqrt(np.einsum("ij,ij->i", d, d))
-    if r.std() <= 2.0 * cfg.primitive_max_sphere_dev * max(r.mean(), 1e-12):
+    if len(pts) > C.GEOM_MAX_HULL_POINTS:                       # the full scores' hull subsample (same seed), kept for
+        pts = pts[np.random.default_rng(0).choice(len(pts), C.GEOM_MAX_HULL_POINTS, replace=False)]   # the ground too
+    p = _primitive_scores(pts, normals, a, volume)
+    if p["sphere_dev"] <= 2.0 * cfg.primitive_max_sphere_dev:
         return True
-    p = _primitive_scores(pts, normals, a, volume)              # pts: at most the hull's points, as the full scores
     if p["hull_fill"] >= cfg.primitive_min_hull_fill - 0.05 and p["n_face_directions"] <= 2 * cfg.primitive_max_directions:
         return True
     g = _ground_scores(pts, tri, normals, cfg.up_axis)          # bottom, height, footprint of the subsample

@@ -387,3 +387,37 @@ def test_a_thin_shell_is_rejected_before_the_face_budget_through_curate_run(tmp_
     assert m["geometry.before_budget"] == 1.0 and "repair.budget_faces_before" not in m
     assert late["status"] == "accepted" and "repair.budget_faces_before" in dict(late["metrics"])
     assert '"geometry.would_reject": "filter.geometry.thin_shell"' in late["info"]
+
+
+def test_parts_and_primitives_are_rejected_before_the_repair_and_the_budget_through_curate_run(tmp_path):
+    """Through the run, on files: 100 separate tori are rejected as too_many_parts before any repair (no repair
+    metrics beyond the input's), a box as primitive before the face budget, both with the gate's scores; a torus is
+    accepted and budgeted. In score-only mode the soup and the box are repaired and budgeted, and the gate records
+    the same verdicts as would_reject."""
+    src = tmp_path / "in"
+    src.mkdir()
+    tori = [meshes.torus(0.03, 0.012, 12, 8) for _ in range(100)]
+    n = len(tori[0][0])
+    soup = (np.concatenate([v + [0.18 * (i % 10) - 0.8, 0.18 * (i // 10) - 0.8, 0.0] for i, (v, _) in enumerate(tori)]),
+            np.concatenate([f + i * n for i, (_, f) in enumerate(tori)]))
+    _write(src / "soup.ply", soup)
+    _write(src / "box.stl", meshes.box((1.6, 1.0, 1.2)))
+    _write(src / "torus.ply", meshes.torus(0.6, 0.25, 48, 24))
+    rows = {}
+    for name, extra in (("gate", []), ("score_only", ["geometry.score_only=true"])):
+        engine.run(_cfg("engine.in_process=true", "repair.resolution=256", *extra,
+                        stages="load,normalize,repair,geometry,sample"), str(src), str(tmp_path / name),
+                   log=lambda *_: None)
+        rows[name] = {Path(r["source_uri"]).name: r for r in read_ledger(tmp_path / name).to_pylist()}
+    gate, late = rows["gate"], rows["score_only"]
+    soup_m, box_m = dict(gate["soup.ply"]["metrics"]), dict(gate["box.stl"]["metrics"])
+    assert gate["soup.ply"]["reason"] == "filter.geometry.too_many_parts"
+    assert soup_m["geometry.before_repair"] == 1.0 and soup_m["geometry.n_parts"] == 100
+    assert not any(k.startswith("repair.") and not k.startswith("repair.in_") for k in soup_m)
+    assert gate["box.stl"]["reason"] == "filter.geometry.primitive"
+    assert box_m["geometry.before_budget"] == 1.0 and "repair.budget_faces_before" not in box_m
+    assert gate["torus.ply"]["status"] == "accepted" and "repair.budget_faces_before" in dict(gate["torus.ply"]["metrics"])
+    assert all(r["status"] == "accepted" for r in late.values())
+    assert '"geometry.would_reject": "filter.geometry.too_many_parts"' in late["soup.ply"]["info"]
+    assert '"geometry.would_reject": "filter.geometry.primitive"' in late["box.stl"]["info"]
+    assert "repair.budget_faces_before" in dict(late["box.stl"]["metrics"])
