@@ -21,10 +21,11 @@ and the truth, so that decisions under any convention, prior or threshold are re
 
 **Rates** for a convention (``gltf``: the file's +Y is its up; ``obj``: +Y or +Z): *upright kept* over the cases
 whose conventional up is the true up (the file as it is, a yaw of it, and for ``obj`` its +Z export), *rotated ->
-upright* over the others; an output is upright when its up is within ``evaluate.UP_TOL_DEG`` (10 deg) of the true
-up. Both with Wilson 95% intervals (``scipy.stats.binomtest``), per set and per category. The recorded confidence
-is judged by its expected calibration error (10 equal-width bins, the cases weighed so that the conventional-upright
-ones carry the prior's share).
+upright* over the others, and split into quarter turns (the +Z export, the axis-aligned turns) and random turns; an
+output is upright when its up is within ``evaluate.UP_TOL_DEG`` (10 deg) of the true up. Both with Wilson 95%
+intervals (``scipy.stats.binomtest``), per set and per category. The recorded confidence is judged by its expected
+calibration error (10 equal-width bins, the cases weighed so that the conventional-upright ones carry the prior's
+share); ``selective`` shows what rejecting the objects under a ``min_confidence`` buys.
 """
 
 import argparse
@@ -56,6 +57,7 @@ SETS = {
 }
 CONVENTIONS = {"gltf": ("+y",), "obj": ("+y", "+z")}
 ECE_BINS = 10
+SELECTIVE_THRESHOLDS = (0.0, 0.5, 0.7, 0.9)   # the min_confidence values report's selective table shows
 KEEP_RULE = 0.99             # fit: the largest keep_file_min whose validation upright-kept rate is at least this
 FEATURE_SETS = (("total",), ("total", "rest"), ("learned", "geometric", "rest"), ("total", "learned", "geometric", "rest"))
 L2 = 1e-2                    # the file_up fit's ridge penalty (features are logits of order 1-40)
@@ -287,7 +289,9 @@ def rates(rows: list[dict], ups, calib: dict, prior: float, keep_min: float) -> 
     conf = np.array([x[1] for x in res])
     model_ok = np.array([r["model_up_err"] <= evaluate.UP_TOL_DEG for r in rows])
     out = {"n": len(rows), "assets": len({(r["set"], r["asset"]) for r in rows})}
-    for key, m in (("upright_kept", up), ("rotated_upright", ~up)):
+    rand = np.array([r["case"] == "random" for r in rows], bool)
+    for key, m in (("upright_kept", up), ("rotated_upright", ~up), ("rotated_quarter", ~up & ~rand),
+                   ("rotated_random", ~up & rand)):
         k, n = int(ok[m].sum()), int(m.sum())
         out[key] = (k, n, *wilson(k, n))
         out[f"model_{key}"] = (int(model_ok[m].sum()), n, *wilson(int(model_ok[m].sum()), n))
@@ -297,16 +301,40 @@ def rates(rows: list[dict], ups, calib: dict, prior: float, keep_min: float) -> 
     return out
 
 
+def selective(rows: list[dict], ups, calib: dict, prior: float, keep_min: float,
+              thresholds=SELECTIVE_THRESHOLDS) -> list[tuple[float, float, float]]:
+    """What ``min_confidence`` with ``on_low_confidence: reject`` buys: (threshold, share of objects kept, share of
+    the kept ones upright) per threshold, the cases weighed as for the ECE (conventional-upright ones carry the
+    prior's share)."""
+    res = [decide(r, ups, calib, prior, keep_min) for r in rows]
+    up = np.array([conventional(r, ups) for r in rows])
+    ok = np.array([x[0] for x in res], float)
+    conf = np.array([x[1] for x in res])
+    w = np.where(up, prior / max(up.sum(), 1), (1 - prior) / max((~up).sum(), 1))
+    out = []
+    for t in thresholds:
+        m = conf >= t
+        out.append((float(t), float(w[m].sum() / w.sum()), float(np.average(ok[m], weights=w[m])) if m.any()
+                    else float("nan")))
+    return out
+
+
 def _cell(t) -> str:
     k, n, lo, hi = t
     return f"{k}/{n} = {k / n:.3f} [{lo:.3f}, {hi:.3f}]" if n else "-"
 
 
+def _short(t) -> str:
+    k, n = t[:2]
+    return f"{k}/{n} = {k / n:.3f}" if n else "-"
+
+
 def report(rows: list[dict], convention: str, calib: dict, prior: float, keep_min: float) -> str:
     ups = CONVENTIONS[convention]
     lines = [f"convention {convention} (conventional ups {', '.join(ups)}), prior {prior}, keep_file_min {keep_min}",
-             "", "| set | group | assets | cases | upright kept | rotated -> upright | model alone: kept | "
-             "model alone: rotated | ECE |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+             "", "| set | group | assets | cases | upright kept | rotated -> upright | of them quarter turns | "
+             "of them random turns | model alone: kept | model alone: rotated | ECE |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for s in sorted({r["set"] for r in rows}):
         rs = [r for r in rows if r["set"] == s]
         groups = [("all", rs)] + [(c or "-", [r for r in rs if r["category"] == c])
@@ -314,8 +342,15 @@ def report(rows: list[dict], convention: str, calib: dict, prior: float, keep_mi
         for g, grs in groups if len(groups) > 2 else groups[:1]:
             m = rates(grs, ups, calib, prior, keep_min)
             lines.append(f"| {s} | {g} | {m['assets']} | {m['n']} | {_cell(m['upright_kept'])} | "
-                         f"{_cell(m['rotated_upright'])} | {_cell(m['model_upright_kept'])} | "
+                         f"{_cell(m['rotated_upright'])} | {_short(m['rotated_quarter'])} | "
+                         f"{_short(m['rotated_random'])} | {_cell(m['model_upright_kept'])} | "
                          f"{_cell(m['model_rotated_upright'])} | {m['ece']:.3f} |")
+    lines += ["", f"on_low_confidence: reject (objects kept / upright among them; prior {prior}):", "",
+              "| set | " + " | ".join(f"min_confidence {t}" for t in SELECTIVE_THRESHOLDS) + " |",
+              "| --- |" + " --- |" * len(SELECTIVE_THRESHOLDS)]
+    for s in sorted({r["set"] for r in rows}):
+        sel = selective([r for r in rows if r["set"] == s], ups, calib, prior, keep_min)
+        lines.append(f"| {s} | " + " | ".join(f"{cov:.3f} / {acc:.3f}" for _, cov, acc in sel) + " |")
     return "\n".join(lines)
 
 

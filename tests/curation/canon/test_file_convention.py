@@ -261,6 +261,17 @@ def test_protocol_scores_a_folder_and_reports_both_rates(tmp_path, capsys):
     assert protocol.main(["report", "--rows", str(rows)]) == 0
     table = capsys.readouterr().out
     assert "| zeroad | all | 2 | 8 |" in table
+    calib = cc.load_calibration(cc.DEFAULT_CALIBRATION)
+    m = protocol.rates(got, ("+y",), calib, 0.5, calib["keep_file_min"])
+    for i in range(2):             # the turned cases split into quarter and random turns, each counted once
+        assert m["rotated_quarter"][i] + m["rotated_random"][i] == m["rotated_upright"][i]
+    assert m["rotated_random"][1] == sum(r["case"] == "random" for r in got)
+    sel = protocol.selective(got, ("+y",), calib, 0.5, calib["keep_file_min"], (0.0, 0.3, 0.6, 0.9, 1.01))
+    cover = [c for _, c, _ in sel]
+    assert cover[0] == pytest.approx(1.0) and cover[-1] == 0.0 and cover == sorted(cover, reverse=True)
+    ok = m["upright_kept"][0] / max(m["upright_kept"][1], 1), m["rotated_upright"][0] / max(m["rotated_upright"][1], 1)
+    assert sel[0][2] == pytest.approx(0.5 * ok[0] + 0.5 * ok[1])    # no threshold: the prior-weighted hit rate
+    assert "min_confidence 0.9" in table
     with pytest.raises(SystemExit):
         protocol.main(["fit", "--rows", str(rows)])              # a test set is never fitted on
 
