@@ -281,12 +281,21 @@ def ece(conf: np.ndarray, ok: np.ndarray, w: np.ndarray, bins: int = ECE_BINS) -
     return float(total)
 
 
+def replay(rows: list[dict], ups, calib: dict, prior: float, keep_min: float) -> dict[str, np.ndarray]:
+    """The decision on every row, as arrays: ``up`` (the conventional up is the true up), ``ok`` (the output is
+    upright), ``conf`` (its confidence), ``kept`` (the file pose was kept) and ``w``, the weights of the ECE and of
+    ``selective`` (the conventional-upright cases carry the prior's share)."""
+    res = [decide(r, ups, calib, prior, keep_min) for r in rows]
+    up = np.array([conventional(r, ups) for r in rows], bool)
+    return {"up": up, "ok": np.array([x[0] for x in res], bool), "conf": np.array([x[1] for x in res], float),
+            "kept": np.array([x[2] for x in res], bool),
+            "w": np.where(up, prior / max(up.sum(), 1), (1 - prior) / max((~up).sum(), 1))}
+
+
 def rates(rows: list[dict], ups, calib: dict, prior: float, keep_min: float) -> dict:
     """Upright kept / rotated -> upright (with Wilson intervals), the model alone on the same cases, and the ECE."""
-    res = [decide(r, ups, calib, prior, keep_min) for r in rows]
-    up = np.array([conventional(r, ups) for r in rows])
-    ok = np.array([x[0] for x in res])
-    conf = np.array([x[1] for x in res])
+    d = replay(rows, ups, calib, prior, keep_min)
+    up, ok = d["up"], d["ok"]
     model_ok = np.array([r["model_up_err"] <= evaluate.UP_TOL_DEG for r in rows])
     out = {"n": len(rows), "assets": len({(r["set"], r["asset"]) for r in rows})}
     rand = np.array([r["case"] == "random" for r in rows], bool)
@@ -295,9 +304,8 @@ def rates(rows: list[dict], ups, calib: dict, prior: float, keep_min: float) -> 
         k, n = int(ok[m].sum()), int(m.sum())
         out[key] = (k, n, *wilson(k, n))
         out[f"model_{key}"] = (int(model_ok[m].sum()), n, *wilson(int(model_ok[m].sum()), n))
-    w = np.where(up, prior / max(up.sum(), 1), (1 - prior) / max((~up).sum(), 1))
-    out["ece"] = ece(conf, ok.astype(float), w) if len(rows) else float("nan")
-    out["kept"] = float(np.mean([x[2] for x in res])) if res else float("nan")
+    out["ece"] = ece(d["conf"], ok.astype(float), d["w"]) if len(rows) else float("nan")
+    out["kept"] = float(d["kept"].mean()) if len(rows) else float("nan")
     return out
 
 
@@ -306,11 +314,8 @@ def selective(rows: list[dict], ups, calib: dict, prior: float, keep_min: float,
     """What ``min_confidence`` with ``on_low_confidence: reject`` buys: (threshold, share of objects kept, share of
     the kept ones upright) per threshold, the cases weighed as for the ECE (conventional-upright ones carry the
     prior's share)."""
-    res = [decide(r, ups, calib, prior, keep_min) for r in rows]
-    up = np.array([conventional(r, ups) for r in rows])
-    ok = np.array([x[0] for x in res], float)
-    conf = np.array([x[1] for x in res])
-    w = np.where(up, prior / max(up.sum(), 1), (1 - prior) / max((~up).sum(), 1))
+    d = replay(rows, ups, calib, prior, keep_min)
+    ok, conf, w = d["ok"].astype(float), d["conf"], d["w"]
     out = []
     for t in thresholds:
         m = conf >= t
