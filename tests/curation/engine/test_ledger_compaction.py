@@ -142,11 +142,14 @@ def _sigkill_until_done(tmp_path: Path, n: int, kills: int, seed: int) -> None:
     rng = random.Random(seed)
     for _ in range(kills):
         before = len(_uris(out)) if (out / "ledger").is_dir() else 0
+        # Each run dies after a random number of new rows, not after a random time: a kill then lands
+        # mid-run on any machine, however fast, and the kills together never reach the end of the input.
+        target = before + rng.randint(1, n // (kills + 1))
         proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
         deadline = time.monotonic() + 300
-        while time.monotonic() < deadline and proc.poll() is None and _parts(out) <= before:
-            time.sleep(0.05)                     # until this run has committed something ...
-        time.sleep(rng.uniform(0.0, 1.5))        # ... then at a random moment (parts, shards, compactions)
+        while time.monotonic() < deadline and proc.poll() is None and _parts(out) < target:
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, 0.05))       # a random moment among parts, shards and compactions
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()
     assert 0 < len(_uris(out)) < n, "the kills should land while objects are being written"
