@@ -6,9 +6,9 @@
     python -m curation.canon.training.protocol report --rows C.jsonl [--convention gltf|obj] [--prior 0.5]
 
 **Sets** (``SETS``): each has a role. ``validation`` sets (the Sweet Home 3D held-out tenth, the CGAL figures, the
-procedural held-out shapes) are what the calibration is fitted on and every choice is made on; ``fit`` refuses any
+procedural held-out shapes, the held-out tenths of the 0 A.D. static meshes and of the MegaGlest meshes) are what the calibration is fitted on and every choice is made on; ``fit`` refuses any
 other. ``test`` sets (the 0 A.D. figures and animals, the 0 A.D. static meshes, the Warzone 2100 structures and features,
-the shared corpus) are only
+the Red Eclipse map models, the shared corpus) are only
 reported on, once per candidate that is already chosen. No model, weight or threshold of the shipped canonicalizer
 was fitted or chosen on a test set (the corpus was read once before, as a do-no-harm gate: see the canon README).
 
@@ -50,9 +50,13 @@ SETS = {
     "procedural": ("validation", "procedural", "procedural held-out shapes (seed 20000, 2 per category)"),
     "zeroad_static_val": ("validation", "folder:val", "the held-out tenth of the 0 A.D. static meshes (its other nine "
                           "tenths are training data)"),
+    "megaglest_val": ("validation", "folder:val", "the held-out tenth of the MegaGlest units and map objects "
+                      "(megaglest.py output; its other nine tenths are training data)"),
     "zeroad": ("test", "folder:all", "0 A.D. figures and animals (zero_ad.py output)"),
     "zeroad_static": ("test", "folder:all", "0 A.D. static meshes: trees, rocks, buildings, ships (zero_ad.py --static)"),
     "warzone": ("test", "folder:all", "Warzone 2100 structures and map features (warzone.py output; up only)"),
+    "redeclipse": ("test", "folder:all", "Red Eclipse OBJ map models: furniture, props, lamps, rocks (redeclipse.py "
+                   "output; up only)"),
     "corpus": ("test", "corpus", "the shared corpus' meshes of known pose (evaluate.KNOWN_POSES)"),
 }
 CONVENTIONS = {"gltf": ("+y",), "obj": ("+y", "+z")}

@@ -281,3 +281,103 @@ def test_other_scoring_options_need_their_own_calibration():
     assert _canon(ensemble_weights=(1.0, 1.0)).calibration() is None
     assert _canon(learned_subsets=2).calibration() is None
     assert _canon(min_confidence=0.9, upright_prior=0.2).calibration() is not None    # decision settings only
+
+
+def _g3d(meshes, textured=True) -> bytes:
+    """A version-4 G3D file written field by field from the Glest specification (independent of the reader):
+    ``meshes`` is a list of (frames (F, n, 3), triangles (m, 3))."""
+    import struct
+
+    out = b"G3D" + bytes([4]) + struct.pack("<HB", len(meshes), 0)
+    for frames, tris in meshes:
+        frames = np.asarray(frames, np.float32)
+        n_frames, n_vert = frames.shape[:2]
+        out += b"mesh".ljust(64, b"\0") + struct.pack("<III", n_frames, n_vert, tris.size)
+        out += struct.pack("<8f", 1, 1, 1, 0, 0, 0, 1, 1) + struct.pack("<II", 0, 1 if textured else 0)
+        if textured:
+            out += b"texture.png".ljust(64, b"\0")
+        out += frames.tobytes() + np.zeros_like(frames).tobytes()                    # positions, normals
+        if textured:
+            out += np.zeros((n_vert, 2), np.float32).tobytes()
+        out += np.asarray(tris, np.uint32).tobytes()
+    return out
+
+
+
+def _box_frames():
+    import trimesh
+
+    box = trimesh.creation.box(extents=(2.0, 2.0, 2.0))
+    v = np.asarray(box.vertices) + [0.0, 1.0, 0.0]                                # standing on y = 0
+    return np.stack([v, v * [1.0, 0.5, 1.0]]), np.asarray(box.faces)            # frame 1 squashed
+
+
+def test_g3d_reader_takes_frame_zero_and_merges_meshes():
+    """A two-frame box and a one-frame triangle: frame 0's closed box (volume 8) and the triangle, indexed after
+    the box's 8 vertices; another version or a cut file is a G3DError."""
+    import trimesh
+
+    from curation.canon.training import megaglest
+
+    frames, faces = _box_frames()
+    tri = (np.array([[[0, 2, 0], [0.5, 3, 0], [0, 2, 0.5]]]), np.array([[0, 1, 2]]))
+    data = _g3d([(frames, faces), tri])
+    v, f = megaglest.read_g3d(data)
+    assert v.shape == (11, 3) and f.shape == (13, 3) and f[-1].tolist() == [8, 9, 10]
+    box = trimesh.Trimesh(v, f[:12], process=True)
+    assert box.is_watertight and abs(box.volume) == pytest.approx(8.0)
+    assert megaglest.read_g3d(_g3d([(frames, faces)], textured=False))[0].shape == (8, 3)
+    for bad in (data[:-4], data + b"\0\0\0\0", b"G3D" + bytes([3]) + data[4:], b"OBJ1" + data[4:]):
+        with pytest.raises(megaglest.G3DError):
+            megaglest.read_g3d(bad)
+
+
+def test_megaglest_extract_writes_each_unit_standing_and_each_map_object_once(tmp_path):
+    """A unit's standing model is the one written; a map object shared by two tilesets is written once; all +Y up
+    as in the game and listed frontless; the protocol reads the category."""
+    import trimesh
+
+    from curation.canon.training import megaglest
+
+    frames, faces = _box_frames()
+    box = _g3d([(frames, faces)])
+    tall = _g3d([(frames * [1.0, 2.0, 1.0], faces)])
+    units = tmp_path / "mg" / "techs" / "megapack" / "factions" / "romans" / "units" / "soldier" / "models"
+    units.mkdir(parents=True)
+    (units / "soldier_dying.g3d").write_bytes(box)
+    (units / "soldier_standing.g3d").write_bytes(tall)
+    for tileset in ("forest", "winter"):
+        d = tmp_path / "mg" / "tilesets" / tileset / "models"
+        d.mkdir(parents=True)
+        (d / "rock.g3d").write_bytes(box)
+    counts = megaglest.extract(str(tmp_path / "mg"), str(tmp_path / "out"))
+    assert counts["entries"] == 3 and counts["written"] == 2 and counts["duplicate"] == 1
+    m = trimesh.load(tmp_path / "out" / "romans_soldier.ply")
+    assert m.vertices[:, 1].min() == pytest.approx(0.0) and m.vertices[:, 1].max() == pytest.approx(4.0)
+    poses = json.loads((tmp_path / "out" / "poses.json").read_text())
+    assert poses["no_front"] == ["forest_rock", "romans_soldier"]
+    assert protocol.categories(tmp_path / "out") == {"forest_rock": "map_object", "romans_soldier": "unit"}
+
+
+def test_redeclipse_extract_keeps_map_models_once_and_skips_held_things(tmp_path):
+    """A map model is written once (its copy in another folder is a duplicate); a weapon and a ``flip`` mirror
+    copy are not read; the file's +Y up is kept; all listed frontless, with the author as category."""
+    import trimesh
+
+    from curation.canon.training import redeclipse
+
+    box = trimesh.creation.box(extents=(1.0, 3.0, 1.0))
+    box.apply_translation((0.0, 1.5, 0.0))
+    data = tmp_path / "data"
+    for rel in ("nieb/locker/model.obj", "nieb/locker/flip/model.obj", "weapons/pistol/pistol.obj",
+                "jojo/locker_copy/tris.obj"):
+        (data / rel).parent.mkdir(parents=True, exist_ok=True)
+        box.export(data / rel)
+    counts = redeclipse.extract(str(data), str(tmp_path / "out"))
+    assert counts["entries"] == 2 and counts["written"] == 1 and counts["duplicate"] == 1
+    written = sorted(p.name for p in (tmp_path / "out").glob("*.ply"))
+    assert written == ["jojo_locker_copy.ply"]
+    m = trimesh.load(tmp_path / "out" / written[0])
+    assert m.vertices[:, 1].min() == pytest.approx(0.0) and m.vertices[:, 1].max() == pytest.approx(3.0)
+    assert json.loads((tmp_path / "out" / "poses.json").read_text())["no_front"] == ["jojo_locker_copy"]
+    assert protocol.categories(tmp_path / "out") == {"jojo_locker_copy": "jojo"}
