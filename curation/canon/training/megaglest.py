@@ -14,8 +14,8 @@ model (frame 0), and every map object of the tilesets (``tilesets/*/models``: tr
 statues, ruins). Models whose vertices repeat another's (the tilesets share many), models below ``MIN_FACES``
 triangles and flat ones (grass cards, decals: third extent below ``FLAT`` of the largest) are skipped.
 
-The frame: the game's models stand on the ground plane y = 0 with +Y up (checked on side views of 24 of them, and
-every tree's trunk runs along +Y). The front is not one convention across the units and is undefined for map
+The frame: the game's models stand on the ground plane y = 0 with +Y up (checked on side views of 24 of them, picked
+at random). The front is not one convention across the units and is undefined for map
 objects, so ``poses.json`` lists every file as ``no_front`` and the set counts for up only.
 
 The G3D format (``read_g3d``, version 4, little-endian binary; the Glest G3D specification): ``"G3D"``, a version
