@@ -4,6 +4,7 @@
         [--seed 20000] [--every 1] [--sample-seed 0]
     python -m curation.canon.training.protocol fit --rows A.jsonl,B.jsonl [--write]
     python -m curation.canon.training.protocol report --rows C.jsonl [--convention gltf|obj] [--prior 0.5]
+    python -m curation.canon.training.protocol compare --rows NEW.jsonl --base OLD.jsonl
 
 **Sets** (``SETS``): each has a role. ``validation`` sets (the Sweet Home 3D held-out tenth, the CGAL figures, the
 procedural held-out shapes, the held-out tenths of the 0 A.D. static meshes and of the MegaGlest meshes) are what the calibration is fitted on and every choice is made on; ``fit`` refuses any
@@ -37,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
-from scipy.stats import binomtest
+from scipy.stats import binomtest, bootstrap
 
 from curation.errors import Reject
 from curation.canon import canonicalize as cc
@@ -338,6 +339,44 @@ def _short(t) -> str:
     return f"{k}/{n} = {k / n:.3f}" if n else "-"
 
 
+def compare(rows: list[dict], base: list[dict], resamples: int = 10_000, seed: int = 0) -> dict[str, dict]:
+    """Model-alone up accuracy of ``rows`` against ``base`` (the same cases scored by another canonicalizer), per
+    set: the paired difference and its 95% bootstrap interval with the *asset* as the unit (an asset's cases are
+    not independent), so a small set's interval shows how much of a move is noise.
+
+    Cases are matched by (set, asset, case kind, order within the kind); a case missing from either side is an
+    error. Returns {set: {"assets", "cases", "acc", "base_acc", "diff", "low", "high"}}."""
+    def keyed(rs):
+        out, seen = {}, {}
+        for r in rs:
+            k = (r["set"], r["asset"], r["case"])
+            seen[k] = seen.get(k, -1) + 1
+            out[k + (seen[k],)] = float(r["model_up_err"]) <= evaluate.UP_TOL_DEG
+        return out
+    a, b = keyed(rows), keyed(base)
+    if a.keys() != b.keys():
+        raise ValueError(f"the two row sets hold different cases ({len(a.keys() ^ b.keys())} unmatched)")
+    res = {}
+    for name in sorted({k[0] for k in a}):
+        per = {}
+        for k in a:
+            if k[0] == name:
+                per.setdefault(k[1], []).append((a[k], b[k]))
+        hits = np.array([np.mean(v, axis=0) for v in per.values()])       # (assets, 2): each asset's hit rates
+        w = np.array([len(v) for v in per.values()], float)
+        d = hits[:, 0] - hits[:, 1]
+        if len(d) > 1 and np.ptp(d) > 0:
+            ci = bootstrap((d, w), lambda x, ww, axis=-1: np.sum(x * ww, axis) / np.sum(ww, axis), paired=True,
+                           n_resamples=resamples, random_state=seed, vectorized=True).confidence_interval
+            low, high = float(ci.low), float(ci.high)
+        else:                                                               # every asset moved alike: no spread
+            low = high = float(np.sum(d * w) / np.sum(w))
+        res[name] = {"assets": len(per), "cases": int(w.sum()), "acc": float(np.sum(hits[:, 0] * w) / w.sum()),
+                     "base_acc": float(np.sum(hits[:, 1] * w) / w.sum()), "diff": float(np.sum(d * w) / w.sum()),
+                     "low": low, "high": high}
+    return res
+
+
 def report(rows: list[dict], convention: str, calib: dict, prior: float, keep_min: float) -> str:
     ups = CONVENTIONS[convention]
     lines = [f"convention {convention} (conventional ups {', '.join(ups)}), prior {prior}, keep_file_min {keep_min}",
@@ -383,7 +422,18 @@ def main(argv=None) -> int:
     rp.add_argument("--prior", type=float, default=cc.CanonicalizeConfig.upright_prior)
     rp.add_argument("--keep-file-min", type=float, default=-1.0, help="< 0: the calibration's fitted value")
     rp.add_argument("--calibration", default="", help="a canon-calibration-v1 JSON ('' = the shipped one)")
+    cp = sub.add_parser("compare", help="model-alone up accuracy of one canonicalizer's rows against another's, "
+                        "paired per asset, with bootstrap intervals")
+    cp.add_argument("--rows", required=True)
+    cp.add_argument("--base", required=True, help="the same cases scored by the canonicalizer to compare against")
     a = ap.parse_args(argv)
+    if a.cmd == "compare":
+        print("| set | assets | cases | model alone up | base | difference [95% bootstrap over assets] |")
+        print("| --- | --- | --- | --- | --- | --- |")
+        for name, m in compare(read_rows(a.rows), read_rows(a.base)).items():
+            print(f"| {name} | {m['assets']} | {m['cases']} | {m['acc']:.4f} | {m['base_acc']:.4f} | "
+                  f"{m['diff']:+.4f} [{m['low']:+.4f}, {m['high']:+.4f}] |")
+        return 0
     if a.cmd == "score":
         canon = evaluate.canonicalizers(["ensemble"], a)["ensemble"]
         n = 0

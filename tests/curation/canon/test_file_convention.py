@@ -381,3 +381,30 @@ def test_redeclipse_extract_keeps_map_models_once_and_skips_held_things(tmp_path
     assert m.vertices[:, 1].min() == pytest.approx(0.0) and m.vertices[:, 1].max() == pytest.approx(3.0)
     assert json.loads((tmp_path / "out" / "poses.json").read_text())["no_front"] == ["jojo_locker_copy"]
     assert protocol.categories(tmp_path / "out") == {"jojo_locker_copy": "jojo"}
+
+
+def test_protocol_compare_pairs_cases_per_asset_and_brackets_the_difference():
+    """Identical rows differ by exactly 0; a set where the new rows hit every case the base misses differs by +1;
+    a mixed set's interval holds its difference and is wider for fewer assets; unmatched cases are refused."""
+    rng = np.random.default_rng(0)
+
+    def rows(name, n_assets, hit):
+        return [{"set": name, "asset": f"a{i}", "case": c, "model_up_err": 1.0 if hit(i, k) else 90.0}
+                for i in range(n_assets) for k, c in enumerate(("upright", "zup", "axis", "axis", "random"))]
+
+    flips = rng.random((200, 5)) < 0.3
+    base = rows("mixed", 200, lambda i, k: k % 2 == 0) + rows("small", 10, lambda i, k: k % 2 == 0)
+    new = (rows("mixed", 200, lambda i, k: (k % 2 == 0) != flips[i, k])
+           + rows("small", 10, lambda i, k: (k % 2 == 0) != flips[i, k]))
+    same = protocol.compare(base, base, resamples=500)
+    assert all(m["diff"] == m["low"] == m["high"] == 0.0 for m in same.values())
+    allhit = protocol.compare(rows("s", 8, lambda i, k: True), rows("s", 8, lambda i, k: False), resamples=500)["s"]
+    assert (allhit["acc"], allhit["base_acc"], allhit["diff"], allhit["low"], allhit["high"]) == (1, 0, 1, 1, 1)
+    got = protocol.compare(new, base, resamples=2000)
+    for name, m in got.items():
+        hits_new = np.mean([r["model_up_err"] <= 10 for r in new if r["set"] == name])
+        hits_base = np.mean([r["model_up_err"] <= 10 for r in base if r["set"] == name])
+        assert m["diff"] == pytest.approx(hits_new - hits_base) and m["low"] <= m["diff"] <= m["high"]
+    assert got["small"]["high"] - got["small"]["low"] > got["mixed"]["high"] - got["mixed"]["low"]
+    with pytest.raises(ValueError):
+        protocol.compare(new[:-1], base)
