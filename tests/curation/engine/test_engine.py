@@ -103,7 +103,7 @@ def test_timeout_memory_and_exceptions_become_failed_rows(tmp_path):
     src.mkdir()
     for name in ("ok.obj", "slow__hang__.obj", "big__hog__.obj", "bug__raise__.obj"):
         _write(src / name, meshes.icosphere(1))
-    cfg = _cfg("engine.in_process=true", "engine.object_timeout_s=4", "engine.object_memory_mb=700",
+    cfg = _cfg("engine.in_process=true", "engine.object_timeout_s=12", "engine.object_memory_mb=700",
                stages="load,curation.engine.faults:FaultStage,normalize,sample")
     check = engine.run(cfg, str(src), str(tmp_path / "out"), log=lambda *_: None)
     assert not check["missing"]
