@@ -11,8 +11,9 @@ Vejvoda and the tileset authors it names):
 What: one model per unit of the seven factions (``techs/*/factions/*/units/*/models``: soldiers, mages, priests,
 horses, elephants, camels, dragons, golems, catapults, ships, and every building), preferring the unit's standing
 model (frame 0), and every map object of the tilesets (``tilesets/*/models``: trees, bushes, stumps, rocks,
-statues, ruins). Models whose vertices repeat another's (the tilesets share many), models below ``MIN_FACES``
-triangles and flat ones (grass cards, decals: third extent below ``FLAT`` of the largest) are skipped.
+statues, ruins). Models whose vertices repeat another's (the tilesets share many), models below
+``meshset.MIN_FACES`` triangles and flat ones (grass cards, decals: third extent below ``meshset.FLAT`` of the
+largest) are skipped.
 
 The frame: the game's models stand on the ground plane y = 0 with +Y up (checked on side views of 24 of them, picked
 at random). The front is not one convention across the units and is undefined for map
@@ -30,9 +31,6 @@ data, the held-out tenth is the validation set ``megaglest_val``. Nothing here i
 """
 
 import argparse
-import csv
-import hashlib
-import json
 import struct
 import sys
 from pathlib import Path
@@ -40,9 +38,9 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
+from curation.canon.training import meshset
+
 LICENSE = "CC-BY-SA-3.0 (the Glest and MegaGlest teams and the authors in Debian megaglest-data's copyright)"
-MIN_FACES = 12
-FLAT = 0.01
 SKIP_WORDS = ("dying", "dead", "death", "destroyed", "construction", "attacking", "walking", "morph", "build")
 
 
@@ -113,46 +111,18 @@ def sources(data: Path) -> list[tuple[Path, str]]:
     return out
 
 
+def _stem(rel: Path, category: str) -> str:
+    """``FACTION_UNIT`` for a unit's model, ``TILESET_OBJECT`` for a map object."""
+    return f"{rel.parts[3]}_{rel.parts[5]}" if category == "unit" else f"{rel.parts[1]}_{rel.stem}"
+
+
 def extract(data: str, out: str) -> dict:
     """Write the selected models as PLY files in ``out`` with MANIFEST.csv and poses.json; returns the counts."""
-    root, out_dir = Path(data), Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    counts = dict(entries=0, written=0, small=0, flat=0, duplicate=0, bad=0)
-    rows, seen = [], set()
-    for path, category in sources(root):
-        counts["entries"] += 1
-        try:
-            v, f = read_g3d(path.read_bytes())
-        except G3DError:
-            counts["bad"] += 1
-            continue
-        m = trimesh.Trimesh(v, f, process=True)
-        if len(m.faces) < MIN_FACES:
-            counts["small"] += 1
-            continue
-        ext = np.sort(np.ptp(m.vertices, axis=0))
-        if ext[0] < FLAT * ext[2]:
-            counts["flat"] += 1
-            continue
-        key = hashlib.sha256(np.round(np.asarray(m.vertices), 4).tobytes()).hexdigest()
-        if key in seen:
-            counts["duplicate"] += 1
-            continue
-        seen.add(key)
-        rel = path.relative_to(root)
-        parts = rel.parts
-        stem = (f"{parts[3]}_{parts[5]}" if category == "unit" else f"{parts[1]}_{path.stem}")
-        stem = "".join(c if c.isalnum() or c in "-_" else "_" for c in stem)
-        m.export(out_dir / f"{stem}.ply")
-        rows.append({"file": f"{stem}.ply", "source": str(rel), "category": category, "faces": len(m.faces),
-                     "license": LICENSE})
-        counts["written"] += 1
-    with open(out_dir / "MANIFEST.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["file", "source", "category", "faces", "license"])
-        w.writeheader()
-        w.writerows(rows)
-    (out_dir / "poses.json").write_text(json.dumps({"no_front": sorted(Path(r["file"]).stem for r in rows)}, indent=0))
-    return counts
+    root = Path(data)
+    items = ((_stem(path.relative_to(root), category), str(path.relative_to(root)), category,
+              lambda path=path: trimesh.Trimesh(*read_g3d(path.read_bytes()), process=True))
+             for path, category in sources(root))
+    return meshset.write_frontless(items, out, LICENSE, (G3DError,))
 
 
 def main(argv=None) -> int:
@@ -161,7 +131,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     counts = extract(a.data, a.out)
-    print(" ".join(f"{k}={v}" for k, v in counts.items()) + f" -> {a.out}")
+    print(meshset.summary(counts, a.out))
     return 0
 
 

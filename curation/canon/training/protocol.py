@@ -7,11 +7,12 @@
     python -m curation.canon.training.protocol compare --rows NEW.jsonl --base OLD.jsonl
 
 **Sets** (``SETS``): each has a role. ``validation`` sets (the Sweet Home 3D held-out tenth, the CGAL figures, the
-procedural held-out shapes, the held-out tenths of the 0 A.D. static meshes and of the MegaGlest meshes) are what the calibration is fitted on and every choice is made on; ``fit`` refuses any
-other. ``test`` sets (the 0 A.D. figures and animals, the 0 A.D. static meshes, the Warzone 2100 structures and features,
-the Red Eclipse map models, the shared corpus) are only
-reported on, once per candidate that is already chosen. No model, weight or threshold of the shipped canonicalizer
-was fitted or chosen on a test set (the corpus was read once before, as a do-no-harm gate: see the canon README).
+procedural held-out shapes, the held-out tenths of the 0 A.D. static meshes and of the MegaGlest meshes) are what the
+calibration is fitted on and every choice is made on; ``fit`` refuses any other. ``test`` sets (the 0 A.D. figures
+and animals, the 0 A.D. static meshes, the Warzone 2100 structures and features, the Red Eclipse map models, the
+shared corpus) are only reported on, once per candidate that is already chosen. No model, weight or threshold of
+the shipped canonicalizer was fitted or chosen on a test set (the corpus was read once before, as a do-no-harm gate:
+see the canon README).
 
 **Cases.** Every asset, in its canonical pose (+Y up, its front), is scored as the file ``upright`` (as it is), as a
 +Z-up export of it (``zup``: ``CONVENTION_FRAMES["+z"]``), under ``--n-rot`` axis-aligned and as many uniformly

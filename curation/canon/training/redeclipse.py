@@ -11,29 +11,25 @@ in the game's ``all-licenses.txt``.
 What: the map models written as OBJ (office furniture, crates, barrels, lamps, signs, columns, a forklift, a palm
 tree, rocks, hanging plants). Weapons, projectiles, gibs and player actors are skipped (held things and debris
 have no resting up), and so are the ``flip`` folders (mirror copies of a model beside them). Flat models (decals,
-panels: third extent below ``FLAT`` of the largest), models below ``MIN_FACES`` triangles and models whose
-vertices repeat another's are skipped.
+panels: third extent below ``meshset.FLAT`` of the largest), models below ``meshset.MIN_FACES`` triangles and
+models whose vertices repeat another's are skipped.
 
 The frame: the files are +Y up (side views of every written model were checked: floor models stand on their
-base, wall and ceiling fittings keep the up they are mounted with). The front is not one convention across the authors, so ``poses.json`` lists every file as
-``no_front`` and the set counts for up only.
+base, wall and ceiling fittings keep the up they are mounted with). The front is not one convention across the
+authors, so ``poses.json`` lists every file as ``no_front`` and the set counts for up only.
 
 This set is a *test* set of ``curation.canon.training.protocol`` (up only): nothing is trained or chosen on it.
 """
 
 import argparse
-import csv
-import hashlib
-import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import trimesh
 
+from curation.canon.training import meshset
+
 LICENSE = "CC-BY-SA-3.0+ unless all-licenses.txt says otherwise (Red Eclipse authors; Debian redeclipse-data)"
-MIN_FACES = 12
-FLAT = 0.01
 SKIP_DIRS = {"projectiles", "weapons", "actors", "vanities", "props", "flip"}
 
 
@@ -42,44 +38,19 @@ def sources(data: Path) -> list[Path]:
     return [p for p in sorted(data.rglob("*.obj")) if not SKIP_DIRS & set(p.relative_to(data).parts[:-1])]
 
 
+def _stem(rel: Path) -> str:
+    """The folders joined by ``_``, then the file's stem unless it is a generic ``model`` or ``tris``."""
+    return "_".join(rel.parts[:-1] + ((rel.stem,) if rel.stem not in ("model", "tris") else ()))
+
+
 def extract(data: str, out: str) -> dict:
     """Write the selected models as PLY files in ``out`` with MANIFEST.csv and poses.json; returns the counts."""
-    root, out_dir = Path(data), Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    counts = dict(entries=0, written=0, small=0, flat=0, duplicate=0, bad=0)
-    rows, seen = [], set()
-    for path in sources(root):
-        counts["entries"] += 1
-        try:
-            m = trimesh.load(str(path), force="mesh", process=True)
-        except Exception:  # noqa: BLE001 - any parse failure of a third-party file is counted, not fatal
-            counts["bad"] += 1
-            continue
-        if len(getattr(m, "faces", ())) < MIN_FACES:
-            counts["small"] += 1
-            continue
-        ext = np.sort(np.ptp(m.vertices, axis=0))
-        if ext[0] < FLAT * ext[2]:
-            counts["flat"] += 1
-            continue
-        key = hashlib.sha256(np.round(np.asarray(m.vertices), 4).tobytes()).hexdigest()
-        if key in seen:
-            counts["duplicate"] += 1
-            continue
-        seen.add(key)
-        rel = path.relative_to(root)
-        stem = "_".join(rel.parts[:-1] + ((path.stem,) if path.stem not in ("model", "tris") else ()))
-        stem = "".join(c if c.isalnum() or c in "-_" else "_" for c in stem)
-        m.export(out_dir / f"{stem}.ply")
-        rows.append({"file": f"{stem}.ply", "source": str(rel), "category": rel.parts[0], "faces": len(m.faces),
-                     "license": LICENSE})
-        counts["written"] += 1
-    with open(out_dir / "MANIFEST.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["file", "source", "category", "faces", "license"])
-        w.writeheader()
-        w.writerows(rows)
-    (out_dir / "poses.json").write_text(json.dumps({"no_front": sorted(Path(r["file"]).stem for r in rows)}, indent=0))
-    return counts
+    root = Path(data)
+    items = ((_stem(path.relative_to(root)), str(path.relative_to(root)), path.relative_to(root).parts[0],
+              lambda path=path: trimesh.load(str(path), force="mesh", process=True))
+             for path in sources(root))
+    # any parse failure of a third-party file is counted as bad, not fatal
+    return meshset.write_frontless(items, out, LICENSE, (Exception,))
 
 
 def main(argv=None) -> int:
@@ -88,7 +59,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     counts = extract(a.data, a.out)
-    print(" ".join(f"{k}={v}" for k, v in counts.items()) + f" -> {a.out}")
+    print(meshset.summary(counts, a.out))
     return 0
 
 

@@ -14,8 +14,8 @@ effects and interface models (``components/``, ``effects/``, ``misc/``) are not 
 
 The frame: the game's models stand on the ground plane y = 0 with +Y up (``POINTS`` y from 0 up). Their front is
 not defined (an RTS building is seen from every side), so ``poses.json`` lists every file as ``no_front`` and the
-set counts for up only. Flat models (decals, oil slicks: third extent below ``FLAT`` of the largest), models
-below ``MIN_FACES`` triangles, and models whose vertices repeat another's are skipped.
+set counts for up only. Flat models (decals, oil slicks: third extent below ``meshset.FLAT`` of the
+largest), models below ``meshset.MIN_FACES`` triangles, and models whose vertices repeat another's are skipped.
 
 The PIE format (``read_pie``, versions 2-4, text): ``PIE n``, ``TYPE``, ``TEXTURE ...``, ``LEVELS k``, then per
 ``LEVEL i``: ``POINTS n`` lines of ``x y z``, ``POLYGONS m`` lines of ``flags count i0 i1 ... [uv ...]`` (a
@@ -26,20 +26,16 @@ This set is a *test* set of ``curation.canon.training.protocol`` (up only): noth
 """
 
 import argparse
-import csv
-import hashlib
-import json
 import sys
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from curation.canon.training import meshset
+
 FOLDERS = ("structs/", "features/")
 LICENSE = "GPL-2+ (Eidos Interactive, Warzone 2100 Project; Debian warzone2100-data)"
-MIN_FACES = 12
-FLAT = 0.01
 
 
 class PieError(ValueError):
@@ -84,43 +80,12 @@ def read_pie(text: str) -> tuple[np.ndarray, np.ndarray]:
 def extract(wz: str, out: str) -> dict:
     """Write the selected models of a ``.wz`` archive as PLY files in ``out`` with MANIFEST.csv and poses.json;
     returns the counts."""
-    out_dir = Path(out)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    counts = dict(entries=0, written=0, small=0, flat=0, duplicate=0, bad=0)
-    rows, seen = [], set()
     with zipfile.ZipFile(wz) as z:
         names = sorted(n for n in z.namelist() if n.endswith(".pie") and n.startswith(FOLDERS))
-        for name in names:
-            counts["entries"] += 1
-            try:
-                v, f = read_pie(z.read(name).decode("latin-1"))
-            except (PieError, ValueError, IndexError):
-                counts["bad"] += 1
-                continue
-            m = trimesh.Trimesh(v, f, process=True)
-            if len(m.faces) < MIN_FACES:
-                counts["small"] += 1
-                continue
-            ext = np.sort(np.ptp(m.vertices, axis=0))
-            if ext[0] < FLAT * ext[2]:
-                counts["flat"] += 1
-                continue
-            key = hashlib.sha256(np.round(np.asarray(m.vertices), 4).tobytes()).hexdigest()
-            if key in seen:
-                counts["duplicate"] += 1
-                continue
-            seen.add(key)
-            stem = name[:-4].replace("/", "_")
-            m.export(out_dir / f"{stem}.ply")
-            rows.append({"file": f"{stem}.ply", "source": name, "category": name.split("/")[0],
-                         "faces": len(m.faces), "license": LICENSE})
-            counts["written"] += 1
-    with open(out_dir / "MANIFEST.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=["file", "source", "category", "faces", "license"])
-        w.writeheader()
-        w.writerows(rows)
-    (out_dir / "poses.json").write_text(json.dumps({"no_front": sorted(Path(r["file"]).stem for r in rows)}, indent=0))
-    return counts
+        items = ((name[:-4].replace("/", "_"), name, name.split("/")[0],
+                  lambda name=name: trimesh.Trimesh(*read_pie(z.read(name).decode("latin-1")), process=True))
+                 for name in names)
+        return meshset.write_frontless(items, out, LICENSE, (PieError, ValueError, IndexError))
 
 
 def main(argv=None) -> int:
@@ -129,7 +94,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
     counts = extract(a.wz, a.out)
-    print(" ".join(f"{k}={v}" for k, v in counts.items()) + f" -> {a.out}")
+    print(meshset.summary(counts, a.out))
     return 0
 
 
