@@ -42,6 +42,7 @@ canonicalize:
   trust_file: true
   upright_prior: 0.5
   keep_file_min: -1.0
+  geometric_path: ''
   calibration_path: ''
 geometry:
   enabled: true

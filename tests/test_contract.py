@@ -55,16 +55,14 @@ def test_config_fingerprint_of_the_default_config_is_pinned():
     """Existing output folders resume only while the same config gives the same fingerprint: a change to the
     config mechanism (schemas.config) or to curation.config must leave this value alone. Change it only with a
     deliberate change of a default, the schema version or the package version (and say so). Last changed by
-    the face budget's error bound, repair.max_error 1e-4 with the cap repair.max_faces raised from 400 K to 2 M
-    (curation.repair.simplify: the collapse stays within the bound, so the SDF does), and the budget's memory
-    bound repair.max_surface_faces."""
+    the key canonicalize.geometric_path (the geometric scores' weights file; "" = the shipped one)."""
     from curation.config import RunConfig, fingerprint, load_config
 
-    assert fingerprint(RunConfig()) == "126cbea322625d47"
-    assert fingerprint(load_config(REPO / "configs" / "default.yaml")) == "126cbea322625d47"
-    assert fingerprint(load_config(None, ["engine.num_workers=3", "vlm.concurrency=2"])) == "126cbea322625d47"
+    assert fingerprint(RunConfig()) == "9f0d615150d02d38"
+    assert fingerprint(load_config(REPO / "configs" / "default.yaml")) == "9f0d615150d02d38"
+    assert fingerprint(load_config(None, ["engine.num_workers=3", "vlm.concurrency=2"])) == "9f0d615150d02d38"
     assert fingerprint(load_config(None, ["repair.resolution=128", "canonicalize.enabled=true",
-                                          "engine.in_process=true"])) == "1162a584303e1d9f"
+                                          "engine.in_process=true"])) == "4e5f152cc28e676e"
 
 
 def test_every_reason_code_in_the_source_is_documented():

@@ -54,6 +54,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial import ConvexHull, cKDTree
+from scipy.special import expit
 
 from curation import constants as K
 from curation.errors import ConfigError, Reject
@@ -72,6 +73,7 @@ FILE_CONVENTIONS = {"glb": ("+y",), "gltf": ("+y",), "obj": ("+y", "+z"), "ply":
 # the geometric method's fitted linear scores, written by `python -m curation.canon.training.fit_geometric --write`
 GEOMETRIC_WEIGHTS = DEFAULT_MODEL.with_name("canon_geometric.json")
 GEOMETRIC_FORMAT = "canon-geometric-linear-v1"
+GEOMETRIC_MLP_FORMAT = "canon-geometric-mlp-v1"    # the up score an MLP of cf.up_context (fit_geometric --mlp)
 METHODS = ("geometric", "learned", "ensemble")
 SET_FORMAT = "canon-model-set-v1"
 _S = np.diag([-1.0, 1.0, 1.0])      # the mirror x -> -x (keeps up and front; any mirror is this one and a turn)
@@ -119,6 +121,8 @@ class CanonicalizeConfig:
     keep_file_min: float = -1.0     # trust_file: keep the conventional pose while its calibrated probability is >= this;
                                     # < 0 = the calibration's fitted keep_file_min (chosen on validation sets for >= 99%
                                     # of upright files kept)
+    geometric_path: str = ""        # the geometric scores' linear weights (canon-geometric-linear-v1 JSON); "" = curation/
+                                    # models/canon_geometric.json (written by curation.canon.training.fit_geometric)
     calibration_path: str = ""      # the confidence calibration (canon-calibration-v1 JSON); "" = curation/models/
                                     # canon_calibration.json (written by curation.canon.training.protocol fit)
 
@@ -151,7 +155,7 @@ class Canonicalizer:
         """Read the geometric weights (geometric/ensemble) and load the ONNX sessions (learned/ensemble; a missing
         model file makes each call raise model_missing)."""
         if self.cfg.method != "learned":
-            geometric_weights()           # a broken weights file fails here, before any object
+            self.geometric_weights()      # a broken weights file fails here, before any object
         if self.cfg.method == "geometric" or self._sessions:
             return
         try:
@@ -223,14 +227,20 @@ class Canonicalizer:
         return self._calibration
 
     def fingerprint(self) -> dict:
-        """What this canonicalizer's scores depend on: {"method", "model_sha256" ('' for ``geometric``), "options":
-        the scoring options of SCORING_OPTIONS, with the ensemble's resolved weights}."""
+        """What this canonicalizer's scores depend on: {"method", "model_sha256" ('' for ``geometric``),
+        "geometric_sha256" (``geometric_digest`` of its geometric weights; '' for ``learned``), "options": the scoring
+        options of SCORING_OPTIONS, with the ensemble's resolved weights}."""
         sha = "" if self.cfg.method == "geometric" else _model_sha256(self.cfg.model_path or DEFAULT_MODEL)
         if sha and not self._meta and self.cfg.method == "ensemble":
             self._meta = model_files(self.cfg.model_path or DEFAULT_MODEL)[1]    # its JSON's ensemble weights
         opts = {k: getattr(self.cfg, k) for k in SCORING_OPTIONS}
         opts["ensemble_weights"] = list(self.ensemble_weights()) if self.cfg.method == "ensemble" else []
-        return {"method": self.cfg.method, "model_sha256": sha, "options": opts}
+        geo = "" if self.cfg.method == "learned" else geometric_digest(*self.geometric_weights())
+        return {"method": self.cfg.method, "model_sha256": sha, "geometric_sha256": geo, "options": opts}
+
+    def geometric_weights(self) -> tuple[np.ndarray, np.ndarray]:
+        """The geometric scores' (up, front) weights of ``cfg.geometric_path`` (the shipped file when "")."""
+        return geometric_weights(Path(self.cfg.geometric_path) if self.cfg.geometric_path else GEOMETRIC_WEIGHTS)
 
     def score_terms(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
         """The per-option terms (M, 24) the method adds up: ``geometric`` / ``learned`` log-distributions over
@@ -253,7 +263,8 @@ class Canonicalizer:
                          "n_frames": len(frames)}
         out = {"frames": frames, "pts": pts, "nrm": nrm, "metrics": metrics}
         if self.cfg.method in ("geometric", "ensemble"):
-            out["geometric"] = _log_softmax(np.stack([geometric_scores(p, n) for p, n in zip(framed, framed_nrm)]))
+            w = self.geometric_weights()
+            out["geometric"] = _log_softmax(np.stack([geometric_scores(p, n, w) for p, n in zip(framed, framed_nrm)]))
         if self.cfg.method in ("learned", "ensemble"):
             # the model also reads the normals (sign-free) when its JSON says so; disjoint subsets of the samples
             # go through it as one batch and their logits are averaged, and over the members of a model set
@@ -318,11 +329,12 @@ class Canonicalizer:
 def load_calibration(path) -> dict:
     """The ``canon-calibration-v1`` maps: {"file_up": {"features", "w", "b"}: a logistic model of the evidence
     (``b`` is prior-free: the fit's base rate was an offset), "model_up": {"a", "b"}: Platt scaling of the logit of
-    the model's up mass, "keep_file_min", "fitted_for": {"method", "model_sha256", "options"}}. Read once per path."""
+    the model's up mass, "keep_file_min", "fitted_for": {"method", "model_sha256", "geometric_sha256", "options"}}. Read once per path."""
     meta = _read_format_json(path, CALIBRATION_FORMAT, "the canonicalizer's calibration", ConfigError)
     fitted = meta.get("fitted_for")
-    if not isinstance(fitted, dict) or set(fitted) != {"method", "model_sha256", "options"}:
-        raise ConfigError(f"{str(path)!r}: fitted_for must name the method, model_sha256 and options, got {fitted!r}")
+    if not isinstance(fitted, dict) or set(fitted) != {"method", "model_sha256", "geometric_sha256", "options"}:
+        raise ConfigError(f"{str(path)!r}: fitted_for must name the method, model_sha256, geometric_sha256 and "
+                          f"options, got {fitted!r}")
     if not isinstance(meta.get("keep_file_min"), (int, float)) or not 0.0 <= meta["keep_file_min"] <= 1.0:
         raise ConfigError(f"{str(path)!r}: keep_file_min must be a number in [0, 1], got {meta.get('keep_file_min')!r}")
     m, fu = meta.get("model_up") or {}, meta.get("file_up") or {}
@@ -468,16 +480,18 @@ def _log_softmax(s: np.ndarray) -> np.ndarray:
     return s - np.log(np.exp(s).sum())
 
 
-def geometric_scores(p: np.ndarray, nrm: np.ndarray) -> np.ndarray:
-    """Scores (24,) of the axis-aligned poses of one frame: p (n, 3) frame points, nrm (n, 3) frame normals.
+def geometric_scores(p: np.ndarray, nrm: np.ndarray, weights=None) -> np.ndarray:
+    """Scores (24,) of the axis-aligned poses of one frame: p (n, 3) frame points, nrm (n, 3) frame normals;
+    ``weights`` (up, front) as ``geometric_weights`` returns them (None: the shipped ones).
 
     Linear up score of the pose's up axis plus the log-probability of its front among the 4 for that up;
     comparable across frames (the caller normalizes over all frames and poses).
     """
     sub = p[:: max(1, len(p) // 2048)]
     sym = cf.symmetry_residuals(sub, cKDTree(sub))
-    w_up, w_front = geometric_weights()
-    up_s = cf.up_features(p, nrm, sym) @ w_up
+    w_up, w_front = weights if weights is not None else geometric_weights()
+    feats = cf.up_features(p, nrm, sym)
+    up_s = w_up(feats) if isinstance(w_up, UpMLP) else feats @ w_up
     out = np.empty(24)
     eye = np.eye(3)
     for u in range(6):
@@ -487,30 +501,86 @@ def geometric_scores(p: np.ndarray, nrm: np.ndarray) -> np.ndarray:
     return out
 
 
-def _read_format_json(path, fmt: str, what: str, error: type) -> dict:
-    """A JSON file whose "format" must be ``fmt``; an unreadable file or another format raises ``error``."""
+def _read_format_json(path, fmt, what: str, error: type) -> dict:
+    """A JSON file whose "format" must be ``fmt`` (or one of a tuple of them); an unreadable file or another format
+    raises ``error``."""
     try:
         meta = json.loads(Path(path).read_text())
     except (OSError, ValueError) as e:
         raise error(f"cannot read {what} {str(path)!r}: {e}") from None
-    if meta.get("format") != fmt:
-        raise error(f"{str(path)!r} is not a {fmt} file (format {meta.get('format')!r})")
+    fmts = (fmt,) if isinstance(fmt, str) else tuple(fmt)
+    if meta.get("format") not in fmts:
+        raise error(f"{str(path)!r} is not a {' or '.join(fmts)} file (format {meta.get('format')!r})")
     return meta
 
 
+class UpMLP:
+    """The geometric up score as a small MLP: ``(6, UP_FEATURES)`` up features -> ``(6,)`` scores, each up read
+    with its context (``features.up_context``), standardized, then SiLU layers and a linear output. Arrays
+    read-only; written by ``curation.canon.training.fit_geometric --mlp``."""
+
+    def __init__(self, mean, std, layers):
+        self.mean, self.std = (np.asarray(a, np.float64) for a in (mean, std))
+        self.layers = [(np.asarray(w, np.float64), np.asarray(b, np.float64)) for w, b in layers]
+        for a in (self.mean, self.std, *(x for wb in self.layers for x in wb)):
+            a.setflags(write=False)
+
+    def __call__(self, feats: np.ndarray) -> np.ndarray:
+        h = (cf.up_context(feats) - self.mean) / self.std
+        for i, (w, b) in enumerate(self.layers):
+            h = h @ w.T + b
+            if i < len(self.layers) - 1:
+                h = h * expit(h)                                 # SiLU
+        return h[:, 0]
+
+    def arrays(self) -> list:
+        return [self.mean, self.std] + [x for wb in self.layers for x in wb]
+
+
+def _up_mlp(meta: dict, path) -> UpMLP:
+    spec = meta.get("up_mlp") or {}
+    try:
+        mlp = UpMLP(spec["mean"], spec["std"], spec["layers"])
+    except (KeyError, TypeError, ValueError) as e:
+        raise ValueError(f"{str(path)!r}: up_mlp needs mean, std and layers [[W, b], ...]: {e}") from None
+    d = cf.UP_CONTEXT_FEATURES
+    shapes_ok = mlp.mean.shape == mlp.std.shape == (d,) and (mlp.std > 0).all() and mlp.layers
+    for w, b in mlp.layers:
+        shapes_ok = shapes_ok and w.ndim == 2 and w.shape[1] == d and b.shape == (w.shape[0],)
+        d = w.shape[0] if w.ndim == 2 else -1
+    if not shapes_ok or d != 1 or not all(np.isfinite(a).all() for a in mlp.arrays()):
+        raise ValueError(f"{str(path)!r}: up_mlp must map {cf.UP_CONTEXT_FEATURES} inputs to 1 output with "
+                         "finite weights and positive std")
+    return mlp
+
+
 @functools.cache
-def geometric_weights(path: Path = GEOMETRIC_WEIGHTS) -> tuple[np.ndarray, np.ndarray]:
-    """The geometric scores' weights: (up (UP_FEATURES,), front (FRONT_FEATURES,)) float64, read-only, from
-    ``canon_geometric.json`` beside the shipped model (read once per process, on first use)."""
-    meta = _read_format_json(path, GEOMETRIC_FORMAT, "the geometric canonicalizer's weights", ValueError)
-    out = []
-    for key, n in (("up_weights", cf.UP_FEATURES), ("front_weights", cf.FRONT_FEATURES)):
+def geometric_weights(path: Path = GEOMETRIC_WEIGHTS) -> tuple:
+    """The geometric scores' weights from ``canon_geometric.json`` beside the shipped model (read once per process,
+    on first use): (up, front (FRONT_FEATURES,) float64), up either linear weights (UP_FEATURES,) float64
+    (``canon-geometric-linear-v1``) or an ``UpMLP`` (``canon-geometric-mlp-v1``); read-only."""
+    meta = _read_format_json(path, (GEOMETRIC_FORMAT, GEOMETRIC_MLP_FORMAT), "the geometric canonicalizer's weights",
+                             ValueError)
+    keys = (("front_weights", cf.FRONT_FEATURES),)
+    if meta["format"] == GEOMETRIC_FORMAT:
+        keys = (("up_weights", cf.UP_FEATURES),) + keys
+    out = [] if meta["format"] == GEOMETRIC_FORMAT else [_up_mlp(meta, path)]
+    for key, n in keys:
         w = np.asarray(meta.get(key, ()), dtype=np.float64)
         if w.shape != (n,) or not np.isfinite(w).all():
             raise ValueError(f"{str(path)!r}: {key} must be {n} finite numbers, got {meta.get(key)!r}")
         w.setflags(write=False)
         out.append(w)
     return out[0], out[1]
+
+
+def geometric_digest(w_up, w_front: np.ndarray) -> str:
+    """sha256 of the geometric weights' values (what the scores depend on; the file's notes may change)."""
+    import hashlib
+
+    ups = w_up.arrays() if isinstance(w_up, UpMLP) else [w_up]
+    return hashlib.sha256(json.dumps([np.asarray(a).ravel().tolist() for a in ups]
+                                     + [[float(x) for x in w_front]]).encode()).hexdigest()
 
 
 def model_files(path) -> tuple[list[Path], dict]:

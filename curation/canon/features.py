@@ -17,6 +17,8 @@ from curation import constants as K
 from curation.canon import stability as canon_stability
 
 UP_FEATURES = 12                # columns of up_features
+UP_CONTEXT_FEATURES = 3 * UP_FEATURES   # columns of up_context
+OPPOSITE_UP = np.array([1, 0, 3, 2, 5, 4])   # the up opposite each of +x, -x, +y, -y, +z, -z
 FRONT_FEATURES = 8              # columns of front_features
 
 
@@ -234,6 +236,13 @@ def up_features(p: np.ndarray, nrm: np.ndarray, sym: np.ndarray) -> np.ndarray:
                           ext[axis] / ext.max(), s[axis], s[others].max(), np.mean(flat), top[0],
                           np.mean(band_b), np.mean(band_t)])
     return np.asarray(feats, float)
+
+
+def up_context(feats: np.ndarray) -> np.ndarray:
+    """Each up's features with their context: (6, UP_FEATURES) -> (6, UP_CONTEXT_FEATURES), the up's own columns,
+    those of the opposite up (what would be on top) and their mean over the frame's 6 ups."""
+    feats = np.asarray(feats, float)
+    return np.concatenate([feats, feats[OPPOSITE_UP], np.repeat(feats.mean(0, keepdims=True), 6, 0)], axis=1)
 
 
 def _support(p, h, others, com) -> tuple[float, float]:

@@ -230,6 +230,8 @@ def select_files(corpus: Path, which: str, files: str) -> list[str]:
 def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
     """The options that configure the canonicalizers under test (read by ``canonicalizers``)."""
     ap.add_argument("--model-path", default="", help="the learned method's model: an ONNX file or a model-set JSON ('' = shipped)")
+    ap.add_argument("--geometric-path", default="",
+                    help="the geometric scores' weights (canon-geometric-linear-v1 JSON; '' = shipped)")
     ap.add_argument("--ensemble-front", default=CanonicalizeConfig.ensemble_front, choices=("combined", "learned"))
     ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = the model JSON's)")
     ap.add_argument("--no-file-axes", action="store_true", help="the input's own axes are not a candidate frame")
@@ -250,6 +252,7 @@ def canonicalizers(methods, a: argparse.Namespace) -> dict:
     """{method: set-up canonicalizer} for the parsed ``add_canonicalizer_args`` options ``a``."""
     extra = {"ensemble_weights": tuple(float(x) for x in a.ensemble_weights.split(","))} if a.ensemble_weights else {}
     canons = {m: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, model_path=a.model_path,
+                                                       geometric_path=a.geometric_path,
                                                        ensemble_front=a.ensemble_front,
                                                        file_axes=not a.no_file_axes,
                                                        learned_subsets=a.learned_subsets,

@@ -1,7 +1,7 @@
 """Fit the ensemble's two weights (geometric, learned) on held-out real canonical meshes.
 
     python -m curation.canon.training.fit_ensemble --folder DIR [--folder DIR2:all] [--n-rot 2] [--seed 30000]
-        [--model-path M.onnx|SET.json]
+        [--model-path M.onnx|SET.json] [--geometric-path W.json]
 
 The meshes are the held-out tenth of each ``DIR`` (``dataset.folder_split`` 'val', never trained on; ``DIR:all``:
 every file of a folder held out as a whole, whose ``poses.json`` may name files with no front), each under
@@ -83,11 +83,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=30_000)
     ap.add_argument("--max-files", type=int, default=0)
     ap.add_argument("--model-path", default="")
+    ap.add_argument("--geometric-path", default="", help="the geometric scores' weights ('' = shipped)")
     ap.add_argument("--write", action="store_true", help="store the best weights in the model's (or model set's) JSON "
                     "(``ensemble_weights``, read by the canonicalizer when the config leaves them empty)")
     a = ap.parse_args(argv)
     canon = make_canonicalizer(CanonicalizeConfig(enabled=True, method="ensemble", model_path=a.model_path,
-                                                  ensemble_weights=(1.0, 1.0)))
+                                                  geometric_path=a.geometric_path, ensemble_weights=(1.0, 1.0)))
     canon.setup()
     per_folder = []
     for spec in a.folder:

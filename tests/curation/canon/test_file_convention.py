@@ -10,7 +10,8 @@ from curation.errors import ConfigError
 from curation.canon import canonicalize as cc
 from curation.canon.training import procedural, protocol
 
-CALIB = {"format": cc.CALIBRATION_FORMAT, "fitted_for": {"method": "ensemble", "model_sha256": "", "options": {}},
+CALIB = {"format": cc.CALIBRATION_FORMAT,
+         "fitted_for": {"method": "ensemble", "model_sha256": "", "geometric_sha256": "", "options": {}},
          "file_up": {"features": ["total"], "w": [0.6], "b": 0.3},
          "model_up": {"a": 0.8, "b": 0.5}, "keep_file_min": 0.05}
 
@@ -41,7 +42,8 @@ def test_the_shipped_calibration_loads_and_fits_in_its_ranges():
 @pytest.mark.parametrize("bad", [{"format": "x"}, {**CALIB, "file_up": {"features": ["total"], "w": ["1"], "b": 0}},
                                  {**CALIB, "file_up": {"features": ["nope"], "w": [1.0], "b": 0}},
                                  {**CALIB, "file_up": {"features": ["total"], "w": [1.0, 2.0], "b": 0}},
-                                 {**CALIB, "keep_file_min": 2}, {**CALIB, "fitted_for": {"method": "ensemble"}}])
+                                 {**CALIB, "keep_file_min": 2}, {**CALIB, "fitted_for": {"method": "ensemble"}},
+                                 {**CALIB, "fitted_for": {"method": "ensemble", "model_sha256": "", "options": {}}}])
 def test_a_bad_calibration_is_a_config_error(tmp_path, bad):
     p = tmp_path / "c.json"
     p.write_text(json.dumps(bad))
@@ -154,7 +156,7 @@ def _row(s, y_true, p_y, err=0.0, case="upright", asset="a"):
     ev = {k: float(np.log(p_y / (1 - p_y))) for k in cc.EVIDENCE}
     return {"set": s, "asset": asset, "category": "", "case": case, "y_true": y_true, "z_true": False,
             "ev_y": ev, "ev_z": {k: -20.0 for k in cc.EVIDENCE}, "p_model": 0.9, "model_up_err": err,
-            "scores": {"method": "ensemble", "model_sha256": "x", "options": {}}}
+            "scores": {"method": "ensemble", "model_sha256": "x", "geometric_sha256": "g", "options": {}}}
 
 
 def test_fit_refuses_test_sets_and_chooses_its_threshold_on_validation_rows():
@@ -164,7 +166,8 @@ def test_fit_refuses_test_sets_and_chooses_its_threshold_on_validation_rows():
     rows = [_row("sh3d", True, float(p), asset=f"u{i}") for i, p in enumerate(rng.uniform(0.3, 0.99, 400))]
     rows += [_row("sh3d", False, float(p), case="random", asset=f"r{i}") for i, p in enumerate(rng.uniform(0.01, 0.2, 400))]
     calib = protocol.fit(rows, candidates=[("total",)])
-    assert calib["fitted_for"] == {"method": "ensemble", "model_sha256": "x", "options": {}}
+    assert calib["fitted_for"] == {"method": "ensemble", "model_sha256": "x", "geometric_sha256": "g",
+                                   "options": {}}
     up = [r for r in rows if r["y_true"]]
     kept = np.mean([protocol.decide(r, ("+y",), calib, 0.5, calib["keep_file_min"])[0] for r in up])
     assert kept >= protocol.KEEP_RULE and calib["file_up"]["w"][0] > 0 and calib["candidates"][0]["rotated_upright"] > 0.9
