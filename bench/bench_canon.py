@@ -1,6 +1,7 @@
 """Seconds per pose-canonicalizer call, per method and point-subset count, against the geometric method.
 
     OMP_NUM_THREADS=1 python bench/bench_canon.py [--corpus ../shared/corpus] [--repeat 3] [--compare-model OLD.onnx]
+        [--compare-geometric OLD.json]
 
 Meshes: six corpus files of various sizes when ``--corpus`` holds them (duck, armadillo, office chair, Spot,
 milk truck, ogre), else six procedural shapes (chair, car, sdf_quadruped, lamp, sofa, sdf_biped). Each is
@@ -8,7 +9,8 @@ canonicalized ``--repeat`` times by every variant (x4 with and without ``learned
 ensemble also without the ``open_base`` cue),
 interleaved (so machine noise hits all alike), in one process on one thread. Prints the median seconds per
 call and the ratio to ``geometric``. ``--compare-model`` adds the learned x4 and ensemble x4 variants run with
-another ONNX file (a previous export, say) to the same loop.
+another ONNX file (a previous export, say) to the same loop; ``--compare-geometric`` the geometric and ensemble x4
+variants with another geometric weights file (``canonicalize.geometric_path``).
 """
 
 import argparse
@@ -47,6 +49,7 @@ def main(argv=None) -> int:
     ap.add_argument("--corpus", default=str(Path(__file__).resolve().parents[2] / "shared" / "corpus"))
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--compare-model", default="", help="also time learned x4 / ensemble x4 with this ONNX file")
+    ap.add_argument("--compare-geometric", default="", help="also time geometric / ensemble x4 with these weights")
     a = ap.parse_args(argv)
     canons = {k: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, learned_subsets=s, learned_mirror=mi,
                                                        open_base=ob))
@@ -55,6 +58,10 @@ def main(argv=None) -> int:
         for m in ("learned", "ensemble"):
             canons[f"{m} x4, {Path(a.compare_model).name}"] = make_canonicalizer(
                 CanonicalizeConfig(enabled=True, method=m, learned_subsets=4, model_path=a.compare_model))
+    if a.compare_geometric:
+        for m, s in (("geometric", 1), ("ensemble", 4)):
+            canons[f"{m} x{s}, {Path(a.compare_geometric).name}"] = make_canonicalizer(
+                CanonicalizeConfig(enabled=True, method=m, learned_subsets=s, geometric_path=a.compare_geometric))
     for c in canons.values():
         c.setup()
     times = {k: [] for k in canons}

@@ -121,8 +121,8 @@ class CanonicalizeConfig:
     keep_file_min: float = -1.0     # trust_file: keep the conventional pose while its calibrated probability is >= this;
                                     # < 0 = the calibration's fitted keep_file_min (chosen on validation sets for >= 99%
                                     # of upright files kept)
-    geometric_path: str = ""        # the geometric scores' linear weights (canon-geometric-linear-v1 JSON); "" = curation/
-                                    # models/canon_geometric.json (written by curation.canon.training.fit_geometric)
+    geometric_path: str = ""        # the geometric scores' weights (canon-geometric-linear-v1 or -mlp-v1 JSON); "" =
+                                    # curation/models/canon_geometric.json (written by curation.canon.training.fit_geometric)
     calibration_path: str = ""      # the confidence calibration (canon-calibration-v1 JSON); "" = curation/models/
                                     # canon_calibration.json (written by curation.canon.training.protocol fit)
 
@@ -329,7 +329,8 @@ class Canonicalizer:
 def load_calibration(path) -> dict:
     """The ``canon-calibration-v1`` maps: {"file_up": {"features", "w", "b"}: a logistic model of the evidence
     (``b`` is prior-free: the fit's base rate was an offset), "model_up": {"a", "b"}: Platt scaling of the logit of
-    the model's up mass, "keep_file_min", "fitted_for": {"method", "model_sha256", "geometric_sha256", "options"}}. Read once per path."""
+    the model's up mass, "keep_file_min", "fitted_for": {"method", "model_sha256", "geometric_sha256", "options"}}.
+    Read once per path."""
     meta = _read_format_json(path, CALIBRATION_FORMAT, "the canonicalizer's calibration", ConfigError)
     fitted = meta.get("fitted_for")
     if not isinstance(fitted, dict) or set(fitted) != {"method", "model_sha256", "geometric_sha256", "options"}:

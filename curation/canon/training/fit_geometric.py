@@ -117,7 +117,8 @@ def fit_logit(x: np.ndarray, y: np.ndarray, mask: np.ndarray | None = None, l2: 
 
 
 def context(x: np.ndarray) -> np.ndarray:
-    """``features.up_context`` of every frame of up options x (e, M * 6, UP_FEATURES): (e, M * 6, UP_CONTEXT_FEATURES)."""
+    """``features.up_context`` of every frame of up options x (e, M * 6, UP_FEATURES): (e, M * 6,
+    UP_CONTEXT_FEATURES)."""
     e = len(x)
     x6 = x.reshape(e, -1, 6, cf.UP_FEATURES)
     mean = np.repeat(x6.mean(2, keepdims=True), 6, 2)
@@ -228,7 +229,8 @@ def main(argv=None) -> None:
             acc[f"front_val_{name}"] = accuracy(t["fx"], t["fy"], w_fr)
     command = ("python -m curation.canon.training.fit_geometric "
                f"--per-category {a.per_category} --rotations {a.rotations} --seed {a.seed}"
-               + (f" --warp {a.warp}" if a.warp else "") + (f" --axis-rotations {a.axis_rotations}" if a.axis_rotations else "")
+               + (f" --warp {a.warp}" if a.warp else "")
+               + (f" --axis-rotations {a.axis_rotations}" if a.axis_rotations else "")
                + "".join(f" --folder {f}" for f in a.folder) + (" --up-only" if a.up_only else "")
                + (" --balance" if a.balance else "") + (f" --mlp {a.mlp} --epochs {a.epochs}" if a.mlp else ""))
     data = ", ".join(f"{k} ({len(t['uy'])} examples)" for k, t in train.items())
@@ -237,7 +239,7 @@ def main(argv=None) -> None:
         print("up_weights =", meta["up_weights"])
     print("front_weights =", meta["front_weights"])
     if a.write:
-        Path(a.weights_path).write_text(json.dumps(meta, indent=1) + "\n")
+        write_weights(a.weights_path, meta)
         print(f"wrote {a.weights_path}")
 
 
@@ -258,10 +260,22 @@ def weights_record(w_up, w_fr, command: str, n_train: int, n_val: int, acc: dict
                            "layers": [[w.tolist(), b.tolist()] for w, b in w_up.layers]},
                 "front_weights": front, "fit": fit}
     return {"format": GEOMETRIC_FORMAT,
-            "about": "the geometric canonicalizer's linear scores: an up's score is curation.canon.features.up_features "
-                     "(columns) @ up_weights, a front's (given its up) front_features @ front_weights "
+            "about": "the geometric canonicalizer's linear scores: an up's score is "
+                     "curation.canon.features.up_features (columns) @ up_weights, a front's (given its up) front_features @ front_weights "
                      "(curation.canon.canonicalize.geometric_scores; methods geometric and ensemble)",
             "up_weights": [round(float(w), 3) for w in w_up], "front_weights": front, "fit": fit}
+
+
+def write_weights(path, meta: dict) -> None:
+    """Write a weights record as indented JSON with each array of an MLP on one line (a short diff per refit)."""
+    mlp = meta.get("up_mlp")
+    text = json.dumps({**meta, "up_mlp": "@MLP@"} if mlp else meta, indent=1)
+    if mlp:
+        rows = ([f'  "mean": {json.dumps(mlp["mean"])}', f'  "std": {json.dumps(mlp["std"])}', '  "layers": [']
+                + [f"   [{json.dumps(w)}, {json.dumps(b)}]" + ("," if i < len(mlp["layers"]) - 1 else "")
+                   for i, (w, b) in enumerate(mlp["layers"])] + ["  ]"])
+        text = text.replace('"@MLP@"', "{\n" + ",\n".join(rows[:3]) + "\n" + "\n".join(rows[3:]) + "\n }")
+    Path(path).write_text(text + "\n")
 
 
 if __name__ == "__main__":

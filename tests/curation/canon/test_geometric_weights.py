@@ -12,14 +12,27 @@ from curation.canon import features as cf
 from curation.canon.training import fit_geometric
 
 
+def _linear(tmp_path, w_up=None, name="lin.json", **edit):
+    """A canon-geometric-linear-v1 file (the shipped front weights; up weights w_up or a fixed ramp)."""
+    w_up = np.linspace(-1, 1, cf.UP_FEATURES) if w_up is None else w_up
+    meta = {**fit_geometric.weights_record(np.asarray(w_up), cc.geometric_weights()[1], "python -m "
+                                           "curation.canon.training.fit_geometric --seed 1", 10, 4, {}), **edit}
+    path = tmp_path / name
+    path.write_text(json.dumps(meta))
+    return path
+
+
 def test_shipped_weights_load_once_read_only():
     w_up, w_front = cc.geometric_weights()
-    assert w_up.shape == (cf.UP_FEATURES,) and w_front.shape == (cf.FRONT_FEATURES,)
-    assert w_up.dtype == np.float64 and not w_up.flags.writeable and not w_front.flags.writeable
+    arrays = w_up.arrays() if isinstance(w_up, cc.UpMLP) else [w_up]
+    assert w_front.shape == (cf.FRONT_FEATURES,) and all(a.dtype == np.float64 for a in arrays + [w_front])
+    assert not any(a.flags.writeable for a in arrays + [w_front])
+    assert np.isfinite(cc.geometric_scores(np.random.default_rng(0).normal(size=(200, 3)),
+                                           np.tile([0.0, 1.0, 0.0], (200, 1)))).all()
     assert cc.geometric_weights()[0] is w_up                     # cached: one read per process
     meta = json.loads(cc.GEOMETRIC_WEIGHTS.read_text())
-    assert meta["format"] == cc.GEOMETRIC_FORMAT and meta["fit"]["command"].startswith(
-        "python -m curation.canon.training.fit_geometric")
+    assert meta["format"] in (cc.GEOMETRIC_FORMAT, cc.GEOMETRIC_MLP_FORMAT)
+    assert meta["fit"]["command"].startswith("python -m curation.canon.training.fit_geometric")
 
 
 def test_importing_the_canonicalizer_reads_no_weights():
@@ -46,20 +59,11 @@ def test_the_fitting_script_writes_what_the_canonicalizer_reads(tmp_path):
     ({"front_weights": [float("nan")] * 8}, "front_weights must be 8 finite numbers"),
 ])
 def test_a_broken_weights_file_is_an_error(tmp_path, edit, match):
-    meta = {**json.loads(cc.GEOMETRIC_WEIGHTS.read_text()), **edit}
-    path = tmp_path / "w.json"
-    path.write_text(json.dumps(meta))
+    path = _linear(tmp_path, **edit)
     with pytest.raises(ValueError, match=match):
         cc.geometric_weights(path)
     with pytest.raises(ValueError, match="cannot read"):
         cc.geometric_weights(tmp_path / "missing.json")
-
-
-def _weights_file(tmp_path, w_up, name="w.json"):
-    meta = {**json.loads(cc.GEOMETRIC_WEIGHTS.read_text()), "up_weights": [float(x) for x in w_up]}
-    path = tmp_path / name
-    path.write_text(json.dumps(meta))
-    return path
 
 
 def test_geometric_path_changes_the_scores_and_the_fingerprint(tmp_path):
@@ -69,10 +73,11 @@ def test_geometric_path_changes_the_scores_and_the_fingerprint(tmp_path):
     faces = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
                       [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])
     shipped = cc.make_canonicalizer(cc.CanonicalizeConfig(enabled=True, method="geometric"))
-    same = cc.make_canonicalizer(cc.CanonicalizeConfig(
-        enabled=True, method="geometric", geometric_path=str(_weights_file(tmp_path, cc.geometric_weights()[0]))))
-    other = cc.make_canonicalizer(cc.CanonicalizeConfig(
-        enabled=True, method="geometric", geometric_path=str(_weights_file(tmp_path, -cc.geometric_weights()[0], "o.json"))))
+    copy = tmp_path / "copy.json"
+    copy.write_text(cc.GEOMETRIC_WEIGHTS.read_text().replace('"about": "', '"about": "a copy of '))
+    same = cc.make_canonicalizer(cc.CanonicalizeConfig(enabled=True, method="geometric", geometric_path=str(copy)))
+    other = cc.make_canonicalizer(cc.CanonicalizeConfig(enabled=True, method="geometric",
+                                                        geometric_path=str(_linear(tmp_path))))
     terms = [c.score_terms(box, faces, 0)["geometric"] for c in (shipped, same, other)]
     assert np.array_equal(terms[0], terms[1]) and not np.allclose(terms[0], terms[2])
     assert shipped.fingerprint() == same.fingerprint() != other.fingerprint()
@@ -114,10 +119,12 @@ def test_source_features_cache_round_trip(tmp_path):
 
 
 def _mlp_file(tmp_path, mlp, name="mlp.json"):
-    meta = fit_geometric.weights_record(mlp, cc.geometric_weights()[1], "python -m curation.canon.training.fit_geometric "
-                                        "--mlp 8", 10, 4, {"up_train": 0.5}, "synthetic")
+    meta = fit_geometric.weights_record(mlp, cc.geometric_weights()[1],
+                                        "python -m curation.canon.training.fit_geometric --mlp 8", 10, 4,
+                                        {"up_train": 0.5}, "synthetic")
     path = tmp_path / name
-    path.write_text(json.dumps(meta))
+    fit_geometric.write_weights(path, meta)
+    assert json.loads(path.read_text()) == json.loads(json.dumps(meta)), "the compact layout is the same JSON"
     return path
 
 
@@ -143,7 +150,8 @@ def test_the_up_mlp_file_computes_what_torch_computes(tmp_path):
             ctx = (cf.up_context(feats) - mlp.mean) / mlp.std
             want = net(torch.tensor(ctx)).numpy()[:, 0]
             assert np.allclose(up(feats), want, atol=1e-9)
-    assert cc.geometric_digest(up, front) == cc.geometric_digest(mlp, front) != cc.geometric_digest(*cc.geometric_weights())
+    shipped = cc.geometric_digest(*cc.geometric_weights())
+    assert cc.geometric_digest(up, front) == cc.geometric_digest(mlp, front) != shipped
 
 
 def test_the_up_mlp_follows_a_relabelling_of_the_axes():
