@@ -562,11 +562,26 @@ def test_open_holes_finds_a_scans_blind_side_and_nothing_else():
                          np.concatenate([f, two[1] + len(v)])) == []
 
 
-def test_open_base_stands_a_scan_on_its_blind_side_under_random_turns():
+# linear up weights fitted on procedural shapes alone (the shipped geometric scorer before its MLP): they lay a tall
+# ellipsoid down, so they show what the open-base cue overrides
+PROCEDURAL_UP_WEIGHTS = [4.325, 3.869, 5.396, -3.615, -1.199, 0.345, -0.804, 8.428, 3.023, -0.292, -3.765, -1.35]
+
+
+def test_open_base_stands_a_scan_on_its_blind_side_under_random_turns(tmp_path):
+    import json
+
+    from curation.canon import canonicalize as cc
+    from curation.canon.training import fit_geometric
+
+    lying = tmp_path / "procedural.json"
+    lying.write_text(json.dumps(fit_geometric.weights_record(
+        np.array(PROCEDURAL_UP_WEIGHTS), cc.geometric_weights()[1], "python -m curation.canon.training.fit_geometric "
+        "--per-category 15 --rotations 1 --seed 1", 0, 0, {})))
     v, f = _open_based_scan()
     right = {}
-    for flag in (True, False):
-        canon = make_canonicalizer(CanonicalizeConfig(enabled=True, method="geometric", open_base=flag))
+    for weights, flag in (("", True), (str(lying), True), (str(lying), False)):
+        canon = make_canonicalizer(CanonicalizeConfig(enabled=True, method="geometric", open_base=flag,
+                                                      geometric_path=weights))
         hits = []
         for s in range(6):
             g = Rotation.random(random_state=s).as_matrix()
@@ -574,8 +589,9 @@ def test_open_base_stands_a_scan_on_its_blind_side_under_random_turns():
             assert np.linalg.det(r) == pytest.approx(1.0)
             hits.append(r[1] @ (g @ [0.0, 1.0, 0.0]) > np.cos(np.radians(10)))
             assert metrics.get("open_holes") == (1 if flag else None)
-        right[flag] = sum(hits)
-    assert right[True] == 6 and right[False] <= 2              # a tall ellipsoid alone falls over
+        right[weights, flag] = sum(hits)
+    assert right["", True] == 6                                   # the shipped scorer with the cue
+    assert right[str(lying), True] == 6 and right[str(lying), False] <= 2   # the cue stands what a scorer lays down
 
 
 def test_solid_centroid_is_the_volume_centroid_of_a_closed_consistent_mesh():
