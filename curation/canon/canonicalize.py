@@ -516,7 +516,7 @@ def _read_format_json(path, fmt, what: str, error: type) -> dict:
 
 
 class UpMLP:
-    """The geometric up score as a small MLP: ``(6, UP_FEATURES)`` up features -> ``(6,)`` scores, each up read
+    """The geometric up score as a small MLP: ``(..., 6, UP_FEATURES)`` up features -> ``(..., 6)`` scores, each up read
     with its context (``features.up_context``), standardized, then SiLU layers and a linear output. Arrays
     read-only; written by ``curation.canon.training.fit_geometric --mlp``."""
 
@@ -532,7 +532,7 @@ class UpMLP:
             h = h @ w.T + b
             if i < len(self.layers) - 1:
                 h = h * expit(h)                                 # SiLU
-        return h[:, 0]
+        return h[..., 0]
 
     def arrays(self) -> list:
         return [self.mean, self.std] + [x for wb in self.layers for x in wb]
@@ -562,17 +562,18 @@ def geometric_weights(path: Path = GEOMETRIC_WEIGHTS) -> tuple:
     (``canon-geometric-linear-v1``) or an ``UpMLP`` (``canon-geometric-mlp-v1``); read-only."""
     meta = _read_format_json(path, (GEOMETRIC_FORMAT, GEOMETRIC_MLP_FORMAT), "the geometric canonicalizer's weights",
                              ValueError)
-    keys = (("front_weights", cf.FRONT_FEATURES),)
-    if meta["format"] == GEOMETRIC_FORMAT:
-        keys = (("up_weights", cf.UP_FEATURES),) + keys
-    out = [] if meta["format"] == GEOMETRIC_FORMAT else [_up_mlp(meta, path)]
-    for key, n in keys:
-        w = np.asarray(meta.get(key, ()), dtype=np.float64)
-        if w.shape != (n,) or not np.isfinite(w).all():
-            raise ValueError(f"{str(path)!r}: {key} must be {n} finite numbers, got {meta.get(key)!r}")
-        w.setflags(write=False)
-        out.append(w)
-    return out[0], out[1]
+    linear = meta["format"] == GEOMETRIC_FORMAT
+    up = _weight_vector(meta, "up_weights", cf.UP_FEATURES, path) if linear else _up_mlp(meta, path)
+    return up, _weight_vector(meta, "front_weights", cf.FRONT_FEATURES, path)
+
+
+def _weight_vector(meta: dict, key: str, n: int, path) -> np.ndarray:
+    """meta[key] as n finite float64 numbers, read-only; else ValueError."""
+    w = np.asarray(meta.get(key, ()), dtype=np.float64)
+    if w.shape != (n,) or not np.isfinite(w).all():
+        raise ValueError(f"{str(path)!r}: {key} must be {n} finite numbers, got {meta.get(key)!r}")
+    w.setflags(write=False)
+    return w
 
 
 def geometric_digest(w_up, w_front: np.ndarray) -> str:

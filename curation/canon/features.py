@@ -239,10 +239,11 @@ def up_features(p: np.ndarray, nrm: np.ndarray, sym: np.ndarray) -> np.ndarray:
 
 
 def up_context(feats: np.ndarray) -> np.ndarray:
-    """Each up's features with their context: (6, UP_FEATURES) -> (6, UP_CONTEXT_FEATURES), the up's own columns,
-    those of the opposite up (what would be on top) and their mean over the frame's 6 ups."""
+    """Each up's features with their context: (..., 6, UP_FEATURES) -> (..., 6, UP_CONTEXT_FEATURES), the up's own
+    columns, those of the opposite up (what would be on top) and their mean over the frame's 6 ups."""
     feats = np.asarray(feats, float)
-    return np.concatenate([feats, feats[OPPOSITE_UP], np.repeat(feats.mean(0, keepdims=True), 6, 0)], axis=1)
+    mean = np.broadcast_to(feats.mean(-2, keepdims=True), feats.shape)
+    return np.concatenate([feats, feats[..., OPPOSITE_UP, :], mean], axis=-1)
 
 
 def _support(p, h, others, com) -> tuple[float, float]:

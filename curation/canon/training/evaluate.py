@@ -231,7 +231,7 @@ def add_canonicalizer_args(ap: argparse.ArgumentParser) -> None:
     """The options that configure the canonicalizers under test (read by ``canonicalizers``)."""
     ap.add_argument("--model-path", default="", help="the learned method's model: an ONNX file or a model-set JSON ('' = shipped)")
     ap.add_argument("--geometric-path", default="",
-                    help="the geometric scores' weights (canon-geometric-linear-v1 JSON; '' = shipped)")
+                    help="the geometric scores' weights (canon-geometric-linear-v1 or -mlp-v1 JSON; '' = shipped)")
     ap.add_argument("--ensemble-front", default=CanonicalizeConfig.ensemble_front, choices=("combined", "learned"))
     ap.add_argument("--ensemble-weights", default="", help="w_geometric,w_learned of the ensemble ('' = the model JSON's)")
     ap.add_argument("--no-file-axes", action="store_true", help="the input's own axes are not a candidate frame")

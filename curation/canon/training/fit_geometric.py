@@ -103,7 +103,7 @@ def fit_logit(x: np.ndarray, y: np.ndarray, mask: np.ndarray | None = None, l2: 
     """Conditional-logit weights (d,) for candidates x (e, c, d) with chosen index y (e,); mask (e, c) valid ones;
     ``weight`` (e,) per example (None: equal), normalized to mean 1."""
     off = np.where(mask, 0.0, -1e9) if mask is not None else np.zeros(x.shape[:2])
-    wt = np.ones(len(y)) if weight is None else np.asarray(weight, float) * len(y) / np.sum(weight)
+    wt = _mean_one(weight, len(y))
 
     def loss(w):
         s = x @ w + off
@@ -116,13 +116,16 @@ def fit_logit(x: np.ndarray, y: np.ndarray, mask: np.ndarray | None = None, l2: 
     return minimize(loss, np.zeros(x.shape[2]), jac=True, method="L-BFGS-B").x
 
 
+def _mean_one(weight: np.ndarray | None, n: int) -> np.ndarray:
+    """Per-example weights (n,) scaled to mean 1 (None: all 1)."""
+    return np.ones(n) if weight is None else np.asarray(weight, float) * n / np.sum(weight)
+
+
 def context(x: np.ndarray) -> np.ndarray:
     """``features.up_context`` of every frame of up options x (e, M * 6, UP_FEATURES): (e, M * 6,
     UP_CONTEXT_FEATURES)."""
-    e = len(x)
-    x6 = x.reshape(e, -1, 6, cf.UP_FEATURES)
-    mean = np.repeat(x6.mean(2, keepdims=True), 6, 2)
-    return np.concatenate([x6, x6[:, :, cf.OPPOSITE_UP], mean], -1).reshape(e, x.shape[1], cf.UP_CONTEXT_FEATURES)
+    frames = cf.up_context(x.reshape(len(x), -1, 6, cf.UP_FEATURES))
+    return frames.reshape(len(x), x.shape[1], cf.UP_CONTEXT_FEATURES)
 
 
 def fit_mlp(x: np.ndarray, y: np.ndarray, mask: np.ndarray, weight: np.ndarray | None = None, hidden: int = 64,
@@ -137,7 +140,7 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, mask: np.ndarray, weight: np.ndarray |
     net = torch.nn.Sequential(torch.nn.Linear(cf.UP_CONTEXT_FEATURES, hidden), torch.nn.SiLU(),
                               torch.nn.Linear(hidden, hidden), torch.nn.SiLU(), torch.nn.Linear(hidden, 1))
     opt = torch.optim.AdamW(net.parameters(), lr=lr, weight_decay=weight_decay)
-    wt = np.ones(len(y)) if weight is None else np.asarray(weight, float) * len(y) / np.sum(weight)
+    wt = _mean_one(weight, len(y))
     tx, tm = torch.tensor((xc - mean) / std, dtype=torch.float32), torch.tensor(mask)
     ty, tw = torch.tensor(y), torch.tensor(wt, dtype=torch.float32)
     for _ in range(epochs):
@@ -154,15 +157,14 @@ def fit_mlp(x: np.ndarray, y: np.ndarray, mask: np.ndarray, weight: np.ndarray |
 
 
 def up_scores(x: np.ndarray, up) -> np.ndarray:
-    """Scores (e, c) of up options x (e, c, UP_FEATURES) under linear weights or an ``UpMLP``."""
+    """Scores (e, c) of options x (e, c, d) under linear weights (d,) or, for up options, an ``UpMLP``."""
     if not isinstance(up, cc.UpMLP):
         return x @ up
-    return np.stack([up(f) for f in x.reshape(-1, 6, cf.UP_FEATURES)]).reshape(x.shape[:2])
+    return up(x.reshape(len(x), -1, 6, cf.UP_FEATURES)).reshape(x.shape[:2])
 
 
 def accuracy(x, y, w, mask=None) -> float:
-    s = up_scores(x, w) if x.shape[-1] == cf.UP_FEATURES else x @ w
-    s = s + (np.where(mask, 0.0, -1e9) if mask is not None else 0.0)
+    s = up_scores(x, w) + (np.where(mask, 0.0, -1e9) if mask is not None else 0.0)
     return float(np.mean(np.argmax(s, axis=1) == y))
 
 
@@ -261,8 +263,9 @@ def weights_record(w_up, w_fr, command: str, n_train: int, n_val: int, acc: dict
                 "front_weights": front, "fit": fit}
     return {"format": GEOMETRIC_FORMAT,
             "about": "the geometric canonicalizer's linear scores: an up's score is "
-                     "curation.canon.features.up_features (columns) @ up_weights, a front's (given its up) front_features @ front_weights "
-                     "(curation.canon.canonicalize.geometric_scores; methods geometric and ensemble)",
+                     "curation.canon.features.up_features (columns) @ up_weights, a front's (given its up) "
+                     "front_features @ front_weights (curation.canon.canonicalize.geometric_scores; methods geometric "
+                     "and ensemble)",
             "up_weights": [round(float(w), 3) for w in w_up], "front_weights": front, "fit": fit}
 
 
