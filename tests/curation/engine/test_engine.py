@@ -320,6 +320,40 @@ def test_canonicalize_keeps_a_z_up_stl_by_its_convention_and_a_gltf_upright(tmp_
         assert dict(led[name]["metrics"])["canonicalize.kept_file_pose"] == 1.0
 
 
+def test_canonicalize_geometric_path_reaches_the_stage_and_its_calibration_check(tmp_path):
+    """canonicalize.geometric_path through the funnel: other geometric weights are refused before any object while
+    trust_file needs the shipped calibration (fitted for the shipped weights); with trust_file off the same weights
+    run, and the objects are scored with them (a linear file gives other confidences than the shipped scorer)."""
+    import json
+
+    from curation.canon import canonicalize as cc
+    from curation.canon.training import fit_geometric, procedural
+    from curation.errors import ConfigError
+
+    weights = tmp_path / "linear.json"
+    weights.write_text(json.dumps(fit_geometric.weights_record(
+        np.linspace(-1, 1, 12), cc.geometric_weights()[1], "python -m curation.canon.training.fit_geometric", 0, 0, {})))
+    v, f = procedural.make_object("chair", np.random.default_rng(7))
+    src = tmp_path / "in"
+    src.mkdir()
+    _write(src / "lying_chair.obj", (v @ np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]).T, f))
+    stages = "load,normalize,repair,canonicalize,sample"
+    with pytest.raises(ConfigError, match="geometric_sha256"):
+        engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true",
+                        f"canonicalize.geometric_path={weights}", stages=stages), str(src), str(tmp_path / "bad"),
+                   log=lambda *_: None)
+    assert not (tmp_path / "bad" / "ledger").exists(), "refused before any object"
+    conf = {}
+    for tag, extra in (("shipped", []), ("linear", [f"canonicalize.geometric_path={weights}"])):
+        out = tmp_path / tag
+        engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true", "canonicalize.trust_file=false",
+                        *extra, stages=stages), str(src), str(out), log=lambda *_: None)
+        led = _ledger(out)
+        assert set(led) == {"lying_chair.obj"} and led["lying_chair.obj"]["status"] == "accepted", led
+        conf[tag] = dict(led["lying_chair.obj"]["metrics"])["canonicalize.confidence"]
+    assert conf["shipped"] != conf["linear"], conf
+
+
 @pytest.mark.parametrize("env, key, want", [
     (None, "", "local"),                         # nothing said: a Ray of its own, never one `ray start` left running
     ("127.0.0.1:6379", "", None),                # RAY_ADDRESS (a Ray job's driver): Ray reads it
