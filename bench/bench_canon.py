@@ -6,7 +6,8 @@
 Meshes: six corpus files of various sizes when ``--corpus`` holds them (duck, armadillo, office chair, Spot,
 milk truck, ogre), else six procedural shapes (chair, car, sdf_quadruped, lamp, sofa, sdf_biped). Each is
 canonicalized ``--repeat`` times by every variant (x4 with and without ``learned_mirror``'s mirror images, the
-ensemble also without the ``open_base`` cue),
+ensemble also without the ``open_base`` cue and without the ``origin_base`` cue; every call is given the file's
+origin, as the funnel gives it),
 interleaved (so machine noise hits all alike), in one process on one thread. Prints the median seconds per
 call and the ratio to ``geometric``. ``--compare-model`` adds the learned x4 and ensemble x4 variants run with
 another ONNX file (a previous export, say) to the same loop; ``--compare-geometric`` the geometric and ensemble x4
@@ -26,22 +27,23 @@ from curation.canon.canonicalize import CanonicalizeConfig, make_canonicalizer  
 
 CORPUS = ["duck.glb", "armadillo.obj", "office_chair.obj", "spot.obj", "cesium_milk_truck.glb", "ogre.obj"]
 SHAPES = ["chair", "car", "sdf_quadruped", "lamp", "sofa", "sdf_biped"]
-# name -> (method, learned_subsets, learned_mirror, open_base); "ensemble x4" is the funnel's default
-VARIANTS = {"geometric": ("geometric", 1, False, True), "learned x1": ("learned", 1, True, True),
-            "learned x4, no mirror": ("learned", 4, False, True), "learned x4": ("learned", 4, True, True),
-            "ensemble x1": ("ensemble", 1, True, True), "ensemble x4, no mirror": ("ensemble", 4, False, True),
-            "ensemble x4, no open base": ("ensemble", 4, True, False), "ensemble x4": ("ensemble", 4, True, True)}
+# name -> (method, learned_subsets, learned_mirror, open_base, origin_base); "ensemble x4" is the funnel's default
+VARIANTS = {"geometric": ("geometric", 1, False, True, True), "learned x1": ("learned", 1, True, True, True),
+            "learned x4, no mirror": ("learned", 4, False, True, True), "learned x4": ("learned", 4, True, True, True),
+            "ensemble x1": ("ensemble", 1, True, True, True), "ensemble x4, no mirror": ("ensemble", 4, False, True, True),
+            "ensemble x4, no open base": ("ensemble", 4, True, False, True),
+            "ensemble x4, no origin cue": ("ensemble", 4, True, True, False), "ensemble x4": ("ensemble", 4, True, True, True)}
 
 
 def meshes(corpus: str):
     root = Path(corpus) if corpus else None
     if root is not None and all((root / n).is_file() for n in CORPUS):
         from curation.canon.training.evaluate import load_normalized
-        return [(n, *load_normalized(root / n)) for n in CORPUS]
+        return [(n, *load_normalized(root / n, origin=True)) for n in CORPUS]
     print(f"corpus files not found under {corpus!r}: timing procedural shapes instead")
     from curation.canon.training import procedural
     rng = np.random.default_rng(0)
-    return [(n, *procedural.make_object(n, rng)) for n in SHAPES]
+    return [(n, *procedural.make_object(n, rng), np.zeros(3)) for n in SHAPES]
 
 
 def main(argv=None) -> int:
@@ -52,8 +54,8 @@ def main(argv=None) -> int:
     ap.add_argument("--compare-geometric", default="", help="also time geometric / ensemble x4 with these weights")
     a = ap.parse_args(argv)
     canons = {k: make_canonicalizer(CanonicalizeConfig(enabled=True, method=m, learned_subsets=s, learned_mirror=mi,
-                                                       open_base=ob))
-              for k, (m, s, mi, ob) in VARIANTS.items()}
+                                                       open_base=ob, origin_base=og))
+              for k, (m, s, mi, ob, og) in VARIANTS.items()}
     if a.compare_model:
         for m in ("learned", "ensemble"):
             canons[f"{m} x4, {Path(a.compare_model).name}"] = make_canonicalizer(
@@ -66,11 +68,11 @@ def main(argv=None) -> int:
         c.setup()
     times = {k: [] for k in canons}
     items = meshes(a.corpus)
-    for _, v, f in items:
+    for _, v, f, origin in items:
         for rep in range(a.repeat):
             for k, c in canons.items():
                 t0 = time.perf_counter()
-                c(v, f, rep)
+                c(v, f, rep, origin=origin)
                 times[k].append(time.perf_counter() - t0)
     base = float(np.median(times["geometric"]))
     print(f"{len(items)} meshes x {a.repeat} calls per variant")

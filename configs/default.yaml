@@ -36,6 +36,7 @@ canonicalize:
   rest_prior: true
   rest_com: surface
   open_base: true
+  origin_base: true
   symmetry_front: true
   ensemble_front: learned
   ensemble_weights: []

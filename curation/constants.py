@@ -91,6 +91,11 @@ CANON_SOLID_MIN_VOLUME = 1e-6   # solid_centroid: a closed mesh bounding less th
 CANON_HOLE_BAND = 0.05          # open_base: a hole lying in this lowest fraction of the height is under the object
 CANON_OPEN_BASE_FULL = 0.05     # ... covering this fraction of the footprint is a full open base
 CANON_OPEN_BASE_WEIGHT = 6.907755  # ... which adds ln(1000) to that up's log-score (scaled down below full)
+CANON_ORIGIN_BASE_H = 0.02      # origin_base: the file's origin at most this fraction of the height above the lowest vertex
+CANON_ORIGIN_BASE_LAT = 0.5     # ... and within this fraction of the half-width of the middle along both side axes
+CANON_ORIGIN_WEIGHT = 4.85      # ... adds this to the options' log-score: the log-likelihood ratio of the cue under the
+                                # true up against a wrong axis up on the training files of SH3D, 0 A.D. static and
+                                # MegaGlest (python -m curation.canon.training.origin, sources weighted equally)
 CANON_REST_FRAMES = 5           # candidate frames added from the most probable rest poses
 CANON_SYM_FRONT_POINTS = 1024   # samples of the bilateral mirror-plane scan (front axis)
 CANON_SYM_FRONT_STEPS = 60      # yaw steps of that scan over 180 deg (3 deg)

@@ -31,9 +31,10 @@ Every Parquet file carries key-value metadata `schema_version`, `config_fingerpr
 
 ## Conventions
 
-- **Frame.** The normalized frame: `x_norm = R @ ((x_src - center) * scale)`. `center` is the source
-  bounding-box centre, `scale` maps the longest side to `2 * (1 - normalize.margin)`, `R` the canonical
-  rotation (identity when canonicalization is off). Inverse: `x_src = R.T @ x_norm / scale + center`.
+- **Frame.** The normalized frame: `x_norm = R @ ((x_src - center) * scale)`. `R` is the canonical
+  rotation (identity when canonicalization is off), `center` the source point at the centre of the object's
+  bounding box in that pose (the source bounding-box centre when `R` is the identity), `scale` maps that box's
+  longest side to `2 * (1 - normalize.margin)`. Inverse: `x_src = R.T @ x_norm / scale + center`.
   Canonical axes: **+Y up, +Z front** (Hunyuan3D / UltraShape convention).
 - **Units.** Normalized-frame units; the object fits in [-1, 1]^3. Areas and volumes in those units.
 - **SDF sign.** Negative inside, positive outside. (The UltraShape trainer wants positive inside, clipped to a

@@ -1,9 +1,10 @@
 """The ``samples`` table: one row per accepted object, the generator's training data.
 
-Frame: the normalized frame. ``x_norm = R @ ((x_src - center) * scale)`` where
-``center`` is the source bounding-box centre, ``scale`` maps the longest side to
-``2 * (1 - margin)`` and ``R`` is the canonical rotation (identity when pose
-canonicalization is off). Inverse: ``x_src = (R.T @ x_norm) / scale + center``.
+Frame: the normalized frame. ``x_norm = R @ ((x_src - center) * scale)`` where ``R`` is
+the canonical rotation (identity when pose canonicalization is off), ``center`` the source
+point at the centre of the object's bounding box in that pose (the source bounding-box
+centre when ``R`` is the identity) and ``scale`` maps that box's longest side to
+``2 * (1 - margin)``. Inverse: ``x_src = (R.T @ x_norm) / scale + center``.
 Units: normalized-frame units (the object fits in [-1, 1]^3).
 
 Point arrays are stored flattened row-major: a column ``surface_points`` holds
@@ -34,7 +35,7 @@ FIELDS: list[tuple[pa.Field, str]] = [
     (pa.field("source", pa.string()), "where the object comes from (Objaverse: sketchfab, github, thingiverse, "
                                       "smithsonian); null when the input does not say"),
     (pa.field("config_fingerprint", pa.string(), nullable=False), "fingerprint of the run config that made the row"),
-    (pa.field("center", pa.list_(pa.float64(), 3), nullable=False), "(3,) source-frame bounding-box centre, source units"),
+    (pa.field("center", pa.list_(pa.float64(), 3), nullable=False), "(3,) source-frame point at the canonical pose's bounding-box centre, source units"),
     (pa.field("scale", pa.float64(), nullable=False), "source units -> normalized units factor"),
     (pa.field("rotation", pa.list_(pa.float64(), 9), nullable=False), "(3, 3) row-major proper rotation, normalized frame (+Y up, +Z front)"),
     (pa.field("canonical_method", pa.string()), "how the rotation was found: none, geometric, learned, ensemble"),

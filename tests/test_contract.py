@@ -55,14 +55,14 @@ def test_config_fingerprint_of_the_default_config_is_pinned():
     """Existing output folders resume only while the same config gives the same fingerprint: a change to the
     config mechanism (schemas.config) or to curation.config must leave this value alone. Change it only with a
     deliberate change of a default, the schema version or the package version (and say so). Last changed by
-    the key canonicalize.geometric_path (the geometric scores' weights file; "" = the shipped one)."""
+    the key canonicalize.origin_base (the file's origin as evidence of its up; default true)."""
     from curation.config import RunConfig, fingerprint, load_config
 
-    assert fingerprint(RunConfig()) == "9f0d615150d02d38"
-    assert fingerprint(load_config(REPO / "configs" / "default.yaml")) == "9f0d615150d02d38"
-    assert fingerprint(load_config(None, ["engine.num_workers=3", "vlm.concurrency=2"])) == "9f0d615150d02d38"
+    assert fingerprint(RunConfig()) == "4d18edee7b3560ac"
+    assert fingerprint(load_config(REPO / "configs" / "default.yaml")) == "4d18edee7b3560ac"
+    assert fingerprint(load_config(None, ["engine.num_workers=3", "vlm.concurrency=2"])) == "4d18edee7b3560ac"
     assert fingerprint(load_config(None, ["repair.resolution=128", "canonicalize.enabled=true",
-                                          "engine.in_process=true"])) == "4e5f152cc28e676e"
+                                          "engine.in_process=true"])) == "af67c75098b001b0"
 
 
 def test_every_reason_code_in_the_source_is_documented():

@@ -110,6 +110,8 @@ class CanonicalizeConfig:
                                     # consistently wound mesh's volume centroid, canon_stability.solid_centroid; else surface)
     open_base: bool = True          # a scan's ragged hole under an up (its blind side, where it stood) favours that up
                                     # (stability.open_holes / open_base; curation/canon/README.md)
+    origin_base: bool = True        # the file's origin at the middle of the base under an up (where modelling tools and
+                                    # game engines put the pivot) adds CANON_ORIGIN_WEIGHT to that up (features.origin_base)
     symmetry_front: bool = True     # front axis = perpendicular of the best mirror plane about up; sign from the scores
     ensemble_front: str = "learned"   # ensemble: the front from the learned model alone (geometric front cues are weak), or "combined"
     ensemble_weights: tuple[float, ...] = ()  # ensemble: (w_geometric, w_learned) of the two log-probabilities; () = the model
@@ -172,11 +174,12 @@ class Canonicalizer:
         self._meta = meta
 
     def __call__(self, vertices: np.ndarray, faces: np.ndarray, seed: int,
-                 file_format: str = "") -> tuple[np.ndarray, float, dict]:
+                 file_format: str = "", origin: np.ndarray | None = None) -> tuple[np.ndarray, float, dict]:
         """(R, confidence, metrics). With ``trust_file`` and a ``file_format`` of ``FILE_CONVENTIONS`` the file keeps
         its conventional pose (``CONVENTION_FRAMES``, no snap) unless the calibrated probability of that pose is
-        below ``keep_file_min``; confidence is the calibrated probability that the returned up is right."""
-        a = self.analyse(vertices, faces, seed)
+        below ``keep_file_min``; confidence is the calibrated probability that the returned up is right. ``origin``
+        (3,): the file's own origin in the vertices' frame (read by ``origin_base``; None: unknown)."""
+        a = self.analyse(vertices, faces, seed, origin)
         calib = self.calibration()
         metrics = a["metrics"]
         if calib is None:        # not fitted for this method and model: the model's answer and its own mass
@@ -194,13 +197,14 @@ class Canonicalizer:
         rot = CONVENTION_FRAMES[keep].copy() if keep else a["rotation"]
         return rot, conf, metrics
 
-    def analyse(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
+    def analyse(self, vertices: np.ndarray, faces: np.ndarray, seed: int, origin: np.ndarray | None = None) -> dict:
         """The model's own answer and the evidence the file-convention decision reads: ``rotation`` (3, 3, snapped,
         with its front), ``p_model`` (the probability mass of its up), ``evidence`` {"+y", "+z": {term: the logit
         of the probability mass that term gives the options whose up is within CANON_SAME_UP_DEG of that input
         axis}} for the terms ``EVIDENCE`` (``total`` is the method's own distribution; ``rest`` is the best rest
-        term of those options, in log units), ``metrics``."""
-        terms = self.score_terms(vertices, faces, seed)
+        term of those options, in log units; ``origin`` 1 when ``origin_base`` marks one of them, ``origin_away`` 1
+        when it marks options but none of them), ``metrics``."""
+        terms = self.score_terms(vertices, faces, seed, origin)
         front = terms["learned"] if self.cfg.method == "ensemble" and self.cfg.ensemble_front == "learned" else None
         logp = self.combine(terms)
         rot, p_model, metrics = _decide(logp, terms["frames"], terms["pts"], self.cfg, terms["metrics"], front,
@@ -209,11 +213,14 @@ class Canonicalizer:
         cos = np.cos(np.radians(K.CANON_SAME_UP_DEG))
         dists = {"total": logp, "learned": terms.get("learned"), "geometric": terms.get("geometric")}
         rest = np.broadcast_to(np.asarray(terms.get("rest", 0.0), float), logp.shape).ravel()
+        cue = np.broadcast_to(np.asarray(terms.get("origin", 0.0), float), logp.shape).ravel() > 0
         evidence = {}
         for c, fr in CONVENTION_FRAMES.items():
             near = ups @ fr[1] > cos
             ev = {k: _mass_logit(d.ravel(), near) if d is not None else 0.0 for k, d in dists.items()}
             ev["rest"] = float(np.clip(rest[near].max(), -EVIDENCE_CLIP, EVIDENCE_CLIP)) if near.any() else -EVIDENCE_CLIP
+            ev["origin"] = float(cue[near].any())
+            ev["origin_away"] = float(cue.any() and not cue[near].any())
             evidence[c] = ev
         return {"rotation": rot, "p_model": p_model, "evidence": evidence, "metrics": metrics}
 
@@ -242,9 +249,10 @@ class Canonicalizer:
         """The geometric scores' (up, front) weights of ``cfg.geometric_path`` (the shipped file when "")."""
         return geometric_weights(Path(self.cfg.geometric_path) if self.cfg.geometric_path else GEOMETRIC_WEIGHTS)
 
-    def score_terms(self, vertices: np.ndarray, faces: np.ndarray, seed: int) -> dict:
+    def score_terms(self, vertices: np.ndarray, faces: np.ndarray, seed: int, origin: np.ndarray | None = None) -> dict:
         """The per-option terms (M, 24) the method adds up: ``geometric`` / ``learned`` log-distributions over
-        all options (those of the method), ``rest`` (the rest-pose prior / cues, with rest_prior), plus
+        all options (those of the method), ``rest`` (the rest-pose prior / cues, with rest_prior), ``origin``
+        (with origin_base and an ``origin``: CANON_ORIGIN_WEIGHT where ``features.origin_base`` marks), plus
         ``frames`` (M, 3, 3), ``pts`` (n, 3) the surface samples and ``metrics``."""
         if self.cfg.method != "geometric" and not self._sessions:
             self.setup()
@@ -305,6 +313,10 @@ class Canonicalizer:
                 out["rest"] = out.get("rest", 0.0) + K.CANON_OPEN_BASE_WEIGHT * np.minimum(
                     1.0, cover / K.CANON_OPEN_BASE_FULL)
                 metrics["open_base"] = float(cover.max())
+        if self.cfg.origin_base and origin is not None:
+            cue = cf.origin_base(vertices, origin, frames)
+            out["origin"] = K.CANON_ORIGIN_WEIGHT * cue
+            metrics["origin_base"] = float(cue.any())
         return out
 
     def ensemble_weights(self) -> tuple[float, float]:
@@ -315,14 +327,14 @@ class Canonicalizer:
 
     def combine(self, terms: dict) -> np.ndarray:
         """Total log-score (M, 24) of the options: for ``ensemble`` the two methods' log-distributions weighed
-        by ``ensemble_weights`` (a weighted product of experts), plus the rest term."""
+        by ``ensemble_weights`` (a weighted product of experts), plus the rest and origin terms."""
         wg, wl = self.ensemble_weights() if self.cfg.method == "ensemble" else (1.0, 1.0)
         logp = np.zeros((len(terms["frames"]), 24))
         if "geometric" in terms:
             logp = logp + wg * terms["geometric"]
         if "learned" in terms:
             logp = logp + wl * terms["learned"]
-        return logp + terms.get("rest", 0.0)
+        return logp + terms.get("rest", 0.0) + terms.get("origin", 0.0)
 
 
 @functools.cache
@@ -350,10 +362,10 @@ def load_calibration(path) -> dict:
     return meta
 
 
-EVIDENCE = ("total", "learned", "geometric", "rest")   # what analyse() measures per conventional up
+EVIDENCE = ("total", "learned", "geometric", "rest", "origin", "origin_away")   # what analyse() measures per conventional up
 # the options that change the scores a calibration was fitted on (besides the method, the model and the ensemble weights)
-SCORING_OPTIONS = ("learned_subsets", "learned_mirror", "file_axes", "rest_prior", "rest_com", "open_base", "snap_up",
-                   "symmetry_front", "ensemble_front")
+SCORING_OPTIONS = ("learned_subsets", "learned_mirror", "file_axes", "rest_prior", "rest_com", "open_base",
+                   "origin_base", "snap_up", "symmetry_front", "ensemble_front")
 EVIDENCE_CLIP = 40.0
 
 

@@ -196,6 +196,26 @@ def to_frame(points: np.ndarray, frame: np.ndarray) -> np.ndarray:
     return p / max(np.abs(p).max(), K.CANON_EPS)
 
 
+def origin_base(vertices: np.ndarray, origin: np.ndarray, frames: np.ndarray) -> np.ndarray:
+    """(M, 24) bool: under option k of frame m (``R = G_k @ F_m``), the file's origin sits where authoring tools and
+    game engines put an object's pivot, at the middle of its base: at most CANON_ORIGIN_BASE_H of the object's
+    height above its lowest vertex along ``R[1]`` (any distance below it), and within CANON_ORIGIN_BASE_LAT of the
+    half-width from the middle along both side axes ``R[0]``, ``R[2]``.
+
+    vertices (n, 3) and origin (3,) in the same frame (the funnel's normalized frame: the origin is
+    ``-center * scale``); frames (M, 3, 3). An origin at the bbox centre, a corner or far away marks no option."""
+    g = rotations_24()
+    axis = np.abs(g).argmax(2)                                   # (24, 3): the frame axis that becomes R[r]
+    sign = np.take_along_axis(g, axis[..., None], 2)[..., 0]     # (24, 3): with this sign
+    p = np.asarray(vertices, float) @ frames.transpose(0, 2, 1)  # (M, n, 3) the vertices along each frame's axes
+    lo, hi, o = p.min(1)[:, axis], p.max(1)[:, axis], (frames @ np.asarray(origin, float))[:, axis]   # (M, 24, 3)
+    lo, hi, o = np.where(sign > 0, lo, -hi), np.where(sign > 0, hi, -lo), o * sign
+    half = np.maximum((hi - lo) / 2, K.CANON_EPS)
+    height = (o[..., 1] - lo[..., 1]) / (2 * half[..., 1])
+    lateral = np.abs(o - (lo + hi) / 2) / half
+    return (height <= K.CANON_ORIGIN_BASE_H) & (np.maximum(lateral[..., 0], lateral[..., 2]) <= K.CANON_ORIGIN_BASE_LAT)
+
+
 def symmetry_residuals(p: np.ndarray, tree: cKDTree) -> np.ndarray:
     """Reflection residual per frame axis: (3,) mean distance of p reflected through the plane x_i = 0 to p.
 

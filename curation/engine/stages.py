@@ -297,15 +297,15 @@ class CanonicalizeStage(Stage):
         asset = record.asset            # the loaded mesh, in the working mesh's frame (repair keeps the frame)
         loaded = cfg.geometry == "loaded" and asset is not None and len(asset.faces) > 0
         v, f = (asset.vertices, asset.faces) if loaded else (record.vertices, record.faces)
-        rot, confidence, metrics = self._canon(v, f, seed, str(record.info.get("load.format", "")))
+        # the file's own origin in the working frame (the normalizer moved it to -center * scale): where its pivot was
+        origin = np.zeros(3) if record.center is None else -np.asarray(record.center, float) * record.scale
+        rot, confidence, metrics = self._canon(v, f, seed, str(record.info.get("load.format", "")), origin)
         metrics["geometry"] = "loaded" if loaded else "repaired"
         record.add_metrics(self.name, metrics)
         record.add_metrics(self.name, {"confidence": confidence})
         rot = np.asarray(rot, dtype=np.float64)
         record.rotation = rot
-        record.vertices = record.vertices @ rot.T
-        if record.asset is not None and record.asset.vertices is not record.vertices:
-            record.asset.vertices = record.asset.vertices @ rot.T
+        self._turn(record, rot)
         record.out["canonical_method"] = str(metrics.get("method", self.cfg.canonicalize.method))
         record.out["canonical_confidence"] = float(confidence)
         if confidence < getattr(cfg, "min_confidence", 0.0):
@@ -313,6 +313,30 @@ class CanonicalizeStage(Stage):
             if getattr(cfg, "on_low_confidence", "flag") == "reject":
                 raise Reject("canonicalize.low_confidence", f"confidence {confidence:.3f}")
         return record
+
+
+    def _turn(self, record, rot: np.ndarray) -> None:
+        """Turn the working and loaded meshes by ``rot`` and normalize the turned pose again: a turn that is no quarter
+        turn (a tilted file stood up) reaches out of the normalized box (up to sqrt(3) of it), where the samples'
+        space box and grid would not cover it. The new box is measured on the mesh the normalizer measured (the
+        loaded one), and folded into ``center`` and ``scale`` so that ``x_src = (R.T @ x_norm) / scale + center``
+        still holds (schemas/samples.py)."""
+        from curation.geometry.normalize import normalize
+
+        turned = record.vertices @ rot.T
+        loaded = record.asset.vertices @ rot.T if record.asset is not None and record.asset.vertices is not \
+            record.vertices else None
+        ref = loaded if loaded is not None and len(loaded) else turned
+        _, c2, s2, _ = normalize(ref, self.cfg.normalize)
+        record.vertices = (turned - c2) * s2
+        if loaded is not None:
+            record.asset.vertices = (loaded - c2) * s2
+        elif record.asset is not None:
+            record.asset.vertices = record.vertices
+        if record.center is not None:
+            record.center = record.center + (c2 @ rot) / record.scale
+            record.scale = record.scale * s2
+        record.add_metrics(self.name, {"rescale": float(s2)})
 
 
 class FilterStage(Stage):

@@ -2,7 +2,8 @@
 
 ``x_norm = (x_src - center) * scale`` with ``center`` the source bounding-box centre and
 ``scale = 2 * (1 - margin) / longest side``; the inverse is ``x_src = x_norm / scale + center``
-(see :func:`denormalize`). Pose canonicalization, if any, rotates afterwards (schemas/samples.py).
+(see :func:`denormalize`). Pose canonicalization, if any, rotates afterwards and normalizes the turned pose
+again, folding that into ``center`` and ``scale`` (schemas/samples.py).
 """
 
 import dataclasses

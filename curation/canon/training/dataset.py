@@ -87,9 +87,10 @@ def folder_split(name: str, val_every: int = 10) -> str:
     return "val" if int(hashlib.sha1(name.encode()).hexdigest(), 16) % val_every == 0 else "train"
 
 
-def folder_meshes(folder: str, split: str = "all"):
+def folder_meshes(folder: str, split: str = "all", origins: bool = False):
     """Yield (name, vertices, faces) for every mesh file in a folder of canonical meshes (normalized here);
-    split ``train`` / ``val`` keeps only the files ``folder_split`` puts there (``all``: every file)."""
+    split ``train`` / ``val`` keeps only the files ``folder_split`` puts there (``all``: every file). With
+    ``origins``, (name, vertices, faces, origin): the file's own origin (3,) in the normalized frame."""
     for path in sorted(Path(folder).rglob("*")):
         if path.suffix.lower() not in K.MESH_EXTENSIONS:
             continue
@@ -99,10 +100,10 @@ def folder_meshes(folder: str, split: str = "all"):
         if not len(getattr(m, "faces", [])):
             continue
         try:
-            v = normalized(np.asarray(m.vertices, float))
+            v, origin = procedural.normalized_origin(np.asarray(m.vertices, float), np.zeros(3))
         except Reject:                                  # all its vertices at one point: nothing to learn from
             continue
-        yield path.stem, v, np.asarray(m.faces, np.int64)
+        yield (path.stem, v, np.asarray(m.faces, np.int64)) + ((origin,) if origins else ())
 
 
 def folder_no_front(folder: str) -> set[str]:

@@ -62,8 +62,9 @@ KNOWN_POSES: dict[str, tuple | None] = {
 }
 
 
-def load_normalized(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Triangles of a corpus file, bbox-centred and scaled to longest side 2: (n, 3) float64, (m, 3) int64."""
+def load_normalized(path: Path, origin: bool = False):
+    """Triangles of a corpus file, bbox-centred and scaled to longest side 2: (n, 3) float64, (m, 3) int64; with
+    ``origin``, and the file's origin (3,) in that frame."""
     try:
         from curation.io.load import LoadConfig, load_mesh
 
@@ -76,7 +77,10 @@ def load_normalized(path: Path) -> tuple[np.ndarray, np.ndarray]:
         v, f = np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
     if len(f) == 0:
         raise Reject("load.no_triangles", str(path))
-    return normalize(v), np.asarray(f, np.int64)
+    from curation.canon.training.procedural import normalized_origin
+
+    vn, o = normalized_origin(np.asarray(v, float), np.zeros(3))
+    return (vn, np.asarray(f, np.int64)) + ((o,) if origin else ())
 
 
 def normalize(v: np.ndarray) -> np.ndarray:

@@ -390,6 +390,14 @@ def make_object(category: str, rng: np.random.Generator, warp: float = 0.0,
     return normalized(v), f
 
 
+def normalized_origin(v: np.ndarray, point: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(normalized(v), point (3,) moved with it): where a point of v's frame (its file origin) lands."""
+    from curation.geometry.normalize import NormalizeConfig, normalize
+
+    vn, center, scale, _ = normalize(v, NormalizeConfig(margin=0.0))
+    return vn, (np.asarray(point, float) - center) * scale
+
+
 def normalized(v: np.ndarray) -> np.ndarray:
     """v (n, 3) float64 with its bbox centre at the origin and its longest half-side 1: the funnel's normalizer
     (``curation.geometry.normalize``) without a margin. Raises Reject("normalize.zero_extent") for a point."""

@@ -65,7 +65,9 @@ CONVENTIONS = {"gltf": ("+y",), "obj": ("+y", "+z")}
 ECE_BINS = 10
 SELECTIVE_THRESHOLDS = (0.0, 0.5, 0.7, 0.9)   # the min_confidence values report's selective table shows
 KEEP_RULE = 0.99             # fit: the largest keep_file_min whose validation upright-kept rate is at least this
-FEATURE_SETS = (("total",), ("total", "rest"), ("learned", "geometric", "rest"), ("total", "learned", "geometric", "rest"))
+FEATURE_SETS = (("total",), ("total", "rest"), ("learned", "geometric", "rest"), ("total", "learned", "geometric", "rest"),
+                ("total", "origin", "origin_away"), ("learned", "geometric", "rest", "origin", "origin_away"),
+                ("total", "learned", "geometric", "rest", "origin", "origin_away"))
 L2 = 1e-2                    # the file_up fit's ridge penalty (features are logits of order 1-40)
 
 
@@ -91,31 +93,32 @@ def categories(folder: Path) -> dict[str, str]:
 
 
 def assets(name: str, data: str, every: int, seed: int):
-    """Yield (asset, category, vertices, faces, front) of a set (normalized, canonical pose)."""
+    """Yield (asset, category, vertices, faces, front, origin) of a set (normalized, canonical pose; origin: the
+    file's own origin (3,) in that frame, None for the procedural shapes, which have no author's pivot)."""
     kind = SETS[name][1]
     if kind.startswith("folder:"):
         if not data:
             raise SystemExit(f"--set {name} needs --data (the folder {SETS[name][2]})")
         cats = categories(Path(data))
         no_front = dataset.folder_no_front(data)
-        for j, (stem, v, f) in enumerate(dataset.folder_meshes(data, kind.split(":")[1])):
+        for j, (stem, v, f, o) in enumerate(dataset.folder_meshes(data, kind.split(":")[1], origins=True)):
             if j % max(1, every) == 0:
-                yield stem, cats.get(stem, ""), v, f, None if stem in no_front else (0, 0, 1)
+                yield stem, cats.get(stem, ""), v, f, None if stem in no_front else (0, 0, 1), o
     elif kind == "procedural":
         rng = np.random.default_rng(seed)
         for i in range(2):
             for cat in procedural.CATEGORIES:
                 v, f = procedural.make_object(cat, rng, warp=0.08 if i % 2 else 0.0, augment=True)
-                yield f"{cat}_{i}", cat, v, f, None if cat in validate.NO_FRONT else (0, 0, 1)
+                yield f"{cat}_{i}", cat, v, f, None if cat in validate.NO_FRONT else (0, 0, 1), None
     else:
         corpus = Path(data or "../shared/corpus")
         for stem in evaluate.KNOWN_POSES:
             if (corpus / stem).is_file():
                 try:
-                    v, f = evaluate.load_normalized(corpus / stem)
+                    v, f, o = evaluate.load_normalized(corpus / stem, origin=True)
                 except Reject:
                     continue
-                yield stem, "corpus", v, f, evaluate.KNOWN_POSES[stem]
+                yield stem, "corpus", v, f, evaluate.KNOWN_POSES[stem], o
 
 
 def cases(n_rot: int, rng) -> list[tuple[str, np.ndarray]]:
@@ -127,14 +130,16 @@ def score_set(name: str, canon, data: str = "", n_rot: int = 2, seed: int = 20_0
               sample_seed: int = 0):
     """Yield one row per case of every asset of set ``name`` (see the module doc)."""
     scores = canon.fingerprint()
-    for j, (asset, cat, v, f, front) in enumerate(assets(name, data, every, seed)):
+    for j, (asset, cat, v, f, front, origin) in enumerate(assets(name, data, every, seed)):
         rng = np.random.default_rng(seed + j)
         a = evaluate.true_rotation(front)
         for i, (kind, rt) in enumerate(cases(n_rot, rng)):
-            vr = evaluate.normalize(v @ rt.T)
+            # the file turned as a whole, its origin with it (an exporter's +Z-up turn keeps the pivot at the base)
+            vr, o = procedural.normalized_origin(v @ rt.T, np.zeros(3) if origin is None else origin @ rt.T)
             r_true = a @ rt.T                       # the canonicalizing rotation of this case
             t = time.perf_counter()
-            out = canon.analyse(vr, f, seed * 1000 + j * 100 + i + 10_000_019 * sample_seed)
+            out = canon.analyse(vr, f, seed * 1000 + j * 100 + i + 10_000_019 * sample_seed,
+                                None if origin is None else o)
             dt = time.perf_counter() - t
             r = out["rotation"]
             yield {"set": name, "asset": asset, "category": cat, "case": kind, "has_front": front is not None,
@@ -142,6 +147,7 @@ def score_set(name: str, canon, data: str = "", n_rot: int = 2, seed: int = 20_0
                    "y_true": evaluate.angle(r_true[1], np.array([0.0, 1.0, 0.0])) <= evaluate.UP_TOL_DEG,
                    "z_true": evaluate.angle(r_true[1], np.array([0.0, 0.0, 1.0])) <= evaluate.UP_TOL_DEG,
                    "ev_y": out["evidence"]["+y"], "ev_z": out["evidence"]["+z"], "p_model": out["p_model"],
+                   "origin_base": out["metrics"].get("origin_base", 0.0),
                    "model_up_err": evaluate.angle(r[1], r_true[1]), "model_front_err": evaluate.angle(r[2], r_true[2]),
                    "sample_seed": sample_seed, "seconds": dt, "scores": scores}
 

@@ -480,7 +480,8 @@ def test_snap_up_onto_a_small_modelled_base():
 
 @pytest.mark.parametrize("geometry", ["loaded", "repaired"])
 def test_canonicalize_stage_scores_the_configured_mesh_and_turns_both(geometry):
-    """The stage scores the loaded mesh (default) or the repaired one, and turns the working mesh and the asset."""
+    """The stage scores the loaded mesh (default) or the repaired one, and turns the working mesh and the asset, then
+    normalizes both again by one box: the turned asset's (the mesh the normalizer measures)."""
     import dataclasses
     from types import SimpleNamespace
 
@@ -500,8 +501,12 @@ def test_canonicalize_stage_scores_the_configured_mesh_and_turns_both(geometry):
     out = stage(rec)
     assert out.is_pending and out.info["canonicalize.geometry"] == geometry
     _assert_proper(out.rotation)
-    assert np.allclose(out.vertices, bv @ r.T @ out.rotation.T)
-    assert np.allclose(out.asset.vertices, sv @ r.T @ out.rotation.T)
+    turned = sv @ r.T @ out.rotation.T
+    lo, hi = turned.min(0), turned.max(0)
+    c2, s2 = (lo + hi) / 2, 2 * (1 - cfg.normalize.margin) / (hi - lo).max()
+    assert np.allclose(out.asset.vertices, (turned - c2) * s2)
+    assert np.allclose(out.vertices, (bv @ r.T @ out.rotation.T - c2) * s2)
+    assert np.abs(out.asset.vertices).max() == pytest.approx(1 - cfg.normalize.margin)
     expected = stage._canon(*((sv @ r.T, sf) if geometry == "loaded" else (bv @ r.T, bf)),
                             seed=object_seed("sheet", "", stage.name))[0]
     assert np.allclose(out.rotation, expected)

@@ -320,6 +320,54 @@ def test_canonicalize_keeps_a_z_up_stl_by_its_convention_and_a_gltf_upright(tmp_
         assert dict(led[name]["metrics"])["canonicalize.kept_file_pose"] == 1.0
 
 
+def test_canonicalize_reads_the_file_origin_through_the_normalizer(tmp_path):
+    """The stage hands the canonicalizer the file's own origin (moved by the normalizer to -center * scale): a cube,
+    which no shape cue can stand up, is stood on the face that holds its file's origin (the pivot), in two files
+    whose pivots are on different faces."""
+    src = tmp_path / "in"
+    src.mkdir()
+    want = {"pivot_minus_x.obj": np.array([1.0, 0, 0]), "pivot_plus_z.obj": np.array([0, 0, -1.0])}
+    for name, up in want.items():
+        _write(src / name, meshes.box((2.0, 2.0, 2.0), center=up))     # the origin: the middle of the face under up
+    engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true", "canonicalize.trust_file=false",
+                    stages="load,normalize,repair,canonicalize,sample"), str(src), str(tmp_path / "out"),
+               log=lambda *_: None)
+    led, rows = _ledger(tmp_path / "out"), _samples(tmp_path / "out")
+    assert {r["status"] for r in led.values()} == {"accepted"}, led
+    for name, up in want.items():
+        r = np.asarray(rows[name]["rotation"], float).reshape(3, 3)
+        assert r[1] @ up > np.cos(np.radians(5)), (name, r[1])
+        assert dict(led[name]["metrics"])["canonicalize.origin_base"] == 1.0
+
+
+def test_a_tilted_file_stood_up_is_normalized_again_and_maps_back_to_its_source(tmp_path):
+    """A file tilted by no quarter turn, stood up: its turned pose would reach out of the normalized box (a cube
+    turned 45 deg about its up reaches sqrt(2) of it; the space samples' box is 1.05), so the stage normalizes the
+    turned pose again. Every surface sample lies in [-1, 1]^3, the SDF's sign test passes (the object is accepted),
+    and the row's center, scale and rotation take the samples back onto the source file's surface."""
+    from scipy.spatial.transform import Rotation
+
+    src = tmp_path / "in"
+    src.mkdir()
+    tilt = Rotation.from_euler("xyz", [0.5, 0.3, 0.8]).as_matrix()
+    v, f = meshes.box((2.0, 1.2, 0.6))
+    src_v = np.asarray(v, float) @ tilt.T * 3.0 + np.array([5.0, -2.0, 1.0])
+    _write(src / "tilted.obj", (src_v, f))
+    engine.run(_cfg("engine.in_process=true", "canonicalize.enabled=true", "canonicalize.trust_file=false",
+                    stages="load,normalize,canonicalize,sample"), str(src), str(tmp_path / "out"),   # no remeshing
+               log=lambda *_: None)
+    led, rows = _ledger(tmp_path / "out"), _samples(tmp_path / "out")
+    assert led["tilted.obj"]["status"] == "accepted", led["tilted.obj"]
+    row = rows["tilted.obj"]
+    r = np.asarray(row["rotation"], float).reshape(3, 3)
+    assert np.abs(r).max(axis=1).min() < 0.99, ("the test needs a turn that is no quarter turn", r)
+    pts = sio.row_arrays(row)["surface_points"].astype(float)
+    assert np.abs(pts).max() <= 1.0 + 1e-5
+    back = pts @ r / row["scale"] + np.asarray(row["center"], float)    # x_src = R.T @ x_norm / scale + center
+    _, dist, _ = trimesh.proximity.closest_point(trimesh.Trimesh(src_v, f), back)
+    assert dist.max() < 1e-4 * 3.0, dist.max()
+
+
 def test_canonicalize_geometric_path_reaches_the_stage_and_its_calibration_check(tmp_path):
     """canonicalize.geometric_path through the funnel: other geometric weights are refused before any object while
     trust_file needs the shipped calibration (fitted for the shipped weights); with trust_file off the same weights
