@@ -41,7 +41,9 @@ along the sheet gets log CANON_SHEET_FLOOR), and, when its faces wind consistent
 faces face is up. With ``open_base`` (default) every method also reads the mesh's acquisition holes
 (``stability.open_holes``: ragged holes of a single-surface mesh, which a scanner leaves on the side the
 object stood on): an up under which such holes cover the bottom gets up to ln 1000 (``open_base``; a closed
-or modelled mesh has none, so nothing changes for it).
+or modelled mesh has none, so nothing changes for it). With ``origin_base`` (default) and the file's own origin
+given (the stage passes it), an up that puts that origin at the middle of the object's base, where modelling tools
+and game engines put the pivot, gets CANON_ORIGIN_WEIGHT (``features.origin_base``).
 
 Confidence is the probability of the chosen *up* axis (front is less certain by nature: a table's
 front is ambiguous); the front's conditional probability is in ``metrics["front_confidence"]``.

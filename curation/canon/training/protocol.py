@@ -16,7 +16,8 @@ see the canon README).
 
 **Cases.** Every asset, in its canonical pose (+Y up, its front), is scored as the file ``upright`` (as it is), as a
 +Z-up export of it (``zup``: ``CONVENTION_FRAMES["+z"]``), under ``--n-rot`` axis-aligned and as many uniformly
-random rotations (``evaluate.test_rotations``). The canonicalizer is run once per case (``Canonicalizer.analyse``);
+random rotations (``evaluate.test_rotations``), the file's own origin turned with it (as an exporter turns the
+author's pivot with the object). The canonicalizer is run once per case (``Canonicalizer.analyse``);
 a row keeps what the file-convention decision reads (the up masses at +Y and +Z, the model's own up and its mass)
 and the truth, so that decisions under any convention, prior or threshold are replayed from the rows by
 ``canonicalize.file_pose_decision``, the function the funnel calls.
