@@ -385,6 +385,15 @@ def compare(rows: list[dict], base: list[dict], resamples: int = 10_000, seed: i
     return res
 
 
+def pivot_assets(rows: list[dict]) -> set | None:
+    """The (set, asset) pairs whose file keeps its origin at the middle of its base: the origin cue marks the true up
+    of the asset's upright case. None for rows without the ``origin`` evidence (an older scorer)."""
+    up = [r for r in rows if r["case"] == "upright"]
+    if not up or any("origin" not in r["ev_y"] for r in up):
+        return None
+    return {(r["set"], r["asset"]) for r in up if r["ev_y"]["origin"] > 0}
+
+
 def report(rows: list[dict], convention: str, calib: dict, prior: float, keep_min: float) -> str:
     ups = CONVENTIONS[convention]
     lines = [f"convention {convention} (conventional ups {', '.join(ups)}), prior {prior}, keep_file_min {keep_min}",
@@ -401,6 +410,19 @@ def report(rows: list[dict], convention: str, calib: dict, prior: float, keep_mi
                          f"{_cell(m['rotated_upright'])} | {_short(m['rotated_quarter'])} | "
                          f"{_short(m['rotated_random'])} | {_cell(m['model_upright_kept'])} | "
                          f"{_cell(m['model_rotated_upright'])} | {m['ece']:.3f} |")
+    pivot = pivot_assets(rows)
+    if pivot is not None:         # rows of a version with the origin cue
+        lines += ["", "by the file's origin (at the middle of the base in the upright file: `origin_base`, or not):", "",
+                  "| set | group | assets | cases | upright kept | rotated -> upright | model alone: kept | "
+                  "model alone: rotated | ECE |", "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+        for s in sorted({r["set"] for r in rows}):
+            for g, on in (("pivot at the base", True), ("no pivot", False)):
+                grs = [r for r in rows if r["set"] == s and ((r["set"], r["asset"]) in pivot) == on]
+                if grs:
+                    m = rates(grs, ups, calib, prior, keep_min)
+                    lines.append(f"| {s} | {g} | {m['assets']} | {m['n']} | {_cell(m['upright_kept'])} | "
+                                 f"{_cell(m['rotated_upright'])} | {_cell(m['model_upright_kept'])} | "
+                                 f"{_cell(m['model_rotated_upright'])} | {m['ece']:.3f} |")
     lines += ["", f"on_low_confidence: reject (objects kept / upright among them; prior {prior}):", "",
               "| set | " + " | ".join(f"min_confidence {t}" for t in SELECTIVE_THRESHOLDS) + " |",
               "| --- |" + " --- |" * len(SELECTIVE_THRESHOLDS)]

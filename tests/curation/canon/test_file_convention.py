@@ -247,23 +247,32 @@ def test_warzone_extract_writes_upright_frontless_meshes_once(tmp_path):
 
 
 def test_protocol_scores_a_folder_and_reports_both_rates(tmp_path, capsys):
-    """score writes one row per case (upright, zup, the turns); report replays the shipped decision on them."""
+    """score writes one row per case (upright, zup, the turns); report replays the shipped decision on them, also split
+    by whether the file keeps its origin at the middle of its base (the table's origin turns with every case)."""
     import trimesh
 
     data = tmp_path / "set"
     data.mkdir()
     for i, cat in enumerate(("chair", "table")):
         v, f = procedural.make_object(cat, np.random.default_rng(i))
+        if cat == "table":                                   # its author's pivot: the middle of its base
+            v = v - [0.0, v[:, 1].min(), 0.0]
         trimesh.Trimesh(v, f, process=False).export(data / f"{cat}.ply")
     rows = tmp_path / "rows.jsonl"
     assert protocol.main(["score", "--set", "zeroad", "--data", str(data), "--out", str(rows), "--n-rot", "1"]) == 0
     got = protocol.read_rows(str(rows))
     assert len(got) == 2 * 4 and {r["case"] for r in got} == {"upright", "zup", "axis", "random"}
     assert all(r["y_true"] for r in got if r["case"] == "upright") and all(r["z_true"] for r in got if r["case"] == "zup")
+    marks = {(r["asset"], r["case"]): (r["ev_y"]["origin"], r["ev_z"]["origin"]) for r in got if r["case"] != "axis"
+             and r["case"] != "random"}
+    assert marks == {("table", "upright"): (1.0, 0.0), ("table", "zup"): (0.0, 1.0),     # the origin turned with it
+                     ("chair", "upright"): (0.0, 0.0), ("chair", "zup"): (0.0, 0.0)}
+    assert protocol.pivot_assets(got) == {("zeroad", "table")}
     capsys.readouterr()
     assert protocol.main(["report", "--rows", str(rows)]) == 0
     table = capsys.readouterr().out
     assert "| zeroad | all | 2 | 8 |" in table
+    assert "| zeroad | pivot at the base | 1 | 4 |" in table and "| zeroad | no pivot | 1 | 4 |" in table
     calib = cc.load_calibration(cc.DEFAULT_CALIBRATION)
     m = protocol.rates(got, ("+y",), calib, 0.5, calib["keep_file_min"])
     for i in range(2):             # the turned cases split into quarter and random turns, each counted once
