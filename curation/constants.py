@@ -96,6 +96,7 @@ CANON_ORIGIN_BASE_LAT = 0.5     # ... and within this fraction of the half-width
 CANON_ORIGIN_WEIGHT = 4.85      # ... adds this to the options' log-score: the log-likelihood ratio of the cue under the
                                 # true up against a wrong axis up on the training files of SH3D, 0 A.D. static and
                                 # MegaGlest (python -m curation.canon.training.origin, sources weighted equally)
+CANON_ORIGIN_CHUNK = 65536     # ... vertices projected at a time (memory: chunk x 3 frames x 8 bytes)
 CANON_REST_FRAMES = 5           # candidate frames added from the most probable rest poses
 CANON_SYM_FRONT_POINTS = 1024   # samples of the bilateral mirror-plane scan (front axis)
 CANON_SYM_FRONT_STEPS = 60      # yaw steps of that scan over 180 deg (3 deg)

@@ -207,8 +207,12 @@ def origin_base(vertices: np.ndarray, origin: np.ndarray, frames: np.ndarray) ->
     g = rotations_24()
     axis = np.abs(g).argmax(2)                                   # (24, 3): the frame axis that becomes R[r]
     sign = np.take_along_axis(g, axis[..., None], 2)[..., 0]     # (24, 3): with this sign
-    p = np.asarray(vertices, float) @ frames.transpose(0, 2, 1)  # (M, n, 3) the vertices along each frame's axes
-    lo, hi, o = p.min(1)[:, axis], p.max(1)[:, axis], (frames @ np.asarray(origin, float))[:, axis]   # (M, 24, 3)
+    v, d = np.asarray(vertices, float), frames.reshape(-1, 3)
+    ext = np.array([[(q := v[i:i + K.CANON_ORIGIN_CHUNK] @ d.T).min(0), q.max(0)]   # a chunk at a time (memory)
+                    for i in range(0, len(v), K.CANON_ORIGIN_CHUNK)])
+    lo = ext[:, 0].min(0).reshape(-1, 3)[:, axis]           # (M, 24, 3): extremes along the options' axes, before the sign
+    hi = ext[:, 1].max(0).reshape(-1, 3)[:, axis]
+    o = (frames @ np.asarray(origin, float))[:, axis]
     lo, hi, o = np.where(sign > 0, lo, -hi), np.where(sign > 0, hi, -lo), o * sign
     half = np.maximum((hi - lo) / 2, K.CANON_EPS)
     height = (o[..., 1] - lo[..., 1]) / (2 * half[..., 1])
