@@ -141,8 +141,9 @@ def repaired(v: np.ndarray, f: np.ndarray, resolution: int) -> tuple[np.ndarray,
 
 
 def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int, repair: int = 0,
-                   sample_seed: int = 0) -> list[dict]:
-    """Rows (one per rotation and method) for one normalized asset in its file pose.
+                   sample_seed: int = 0, origin=None) -> list[dict]:
+    """Rows (one per rotation and method) for one normalized asset in its file pose. ``origin`` (3,): the file's own
+    origin in that frame, turned with each rotation and handed to the canonicalizer as the funnel does (None: none).
 
     sample_seed > 0 draws other surface samples inside the canonicalizer for the same rotations (the spread of
     the figures over it is their sampling noise).
@@ -153,8 +154,11 @@ def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int, repai
     a = true_rotation(front)
     rows = []
     f_in = f
+    from curation.canon.training.procedural import normalized_origin
+
     for i, (kind, rt) in enumerate(test_rotations(n_rot, rng)):
-        vr = normalize(v @ rt.T)
+        vr, o = normalized_origin(v @ rt.T, np.zeros(3) if origin is None else np.asarray(origin, float) @ rt.T)
+        o = None if origin is None else o
         f = f_in
         if repair:
             try:
@@ -165,7 +169,7 @@ def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int, repai
         cseed = seed * 1000 + i + 10_000_019 * sample_seed
         for method, canon in canons.items():
             t = time.perf_counter()
-            r, conf, _ = canon(vr, f, cseed)
+            r, conf, _ = canon(vr, f, cseed, origin=o)
             dt = time.perf_counter() - t
             up_err, fr_err = angle(r[1], r_true[1]), angle(r[2], r_true[2])
             up_ok, pose_ok = up_err <= UP_TOL_DEG, up_err <= UP_TOL_DEG and fr_err <= FRONT_TOL_DEG
@@ -287,11 +291,12 @@ def main(argv=None) -> int:
     rows, skipped = [], []
     for j, name in enumerate(select_files(corpus, a.which, a.files)):
         try:
-            v, f = load_normalized(corpus / name)
+            v, f, o = load_normalized(corpus / name, origin=True)
         except Reject as e:
             skipped.append(f"{name} ({e.code})")
             continue
-        rows += evaluate_asset(name, v, f, KNOWN_POSES.get(name), canons, a.n_rot, a.seed + j, a.repair, a.sample_seed)
+        rows += evaluate_asset(name, v, f, KNOWN_POSES.get(name), canons, a.n_rot, a.seed + j, a.repair, a.sample_seed,
+                               o)
     summary = summarize(rows, methods)
     print(format_table(summary))
     print()

@@ -26,7 +26,7 @@ import numpy as np
 from curation import constants as K
 from curation.canon.training import evaluate as canon_eval
 from curation.canon.canonicalize import DEFAULT_MODEL, CanonicalizeConfig, make_canonicalizer, option_rotations
-from curation.canon.training import dataset
+from curation.canon.training import dataset, procedural
 
 GRID = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 
@@ -34,15 +34,15 @@ GRID = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 def cases(folder: str, canon, n_rot: int, seed: int, max_files: int, split: str = "val"):
     """Yield (terms, up_ok (M, 24) bool, front_ok (M, 24) bool or None: no front) per held-out mesh and rotation."""
     no_front = dataset.folder_no_front(folder)
-    for j, (name, v, f) in enumerate(dataset.folder_meshes(folder, split)):
+    for j, (name, v, f, origin) in enumerate(dataset.folder_meshes(folder, split, origins=True)):
         if max_files and j >= max_files:
             break
         rng = np.random.default_rng(seed + j)
         a = canon_eval.true_rotation((0, 0, 1))
         for i, (_, rt) in enumerate(canon_eval.test_rotations(n_rot, rng)):
-            vr = canon_eval.normalize(v @ rt.T)
+            vr, o = procedural.normalized_origin(v @ rt.T, origin @ rt.T)     # the file's origin turns with it
             r_true = a @ rt.T
-            terms = canon.score_terms(vr, f, (seed + j) * 1000 + i)
+            terms = canon.score_terms(vr, f, (seed + j) * 1000 + i, o)
             opts = option_rotations(terms["frames"])
             up_ok = opts[:, :, 1] @ r_true[1] >= np.cos(np.radians(canon_eval.UP_TOL_DEG))
             front_ok = opts[:, :, 2] @ r_true[2] >= np.cos(np.radians(canon_eval.FRONT_TOL_DEG))
@@ -62,7 +62,7 @@ def score_grid(rows, grid=GRID, front: str = "learned") -> list[dict]:
         up = pose = 0
         n_front = max(1, sum(fo is not None for _, _, fo in rows))
         for t, up_ok, front_ok in rows:
-            s = (wg * t["geometric"] + wl * t["learned"] + t.get("rest", 0.0)).ravel()
+            s = (wg * t["geometric"] + wl * t["learned"] + t.get("rest", 0.0) + t.get("origin", 0.0)).ravel()
             k = int(np.argmax(s))
             ok_up = bool(up_ok.ravel()[k])
             same = np.flatnonzero(t["ups"] @ t["ups"][k] > cos_same) if "ups" in t else np.array([k])

@@ -58,12 +58,13 @@ def main(argv=None) -> int:
     rows, j = [], 0
     if a.folder:
         no_front = dataset.folder_no_front(a.folder)
-        files = itertools.islice(dataset.folder_meshes(a.folder, a.split), 0, None, max(1, a.every))
-        for j, (name, v, f) in enumerate(files):
+        files = itertools.islice(dataset.folder_meshes(a.folder, a.split, origins=True), 0, None, max(1, a.every))
+        for j, (name, v, f, o) in enumerate(files):
             if a.max_files and j >= a.max_files:
                 break
             front = None if name in no_front else (0, 0, 1)
-            rows += canon_eval.evaluate_asset(name, v, f, front, canons, a.n_rot, a.seed + j, a.repair, a.sample_seed)
+            rows += canon_eval.evaluate_asset(name, v, f, front, canons, a.n_rot, a.seed + j, a.repair, a.sample_seed,
+                                              o)
     else:
         for i in range(a.per_category):
             for cat in cats:

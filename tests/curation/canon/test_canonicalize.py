@@ -424,7 +424,7 @@ def test_eval_sample_seed_keeps_the_rotations_and_draws_other_samples():
     v, f = procedural.make_object("chair", np.random.default_rng(3))
     seen = []
 
-    def spy(vr, ff, seed):
+    def spy(vr, ff, seed, origin=None):
         seen.append((vr.copy(), seed))
         return np.eye(3), 1.0, {}
 
@@ -433,6 +433,34 @@ def test_eval_sample_seed_keeps_the_rotations_and_draws_other_samples():
     (a0, s0), (b0, t0), (a1, s1), (b1, t1) = seen
     assert np.allclose(a0, a1) and np.allclose(b0, b1)                # the same rotated copies
     assert len({s0, t0, s1, t1}) == 4                                   # other canonicalizer seeds
+
+
+def test_eval_hands_the_canonicalizer_the_origin_turned_with_the_file():
+    """evaluate_asset (validate, evaluate) turns the file's origin with every case, as the protocol and the funnel
+    do: the origin it hands over is where the one similarity taking the asset's vertices to the case's puts it."""
+    from curation.canon.training import evaluate as canon_eval
+    from curation.canon.training.procedural import normalized_origin
+
+    v, f = procedural.make_object("chair", np.random.default_rng(3))
+    v, o = normalized_origin(v - [0.0, v[:, 1].min(), 0.0], np.zeros(3))     # the pivot at the base
+    seen = []
+
+    def spy(vr, ff, seed, origin=None):
+        seen.append((vr.copy(), origin))
+        return np.eye(3), 1.0, {}
+
+    canon_eval.evaluate_asset("chair", v, f, (0, 0, 1), {"spy": spy}, n_rot=2, seed=4, origin=o)
+    assert len(seen) == 4
+    for vr, got in seen:
+        x, y = v - v.mean(0), vr - vr.mean(0)                  # vr = s v R^T + t: recover s, R, t (Procrustes)
+        u, sv, wt = np.linalg.svd(x.T @ y)
+        rot = (u @ wt).T
+        scale = sv.sum() / (x ** 2).sum()
+        want = scale * (o - v.mean(0)) @ rot.T + vr.mean(0)
+        assert np.allclose(scale * x @ rot.T, y, atol=1e-9) and np.allclose(got, want, atol=1e-9), (got, want)
+    seen.clear()
+    canon_eval.evaluate_asset("chair", v, f, (0, 0, 1), {"spy": spy}, n_rot=1, seed=4)
+    assert [g for _, g in seen] == [None, None]                 # no origin given: none handed over
 
 
 @pytest.mark.parametrize("method", ["geometric", "learned", "ensemble"])
