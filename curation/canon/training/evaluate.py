@@ -90,6 +90,15 @@ def normalize(v: np.ndarray) -> np.ndarray:
     return normalized(v)
 
 
+def turned_case(v: np.ndarray, rt: np.ndarray, origin=None) -> tuple[np.ndarray, np.ndarray | None]:
+    """The normalized asset v turned by rt as a whole file and normalized again, and its file origin (3,) turned and
+    moved with it (an exporter's turn keeps the author's pivot with the object); None without an origin."""
+    from curation.canon.training.procedural import normalized_origin
+
+    vr, o = normalized_origin(v @ rt.T, np.zeros(3) if origin is None else np.asarray(origin, float) @ rt.T)
+    return vr, None if origin is None else o
+
+
 def true_rotation(front) -> np.ndarray:
     """The canonicalizing rotation (3, 3) of the file pose: +Y stays up, ``front`` (or +Z) becomes +Z."""
     up = np.array([0.0, 1.0, 0.0])
@@ -154,11 +163,8 @@ def evaluate_asset(name, v, f, front, canons: dict, n_rot: int, seed: int, repai
     a = true_rotation(front)
     rows = []
     f_in = f
-    from curation.canon.training.procedural import normalized_origin
-
     for i, (kind, rt) in enumerate(test_rotations(n_rot, rng)):
-        vr, o = normalized_origin(v @ rt.T, np.zeros(3) if origin is None else np.asarray(origin, float) @ rt.T)
-        o = None if origin is None else o
+        vr, o = turned_case(v, rt, origin)
         f = f_in
         if repair:
             try:

@@ -26,7 +26,7 @@ import numpy as np
 from curation import constants as K
 from curation.canon.training import evaluate as canon_eval
 from curation.canon.canonicalize import DEFAULT_MODEL, CanonicalizeConfig, make_canonicalizer, option_rotations
-from curation.canon.training import dataset, procedural
+from curation.canon.training import dataset
 
 GRID = (0.0, 0.25, 0.5, 0.75, 1.0, 1.5, 2.0, 3.0)
 
@@ -40,7 +40,7 @@ def cases(folder: str, canon, n_rot: int, seed: int, max_files: int, split: str 
         rng = np.random.default_rng(seed + j)
         a = canon_eval.true_rotation((0, 0, 1))
         for i, (_, rt) in enumerate(canon_eval.test_rotations(n_rot, rng)):
-            vr, o = procedural.normalized_origin(v @ rt.T, origin @ rt.T)     # the file's origin turns with it
+            vr, o = canon_eval.turned_case(v, rt, origin)
             r_true = a @ rt.T
             terms = canon.score_terms(vr, f, (seed + j) * 1000 + i, o)
             opts = option_rotations(terms["frames"])

@@ -135,12 +135,10 @@ def score_set(name: str, canon, data: str = "", n_rot: int = 2, seed: int = 20_0
         rng = np.random.default_rng(seed + j)
         a = evaluate.true_rotation(front)
         for i, (kind, rt) in enumerate(cases(n_rot, rng)):
-            # the file turned as a whole, its origin with it (an exporter's +Z-up turn keeps the pivot at the base)
-            vr, o = procedural.normalized_origin(v @ rt.T, np.zeros(3) if origin is None else origin @ rt.T)
+            vr, o = evaluate.turned_case(v, rt, origin)
             r_true = a @ rt.T                       # the canonicalizing rotation of this case
             t = time.perf_counter()
-            out = canon.analyse(vr, f, seed * 1000 + j * 100 + i + 10_000_019 * sample_seed,
-                                None if origin is None else o)
+            out = canon.analyse(vr, f, seed * 1000 + j * 100 + i + 10_000_019 * sample_seed, o)
             dt = time.perf_counter() - t
             r = out["rotation"]
             yield {"set": name, "asset": asset, "category": cat, "case": kind, "has_front": front is not None,
